@@ -1,0 +1,230 @@
+"""Command-line interface: argument parsing and exit codes only.
+
+Exit status: 0 success, 2 bad input (one line on stderr naming the file, key or flag), 1 other.
+Every command writes DIR/summary.json; the studies themselves live in their modules.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+from coaxjax.config import ConfigError
+
+
+class UsageError(Exception):
+    """A bad flag or flag value (exit 2)."""
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, no usage dump
+        raise UsageError(f"{self.prog}: {message}")
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
+    return value
+
+
+def _nonnegative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {text!r}")
+    return value
+
+
+def _float(text: str) -> float:
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"must be finite, got {text!r}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    value = _float(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
+    return value
+
+
+def _nonnegative_float(text: str) -> float:
+    value = _float(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return value
+
+
+def _cmd_gust(a: argparse.Namespace) -> dict[str, Any]:
+    from coaxjax.gusts.record import run_gust
+
+    return run_gust(
+        model=a.model,
+        intensity=a.intensity,
+        airspeed=a.airspeed,
+        altitude=a.altitude,
+        duration=a.duration,
+        dt=a.dt,
+        seed=a.seed,
+        out=a.out,
+    )
+
+
+def _cmd_simulate(a: argparse.Namespace) -> dict[str, Any]:
+    from coaxjax.simulate import run_simulate
+
+    return run_simulate(
+        config=a.config,
+        controller=a.controller,
+        gust=a.gust,
+        intensity=a.intensity,
+        seed=a.seed,
+        gains=a.gains,
+        out=a.out,
+    )
+
+
+def _cmd_paper(a: argparse.Namespace) -> dict[str, Any]:
+    from coaxjax.paper import run_paper
+
+    return run_paper(out=a.out, realisations=a.realisations, gains=a.gains, config=a.config)
+
+
+def _cmd_sweep(a: argparse.Namespace) -> dict[str, Any]:
+    from coaxjax.sweep import run_sweep
+
+    return run_sweep(
+        a.sweep,
+        out=a.out,
+        realisations=a.realisations,
+        chunk_size=a.chunk_size,
+        resume=a.resume,
+    )
+
+
+def _cmd_tune(a: argparse.Namespace) -> dict[str, Any]:
+    from coaxjax.tune import run_tune
+
+    return run_tune(
+        controller=a.controller,
+        config=a.config,
+        iterations=a.iterations,
+        realisations=a.realisations,
+        out=a.out,
+        resume=a.resume,
+    )
+
+
+def _cmd_bench(a: argparse.Namespace) -> dict[str, Any]:
+    from coaxjax.bench import run_bench
+
+    return run_bench(
+        realisations=a.realisations,
+        duration=a.duration,
+        controllers=a.controller,
+        baselines=not a.no_baselines,
+        out=a.out,
+        as_json=a.json,
+    )
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="coaxjax", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    def add(name: str, handler: Callable, help_: str) -> argparse.ArgumentParser:
+        p = sub.add_parser(name, help=help_, description=help_)
+        p.add_argument("--out", type=Path, required=True, help="output directory")
+        p.set_defaults(handler=handler)
+        return p
+
+    p = add("gust", _cmd_gust, "generate one gust record, its PSD and the analytic PSD")
+    p.add_argument("--model", required=True, help="gust model name (dryden, von_karman, ...)")
+    p.add_argument("--intensity", default="light", help="number [m/s] or preset name")
+    p.add_argument("--airspeed", type=_nonnegative_float, default=None, help="m/s")
+    p.add_argument("--altitude", type=_positive_float, default=None, help="m")
+    p.add_argument("--duration", type=_positive_float, required=True, help="s")
+    p.add_argument("--dt", type=_positive_float, required=True, help="s")
+    p.add_argument("--seed", type=_nonnegative_int, default=0)
+
+    p = add("simulate", _cmd_simulate, "one closed-loop realisation per controller, with figures")
+    p.add_argument("--config", default="paper", help="scenario TOML (path or configs/scenarios name)")
+    p.add_argument("--controller", default="all", help="controller name or 'all'")
+    p.add_argument("--gust", default=None, help="override the scenario's gust model")
+    p.add_argument("--intensity", default=None, help="override the gust intensity (number|preset)")
+    p.add_argument("--seed", type=_nonnegative_int, default=0)
+    p.add_argument("--gains", default=None, help="gains TOML (e.g. from coaxjax tune)")
+
+    p = add("paper", _cmd_paper, "the paper's Tables 1-2 and Figures 2-21, nominal and Monte Carlo")
+    p.add_argument("--realisations", type=_positive_int, default=100)
+    p.add_argument("--gains", default=None, help="gains TOML (e.g. from coaxjax tune)")
+    p.add_argument("--config", default="paper", help="scenario TOML")
+
+    p = add("sweep", _cmd_sweep, "Monte Carlo sweep over controllers, gust intensities, gain sets")
+    p.add_argument("sweep", type=Path, help="sweep definition TOML (sweeps/*.toml)")
+    p.add_argument("--realisations", type=_positive_int, default=None, help="override per cell")
+    p.add_argument("--chunk-size", type=_positive_int, default=None, help="realisations per chunk")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted sweep in --out")
+
+    p = add("tune", _cmd_tune, "tune controller gains with optax against the L2 cost")
+    p.add_argument("--controller", required=True, help="controller name or 'all'")
+    p.add_argument("--config", default=None, help="tuning TOML (configs/tuning/*.toml)")
+    p.add_argument("--iterations", type=_positive_int, default=None)
+    p.add_argument("--realisations", type=_positive_int, default=None)
+    p.add_argument("--resume", action="store_true")
+
+    p = add("bench", _cmd_bench, "throughput of the JAX path against NumPy and Numba baselines")
+    p.add_argument("--realisations", type=_positive_int, nargs="+", default=None)
+    p.add_argument("--duration", type=_positive_float, default=None, help="simulated s per run")
+    p.add_argument("--controller", default="all", help="controller name or 'all'")
+    p.add_argument("--no-baselines", action="store_true", help="time only the JAX path")
+    p.add_argument("--json", action="store_true", help="print summary.json instead of the table")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the `coaxjax` console script; returns the exit status."""
+    try:
+        args = build_parser().parse_args(argv)
+    except UsageError as err:
+        print(str(err), file=sys.stderr)
+        return 2
+    except SystemExit as err:  # --help
+        return int(err.code or 0)
+    try:
+        summary = args.handler(args)
+    except (ConfigError, UsageError) as err:
+        print(f"coaxjax {args.command}: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"coaxjax {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception as err:  # noqa: BLE001 - exit 1 with one line; COAXJAX_DEBUG=1 re-raises
+        import os
+
+        if os.environ.get("COAXJAX_DEBUG"):
+            raise
+        print(f"coaxjax {args.command}: error: {type(err).__name__}: {err}", file=sys.stderr)
+        return 1
+    message = summary.get("message") if isinstance(summary, dict) else None
+    print(message or f"coaxjax {args.command}: wrote {args.out}/summary.json")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
