@@ -163,7 +163,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=_nonnegative_int, default=0)
 
     p = add("simulate", _cmd_simulate, "one closed-loop realisation per controller, with figures")
-    p.add_argument("--config", default="paper", help="scenario TOML (path or configs/scenarios name)")
+    p.add_argument(
+        "--config", default="paper", help="scenario TOML (path or configs/scenarios name)"
+    )
     p.add_argument("--controller", default="all", help="controller name or 'all'")
     p.add_argument("--gust", default=None, help="override the scenario's gust model")
     p.add_argument("--intensity", default=None, help="override the gust intensity (number|preset)")

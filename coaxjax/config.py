@@ -6,6 +6,7 @@ the file, the key, what is wrong and what is allowed; `coaxjax.cli` turns it int
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import tomllib
 from collections.abc import Iterable, Mapping
@@ -42,7 +43,9 @@ def load_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(path, "", "not a UTF-8 text file") from None
 
 
-def check_keys(table: Mapping[str, Any], allowed: Iterable[str], source: Any, prefix: str = "") -> None:
+def check_keys(
+    table: Mapping[str, Any], allowed: Iterable[str], source: Any, prefix: str = ""
+) -> None:
     """Reject keys of `table` not in `allowed`."""
     allowed = list(allowed)
     for key in table:
@@ -103,7 +106,9 @@ def as_str(value: Any, source: Any, key: str, choices: Iterable[str] | None = No
     if choices is not None:
         choices = list(choices)
         if value not in choices:
-            raise ConfigError(source, key, f"unknown value {value!r} (allowed: {', '.join(choices)})")
+            raise ConfigError(
+                source, key, f"unknown value {value!r} (allowed: {', '.join(choices)})"
+            )
     return value
 
 
@@ -141,3 +146,235 @@ def resolve_path(name_or_path: str | Path, kind: str) -> Path:
     if path.suffix == ".toml" or path.exists():
         return path
     return CONFIG_DIR / kind / f"{name_or_path}.toml"
+
+
+# --------------------------------------------------------------------------------------------
+# Scenarios: the closed-loop study of paper sections 3-4 (configs/scenarios/*.toml)
+# --------------------------------------------------------------------------------------------
+
+SCENARIO_KEYS = {
+    "scenario": (
+        "name",
+        "description",
+        "duration",
+        "t0",
+        "control_dt",
+        "plant_substeps",
+        "integrator",
+        "vehicle",
+        "gains",
+        "max_attitude_deg",
+        "max_position_error",
+    ),
+    "path": (
+        "kind",
+        "amplitude",
+        "omega",
+        "phi_d",
+        "theta_d",
+        "altitude",
+        "center",
+        "waypoints",
+        "segment_time",
+    ),
+    "outer_loop": ("kp", "kd"),
+    "altitude_loop": ("kpz", "kiz", "kdz"),
+    "yaw_loop": ("kp", "kd"),
+    "command_filter": ("omega", "zeta"),
+}
+INTEGRATORS = ("rk4", "semi_implicit_euler")
+
+
+@dataclasses.dataclass(frozen=True)
+class Scenario:
+    """A resolved closed-loop scenario (static settings, closed over by `make_rollout`).
+
+    Times in s, angles in deg where the name says so. `gust_options` are extra keyword settings
+    of the gust factory; `gust_drag` switches the air-relative drag force (docs/model.md E4);
+    `controller_settings` maps a controller name to law settings (e.g. hosm form).
+    """
+
+    name: str = "paper"
+    description: str = ""
+    duration: float = 30.0
+    t0: float = 0.0
+    control_dt: float = 1e-3
+    plant_substeps: int = 1
+    integrator: str = "rk4"
+    vehicle: VehicleParams = dataclasses.field(default_factory=VehicleParams.default)
+    gains: str | None = None
+    path: Any = None  # guidance.PathSpec
+    gust: str = "dryden"
+    intensity: float = 0.0
+    gust_options: tuple[tuple[str, Any], ...] = ()
+    gust_drag: bool = True
+    outer_loop: Any = None  # guidance.OuterLoopGains
+    altitude_loop: Any = None  # guidance.AltitudeGains
+    yaw_loop: Any = None  # guidance.YawGains
+    filter_omega: float = 20.0
+    filter_zeta: float = 1.0
+    max_attitude_deg: float = 60.0
+    max_position_error: float = 5.0
+    controller_settings: tuple[tuple[str, tuple[tuple[str, Any], ...]], ...] = ()
+    source: str = "<defaults>"
+
+    @property
+    def n_steps(self) -> int:
+        return int(round(self.duration / self.control_dt))
+
+    def settings_for(self, controller: str) -> dict[str, Any]:
+        return dict(dict(self.controller_settings).get(controller, ()))
+
+    def replace(self, **fields: Any) -> Scenario:
+        return dataclasses.replace(self, **fields)
+
+    def to_dict(self) -> dict[str, Any]:
+        """A plain (TOML/JSON-able) record of every resolved setting."""
+        d = {
+            f.name: getattr(self, f.name)
+            for f in dataclasses.fields(self)
+            if f.name not in ("vehicle", "path", "outer_loop", "altitude_loop", "yaw_loop")
+        }
+        d["vehicle"] = {k: float(v) for k, v in dataclasses.asdict(self.vehicle).items()}
+        d["path"] = dataclasses.asdict(self.path)
+        d["outer_loop"] = self.outer_loop._asdict()
+        d["altitude_loop"] = self.altitude_loop._asdict()
+        d["yaw_loop"] = self.yaw_loop._asdict()
+        d["gust_options"] = dict(self.gust_options)
+        d["controller_settings"] = {k: dict(v) for k, v in self.controller_settings}
+        d["gains"] = self.gains or ""
+        return d
+
+
+def _floats(table, keys, source, prefix, positive=False):
+    return {
+        k: as_float(table[k], source, prefix + k, positive=positive) for k in keys if k in table
+    }
+
+
+def scenario_from_dict(data: Mapping[str, Any], source: Any) -> Scenario:
+    """Validate a scenario TOML document and resolve it into a `Scenario`."""
+    from coaxjax import guidance
+    from coaxjax.controllers import CONTROLLERS
+    from coaxjax.gusts import gust_from_dict
+
+    check_keys(data, [*SCENARIO_KEYS, "gust", "controllers"], source)
+    sc = get_table(data, "scenario", source)
+    check_keys(sc, SCENARIO_KEYS["scenario"], source, "scenario.")
+    fields: dict[str, Any] = {"source": str(source)}
+    for key in ("name", "description"):
+        if key in sc:
+            fields[key] = as_str(sc[key], source, "scenario." + key)
+    fields |= _floats(
+        sc,
+        ("duration", "control_dt", "max_attitude_deg", "max_position_error"),
+        source,
+        "scenario.",
+        positive=True,
+    )
+    if "t0" in sc:
+        fields["t0"] = as_float(sc["t0"], source, "scenario.t0", nonnegative=True)
+    if "plant_substeps" in sc:
+        fields["plant_substeps"] = as_int(
+            sc["plant_substeps"], source, "scenario.plant_substeps", minimum=1
+        )
+    if "integrator" in sc:
+        fields["integrator"] = as_str(sc["integrator"], source, "scenario.integrator", INTEGRATORS)
+    if "vehicle" in sc:
+        vpath = resolve_path(as_str(sc["vehicle"], source, "scenario.vehicle"), "vehicle")
+        if not vpath.is_file():
+            raise ConfigError(source, "scenario.vehicle", f"no vehicle file {vpath}")
+        fields["vehicle"] = load_vehicle(vpath)
+    if sc.get("gains"):
+        gpath = Path(as_str(sc["gains"], source, "scenario.gains"))
+        if not gpath.is_absolute() and not gpath.exists():
+            gpath = REPO_ROOT / gpath
+        if not gpath.is_file():
+            raise ConfigError(source, "scenario.gains", f"no gains file {gpath}")
+        fields["gains"] = str(gpath)
+    duration = fields.get("duration", Scenario.duration)
+    dt = fields.get("control_dt", Scenario.control_dt)
+    if fields.get("t0", 0.0) >= duration:
+        raise ConfigError(source, "scenario.t0", f"must be < duration ({duration} s)")
+    if dt > 0.01:
+        raise ConfigError(source, "scenario.control_dt", f"must be <= 0.01 s, got {dt}")
+    if duration / dt > 1e7:
+        raise ConfigError(source, "scenario.duration", "more than 1e7 control steps")
+
+    path = get_table(data, "path", source)
+    check_keys(path, SCENARIO_KEYS["path"], source, "path.")
+    pf: dict[str, Any] = {}
+    if "kind" in path:
+        pf["kind"] = as_str(path["kind"], source, "path.kind", guidance.PATHS)
+    pf |= _floats(path, ("amplitude", "phi_d", "theta_d", "altitude", "omega"), source, "path.")
+    if "segment_time" in path:
+        pf["segment_time"] = as_float(
+            path["segment_time"], source, "path.segment_time", positive=True
+        )
+    for key, count in (("center", 1), ("waypoints", 2)):
+        if key in path:
+            pts = path[key] if key == "waypoints" else [path[key]]
+            if not isinstance(pts, list) or len(pts) < count:
+                raise ConfigError(source, "path." + key, f"needs at least {count} [x, y, z] points")
+            tup = []
+            for i, p in enumerate(pts):
+                if not isinstance(p, list) or len(p) != 3:
+                    raise ConfigError(source, f"path.{key}[{i}]", "must be [x, y, z] in m")
+                tup.append(tuple(as_float(c, source, f"path.{key}[{i}]") for c in p))
+            pf[key] = tup[0] if key == "center" else tuple(tup)
+    if pf.get("kind") == "waypoints" and "waypoints" not in pf:
+        raise ConfigError(source, "path.waypoints", "required for kind = 'waypoints'")
+    fields["path"] = guidance.PathSpec(**pf)
+
+    gust = dict(get_table(data, "gust", source))
+    if "drag" in gust:
+        fields["gust_drag"] = as_bool(gust.pop("drag"), source, "gust.drag")
+    if gust:
+        name, intensity, options = gust_from_dict(gust, source, "gust.")
+        fields["gust"], fields["intensity"] = name, float(intensity)
+        fields["gust_options"] = tuple(sorted(options.items()))
+
+    for table, cls, key in (
+        ("outer_loop", guidance.OuterLoopGains, "outer_loop"),
+        ("altitude_loop", guidance.AltitudeGains, "altitude_loop"),
+        ("yaw_loop", guidance.YawGains, "yaw_loop"),
+    ):
+        t = get_table(data, table, source)
+        check_keys(t, SCENARIO_KEYS[table], source, table + ".")
+        fields[key] = cls(**_floats(t, SCENARIO_KEYS[table], source, table + ".", positive=True))
+    cf = get_table(data, "command_filter", source)
+    check_keys(cf, SCENARIO_KEYS["command_filter"], source, "command_filter.")
+    if "omega" in cf:
+        fields["filter_omega"] = as_float(
+            cf["omega"], source, "command_filter.omega", positive=True
+        )
+    if "zeta" in cf:
+        fields["filter_zeta"] = as_float(cf["zeta"], source, "command_filter.zeta", positive=True)
+
+    ctrl = get_table(data, "controllers", source)
+    check_keys(ctrl, CONTROLLERS, source, "controllers.")
+    settings = []
+    for name, table in ctrl.items():
+        if not isinstance(table, dict):
+            raise ConfigError(source, f"controllers.{name}", "must be a table of law settings")
+        settings.append((name, tuple(sorted(table.items()))))
+    fields["controller_settings"] = tuple(settings)
+    return default_scenario().replace(**fields)
+
+
+def default_scenario() -> Scenario:
+    """Built-in defaults (overridden by every key a scenario file sets)."""
+    from coaxjax import guidance
+
+    return Scenario(
+        path=guidance.PathSpec(),
+        outer_loop=guidance.OuterLoopGains(),
+        altitude_loop=guidance.AltitudeGains(),
+        yaw_loop=guidance.YawGains(),
+    )
+
+
+def load_scenario(name_or_path: str | Path = "paper") -> Scenario:
+    """Load configs/scenarios/<name>.toml or a path."""
+    path = resolve_path(name_or_path, "scenarios")
+    return scenario_from_dict(load_toml(path), path)

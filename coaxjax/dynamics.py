@@ -2,7 +2,8 @@
 
 Contract (one realisation; vmap for batches):
   state  (12,) = [x, y, z, xdot, ydot, zdot, phi, theta, psi, p, q, r]
-         inertial position [m] and velocity [m/s] (z up), Z-Y-X Euler angles [rad], body rates [rad/s].
+         inertial position [m] and velocity [m/s] (z up), Z-Y-X Euler angles [rad],
+         body rates [rad/s].
   thrust ()    collective thrust along body z [N].
   torque (3,)  actuator torques (tau_phi, tau_theta, tau_psi) [N m].
   wind   (3,)  gust velocity w_* in the inertial frame [m/s].
@@ -58,9 +59,7 @@ def euler_rates(eta: jnp.ndarray, omega: jnp.ndarray) -> jnp.ndarray:
     )
 
 
-def body_torques(
-    vehicle: VehicleParams, omega: jnp.ndarray, torque: jnp.ndarray
-) -> jnp.ndarray:
+def body_torques(vehicle: VehicleParams, omega: jnp.ndarray, torque: jnp.ndarray) -> jnp.ndarray:
     """Gamma = (Gamma_L, Gamma_M, Gamma_N) of eqs. (11)-(13), (3,) [N m]."""
     p, q, r = omega[0], omega[1], omega[2]
     h = vehicle.rotor_momentum  # Ir1 omega_r1 - Ir2 omega_r2

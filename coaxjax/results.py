@@ -88,7 +88,9 @@ def write_toml(path: str | Path, data: Mapping[str, Any]) -> Path:
     return write_text(path, tomli_w.dumps(_jsonable(data)))
 
 
-def markdown_table(header: Sequence[str], rows: Iterable[Sequence[Any]], fmt: str = "{:.4g}") -> str:
+def markdown_table(
+    header: Sequence[str], rows: Iterable[Sequence[Any]], fmt: str = "{:.4g}"
+) -> str:
     """A GitHub Markdown table; floats formatted with `fmt`."""
 
     def cell(v: Any) -> str:

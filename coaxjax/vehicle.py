@@ -112,4 +112,6 @@ POSITIVE_FIELDS: frozenset[str] = frozenset(
         "tilt_max",
     }
 )
-NONNEGATIVE_FIELDS: frozenset[str] = frozenset({"k_star", "drag_xy", "drag_z", "V", "S", "b", "c_bar"})
+NONNEGATIVE_FIELDS: frozenset[str] = frozenset(
+    {"k_star", "drag_xy", "drag_z", "V", "S", "b", "c_bar"}
+)

@@ -1,0 +1,286 @@
+"""Continuous turbulence: Dryden (MIL-F-8785C and MIL-HDBK-1797 forms) and von Karman
+(MIL-HDBK-1797 rational filters), as `GustModel(init, step)` pairs.
+
+Intensity = sigma_w [m/s], the vertical turbulence intensity; sigma_u = r_u sigma_w and
+sigma_v = r_v sigma_w with the ratios of the chosen scales (MIL-F-8785C altitude formulas, or the
+Beard & McLain small-UAV ratios 1.06/0.7). The filters are built for unit sigma once, at factory
+time; `init` stores sigma = intensity * ratios in the state, so intensity may be traced and
+vmapped, and intensity 0 gives exactly zero turbulence.
+
+Per step: wind_k = mean_wind + sigma * (C x_k), x_{k+1} = A_d x_k + L_q n_k, n_k ~ N(0, I) drawn
+with `jax.random.normal(jax.random.fold_in(key, k))`: a small matrix-vector update plus one normal
+draw. The state is whitened (stationary covariance I) and x_0 ~ N(0, I), so records are
+stationary from t = 0. Noise key choice: the base key stays fixed in the state and the step
+index k selects the noise (fold_in), so the noise of step k is a pure function of (key, k): one
+threefry hash for fold_in plus one for the normal bits per step (the same as `split`), with no
+key chain to carry, and a record can be regenerated or continued from any k.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from coaxjax.config import ConfigError
+from coaxjax.gusts import _options as opt
+from coaxjax.gusts import filters, mil
+from coaxjax.gusts.base import GustModel
+
+DEFAULT_ALTITUDE = 10.0  # m: a hovering MAV at low altitude (32.8 ft)
+DEFAULT_AIRSPEED_FLOOR = 2.0  # m/s: air-relative speed floor for hover (docs/gusts.md)
+DT_FRACTION = 5.0  # dt must be <= (fastest shaping-filter time constant) / DT_FRACTION
+NOISE_INTENSITY = math.pi  # white-noise intensity of the MIL shaping filters
+
+# name -> (spectrum family, form in which lengths are reported)
+MODELS = {
+    "dryden": ("dryden", "MIL-F-8785C"),
+    "dryden_1797": ("dryden", "MIL-HDBK-1797"),
+    "von_karman": ("von_karman", "MIL-HDBK-1797"),
+}
+
+OPTIONS = {
+    "airspeed_floor": opt.number(positive=True),
+    "scales": opt.choice("mil", "uav"),
+    "mean_wind": opt.vector3(),
+}
+
+
+class TurbulenceState(NamedTuple):
+    """State of one turbulence realisation.
+
+    key: PRNG key of this realisation (fixed); step: () int32 step index k;
+    x: (n,) whitened filter state (n = 5 Dryden, 8 von Karman); sigma: (3,) [m/s].
+    """
+
+    key: jax.Array
+    step: jax.Array
+    x: jax.Array
+    sigma: jax.Array
+
+
+class TurbulenceSettings(NamedTuple):
+    """Resolved fixed settings of a turbulence model (what `gust_parameters` reports)."""
+
+    name: str
+    family: str
+    form: str
+    airspeed: float  # m/s, air-relative speed actually used (floored)
+    altitude: float  # m
+    scales: str  # "mil" or "uav"
+    lengths: tuple[float, float, float]  # m, MIL-F-8785C convention
+    ratios: tuple[float, float, float]  # sigma_i / sigma_w
+    mean_wind: tuple[float, float, float]  # m/s
+
+
+def air_relative_speed(
+    airspeed: float | None, mean_wind: tuple[float, float, float], floor: float
+) -> float:
+    """Speed V at which turbulence is swept past the vehicle (Taylor's hypothesis), floored.
+
+    airspeed given: V = max(airspeed, floor) (airspeed is already relative to the mean air).
+    airspeed None (hover, position held): V = max(|mean_wind|, floor).
+    """
+    base = math.hypot(*mean_wind) if airspeed is None else airspeed
+    return max(base, floor)
+
+
+def settings(
+    name: str,
+    airspeed: float | None = None,
+    altitude: float | None = None,
+    *,
+    airspeed_floor: float = DEFAULT_AIRSPEED_FLOOR,
+    scales: str = "mil",
+    mean_wind: Any = (0.0, 0.0, 0.0),
+) -> TurbulenceSettings:
+    """Validate and resolve the fixed settings (ConfigError with source 'gust')."""
+    src = "gust"
+    family, form = MODELS[name]
+    if airspeed is not None:
+        airspeed = opt.number(nonnegative=True)(airspeed, src, "airspeed")
+    altitude = DEFAULT_ALTITUDE if altitude is None else altitude
+    altitude = opt.number(positive=True)(altitude, src, "altitude")
+    o = opt.validate(
+        OPTIONS, {"airspeed_floor": airspeed_floor, "scales": scales, "mean_wind": mean_wind}, src
+    )
+    limit = mil.LOW_ALTITUDE_FT * mil.FT
+    if name == "dryden" and o["scales"] == "mil" and altitude >= limit:
+        raise ConfigError(
+            src,
+            "altitude",
+            f"{altitude:g} m is outside the MIL-F-8785C low-altitude model (< {limit:g} m); "
+            "use dryden_1797 or von_karman",
+        )
+    sc = mil.mil_scales(altitude, family) if o["scales"] == "mil" else mil.uav_scales()
+    V = air_relative_speed(airspeed, o["mean_wind"], o["airspeed_floor"])
+    return TurbulenceSettings(
+        name, family, form, V, altitude, o["scales"], sc.lengths, sc.ratios, o["mean_wind"]
+    )
+
+
+def _check_dt(s: TurbulenceSettings, dt: Any, A: np.ndarray) -> float:
+    dt = opt.number(positive=True)(dt, "gust", "dt")
+    tau = filters.fastest_time_constant(A)
+    if dt > tau / DT_FRACTION:
+        raise ConfigError(
+            "gust",
+            "dt",
+            f"{dt:g} s is too large for {s.name} at airspeed {s.airspeed:g} m/s: the fastest "
+            f"shaping-filter time constant is {tau:.4g} s and dt must be <= tau/"
+            f"{DT_FRACTION:g} = {tau / DT_FRACTION:.4g} s",
+        )
+    return dt
+
+
+def _build(name: str, dt: Any, airspeed: Any, altitude: Any, **options: Any) -> GustModel:
+    s = settings(name, airspeed, altitude, **options)
+    system = mil.unit_system(s.family, s.lengths, s.airspeed)
+    dt = _check_dt(s, dt, system.A)
+    dtype = jax.dtypes.canonicalize_dtype(np.float64)
+    nf = filters.noise_filter(system, dt, NOISE_INTENSITY, dtype)
+    Ad, Lq, C = (jnp.asarray(M, dtype=dtype) for M in nf)
+    ratios = jnp.asarray(s.ratios, dtype=dtype)
+    mean = jnp.asarray(s.mean_wind, dtype=dtype)
+    has_mean = any(v != 0.0 for v in s.mean_wind)  # fixed setting, not per realisation
+    n = Ad.shape[0]
+
+    def init(key: jax.Array, intensity: Any) -> TurbulenceState:
+        k0, kn = jax.random.split(key)
+        x0 = jax.random.normal(k0, (n,), dtype)  # stationary start: whitened covariance I
+        sigma = jnp.asarray(intensity, dtype) * ratios  # MIL-F-8785C sigma_u, sigma_v, sigma_w
+        return TurbulenceState(kn, jnp.zeros((), jnp.int32), x0, sigma)
+
+    def step(state: TurbulenceState) -> tuple[jax.Array, TurbulenceState]:
+        wind = state.sigma * (C @ state.x)  # unit-sigma filter output scaled per axis
+        if has_mean:
+            wind = wind + mean
+        noise = jax.random.normal(jax.random.fold_in(state.key, state.step), (n,), dtype)
+        x = Ad @ state.x + Lq @ noise  # exact discretisation (Van Loan), docs/gusts.md
+        return wind, TurbulenceState(state.key, state.step + 1, x, state.sigma)
+
+    return GustModel(init, step)
+
+
+def dryden(
+    *,
+    dt: float,
+    airspeed: float | None = None,
+    altitude: float | None = None,
+    airspeed_floor: float = DEFAULT_AIRSPEED_FLOOR,
+    scales: str = "mil",
+    mean_wind: Any = (0.0, 0.0, 0.0),
+) -> GustModel:
+    """Dryden turbulence, MIL-F-8785C low-altitude form (altitude < 304.8 m with scales='mil').
+
+    dt: step [s] (<= fastest filter time constant / 5); airspeed: air-relative speed [m/s]
+    (None: hover, |mean_wind|), floored at airspeed_floor [m/s]; altitude [m] (default 10);
+    scales: 'mil' (MIL-F-8785C altitude formulas) or 'uav' (Beard & McLain L_u = L_v = 200 m,
+    L_w = 50 m); mean_wind: (3,) steady wind [m/s] added to the output (not scaled by intensity).
+    init(key, intensity = sigma_w [m/s]) -> TurbulenceState; step -> ((3,) wind [m/s], state).
+    """
+    return _build(
+        "dryden",
+        dt,
+        airspeed,
+        altitude,
+        airspeed_floor=airspeed_floor,
+        scales=scales,
+        mean_wind=mean_wind,
+    )
+
+
+def dryden_1797(
+    *,
+    dt: float,
+    airspeed: float | None = None,
+    altitude: float | None = None,
+    airspeed_floor: float = DEFAULT_AIRSPEED_FLOOR,
+    scales: str = "mil",
+    mean_wind: Any = (0.0, 0.0, 0.0),
+) -> GustModel:
+    """Dryden turbulence, MIL-HDBK-1797 form: lengths L_u = 2 L_v = 2 L_w' (half lateral and
+    vertical lengths; the same spectra as MIL-F-8785C below 1000 ft), valid at all altitudes
+    (1750 ft lengths above 2000 ft, linear in between). Arguments as `dryden`."""
+    return _build(
+        "dryden_1797",
+        dt,
+        airspeed,
+        altitude,
+        airspeed_floor=airspeed_floor,
+        scales=scales,
+        mean_wind=mean_wind,
+    )
+
+
+def von_karman(
+    *,
+    dt: float,
+    airspeed: float | None = None,
+    altitude: float | None = None,
+    airspeed_floor: float = DEFAULT_AIRSPEED_FLOOR,
+    scales: str = "mil",
+    mean_wind: Any = (0.0, 0.0, 0.0),
+) -> GustModel:
+    """von Karman turbulence through the MIL-HDBK-1797 rational shaping filters (orders 2, 3, 3;
+    2500 ft lengths above 2000 ft). Arguments as `dryden`."""
+    return _build(
+        "von_karman",
+        dt,
+        airspeed,
+        altitude,
+        airspeed_floor=airspeed_floor,
+        scales=scales,
+        mean_wind=mean_wind,
+    )
+
+
+def parameters(
+    name: str, intensity: float, airspeed: float | None, altitude: float | None, **options: Any
+) -> dict[str, Any]:
+    """Resolved parameters (see `coaxjax.gusts.gust_parameters`)."""
+    s = settings(name, airspeed, altitude, **options)
+    system = mil.unit_system(s.family, s.lengths, s.airspeed)
+    P = filters.stationary_covariance(system.A, system.B, NOISE_INTENSITY)
+    unit_var = np.diag(system.C @ P @ system.C.T)
+    sigma = np.asarray(s.ratios) * intensity
+    tau = filters.fastest_time_constant(system.A)
+    return {
+        "model": name,
+        "form": s.form,
+        "scales": s.scales,
+        "intensity": float(intensity),
+        "sigma": [float(v) for v in sigma],
+        "sigma_model": [float(v) for v in sigma * np.sqrt(unit_var)],
+        "length_scale": [float(v) for v in mil.lengths_in_form(s.lengths, s.form)],
+        "time_constant": [float(L / s.airspeed) for L in s.lengths],
+        "airspeed": s.airspeed,
+        "altitude": s.altitude,
+        "mean_wind": list(s.mean_wind),
+        "min_time_constant": tau,
+        "max_dt": tau / DT_FRACTION,
+    }
+
+
+def psd(
+    name: str,
+    freqs_hz: Any,
+    intensity: float,
+    airspeed: float | None,
+    altitude: float | None,
+    exact: bool = False,
+    **options: Any,
+) -> np.ndarray:
+    """(3, F) one-sided PSD [(m/s)^2/Hz] per axis (see `coaxjax.gusts.analytic_psd`)."""
+    s = settings(name, airspeed, altitude, **options)
+    sigma = np.asarray(s.ratios) * intensity
+    f = np.atleast_1d(np.asarray(freqs_hz, float))
+    return np.stack(
+        [
+            sigma[i] ** 2 * mil.unit_psd(s.family, i, s.lengths[i], s.airspeed, f, exact=exact)
+            for i in range(3)
+        ]
+    )

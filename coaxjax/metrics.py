@@ -1,0 +1,145 @@
+"""Streaming closed-loop metrics, accumulated inside the scan (no trajectory stored).
+
+L2[e] = sqrt(1/(T - t0) int_t0^T |e|^2 dt)  (paper eq. 54), the same for the effort (eq. 55).
+Integrals are sums over the control samples in [t0, T) times dt: exact for the effort, which is
+held constant over each control period, and a left-rectangle rule for the error (O(dt)).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+RAD2DEG = 57.29577951308232
+
+METRIC_KEYS = (
+    "l2_error_roll",
+    "l2_error_pitch",
+    "l2_effort_roll",
+    "l2_effort_pitch",
+    "rms_position_error",
+    "max_error_roll",
+    "max_error_pitch",
+    "max_position_error",
+    "chattering_roll",
+    "chattering_pitch",
+    "saturation_roll",
+    "saturation_pitch",
+    "failed",
+    "failure_time",
+)
+
+UNITS = {
+    "l2_error_roll": "deg",
+    "l2_error_pitch": "deg",
+    "l2_effort_roll": "N m",
+    "l2_effort_pitch": "N m",
+    "rms_position_error": "m",
+    "max_error_roll": "deg",
+    "max_error_pitch": "deg",
+    "max_position_error": "m",
+    "chattering_roll": "N m / s",
+    "chattering_pitch": "N m / s",
+    "saturation_roll": "fraction",
+    "saturation_pitch": "fraction",
+    "failed": "bool",
+    "failure_time": "s",
+}
+
+
+class MetricState(NamedTuple):
+    """Accumulators; (2,) leaves are (roll, pitch). Angles in rad, torques in N m."""
+
+    err2: jnp.ndarray  # (2,) sum e^2 dt over [t0, T)
+    eff2: jnp.ndarray  # (2,) sum u^2 dt
+    pos2: jnp.ndarray  # () sum |p_d - p|^2 dt
+    max_err: jnp.ndarray  # (2,) max |e| over [t0, T)
+    max_pos: jnp.ndarray  # () max |p_d - p|
+    tv: jnp.ndarray  # (2,) total variation sum |u_k - u_{k-1}| over [t0, T)
+    prev_u: jnp.ndarray  # (2,) last control (for the total variation)
+    sat: jnp.ndarray  # (2,) number of saturated samples in [t0, T)
+    failed: jnp.ndarray  # () bool
+    failure_time: jnp.ndarray  # () s, NaN while not failed
+
+
+class Metrics(NamedTuple):
+    """Final metrics of one realisation (scalars); units in `UNITS`."""
+
+    l2_error_roll: jnp.ndarray
+    l2_error_pitch: jnp.ndarray
+    l2_effort_roll: jnp.ndarray
+    l2_effort_pitch: jnp.ndarray
+    rms_position_error: jnp.ndarray
+    max_error_roll: jnp.ndarray
+    max_error_pitch: jnp.ndarray
+    max_position_error: jnp.ndarray
+    chattering_roll: jnp.ndarray
+    chattering_pitch: jnp.ndarray
+    saturation_roll: jnp.ndarray
+    saturation_pitch: jnp.ndarray
+    failed: jnp.ndarray
+    failure_time: jnp.ndarray
+
+
+def init_metrics(dtype=jnp.float32) -> MetricState:
+    z2 = jnp.zeros(2, dtype)
+    z = jnp.zeros((), dtype)
+    return MetricState(z2, z2, z, z2, z, z2, z2, z2, jnp.array(False), jnp.array(jnp.nan, dtype))
+
+
+def update_metrics(
+    m: MetricState,
+    t: jnp.ndarray,
+    dt: float,
+    t0: float,
+    att_err: jnp.ndarray,
+    u: jnp.ndarray,
+    pos_err: jnp.ndarray,
+    u_limit: jnp.ndarray,
+    failed_now: jnp.ndarray,
+) -> MetricState:
+    """Add one control sample at time t (s): att_err (2,) rad, u (2,) N m, pos_err (3,) m."""
+    active = (t >= t0 - 0.5 * dt) & ~m.failed
+    w = jnp.where(active, dt, 0.0)
+    pe2 = jnp.sum(pos_err**2)
+    first = t < t0 + 0.5 * dt  # no variation counted across the start of the window
+    tv_inc = jnp.where(active & ~first, jnp.abs(u - m.prev_u), 0.0)
+    newly = failed_now & ~m.failed
+    return MetricState(
+        err2=m.err2 + w * att_err**2,
+        eff2=m.eff2 + w * u**2,
+        pos2=m.pos2 + w * pe2,
+        max_err=jnp.where(active, jnp.maximum(m.max_err, jnp.abs(att_err)), m.max_err),
+        max_pos=jnp.where(active, jnp.maximum(m.max_pos, jnp.sqrt(pe2)), m.max_pos),
+        tv=m.tv + tv_inc,
+        prev_u=u,
+        sat=m.sat + jnp.where(active & (jnp.abs(u) >= 0.999 * u_limit), 1.0, 0.0),
+        failed=m.failed | failed_now,
+        failure_time=jnp.where(newly, t, m.failure_time),
+    )
+
+
+def finalize_metrics(m: MetricState, duration: float, t0: float, dt: float) -> Metrics:
+    """Normalise the sums over the window T - t0 (eqs. 54-55); angles reported in degrees."""
+    span = duration - t0
+    n = span / dt
+    l2e = jnp.sqrt(m.err2 / span) * RAD2DEG
+    l2u = jnp.sqrt(m.eff2 / span)
+    chat = m.tv / span
+    return Metrics(
+        l2_error_roll=l2e[0],
+        l2_error_pitch=l2e[1],
+        l2_effort_roll=l2u[0],
+        l2_effort_pitch=l2u[1],
+        rms_position_error=jnp.sqrt(m.pos2 / span),
+        max_error_roll=m.max_err[0] * RAD2DEG,
+        max_error_pitch=m.max_err[1] * RAD2DEG,
+        max_position_error=m.max_pos,
+        chattering_roll=chat[0],
+        chattering_pitch=chat[1],
+        saturation_roll=m.sat[0] / n,
+        saturation_pitch=m.sat[1] / n,
+        failed=m.failed,
+        failure_time=m.failure_time,
+    )

@@ -1,0 +1,102 @@
+"""Closed-loop figures in the style of the paper's Figures 2-21."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from coaxjax.results import save_figure
+
+RAD2DEG = 180.0 / np.pi
+LABELS = {
+    "pd": "PD",
+    "pid": "PID",
+    "nested_saturation": "Nested saturation",
+    "smc": "Sliding mode",
+    "smc2": "Second-order SM",
+    "hosm": "High-order SM",
+    "adaptive_backstepping": "Adaptive backstepping",
+}
+AXES = {"roll": (6, 0, r"$\phi$"), "pitch": (7, 1, r"$\theta$")}
+
+
+def label(name: str) -> str:
+    return LABELS.get(name, name)
+
+
+def attitude_responses(trajs: Mapping[str, Mapping[str, np.ndarray]], axis: str, path: Path):
+    """All controllers' roll (Fig. 2) or pitch (Fig. 10) response against the reference."""
+    i_state, i_ref, sym = AXES[axis]
+    fig, ax = plt.subplots(figsize=(9, 4))
+    first = next(iter(trajs.values()))
+    ax.plot(first["t"], first["att_ref"][:, i_ref] * RAD2DEG, "k--", lw=1.2, label="desired")
+    for name, tr in trajs.items():
+        ax.plot(tr["t"], tr["state"][:, i_state] * RAD2DEG, lw=0.9, label=label(name))
+    ax.set(xlabel="t [s]", ylabel=f"{sym} [deg]", title=f"Response in {axis} angle (with gusts)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=4)
+    return save_figure(fig, path)
+
+
+def control_signal(tr: Mapping[str, np.ndarray], name: str, axis: str, path: Path):
+    """One controller's torque in one axis (Figs. 3-9, 11-17)."""
+    i = AXES[axis][1]
+    fig, ax = plt.subplots(figsize=(7, 3))
+    ax.plot(tr["t"], tr["torque"][:, i] * 1e3, lw=0.7)
+    tau = r"$\tau_\phi$" if axis == "roll" else r"$\tau_\theta$"
+    ax.set(xlabel="t [s]", ylabel=f"{tau} [mN m]", title=f"{label(name)}: control in {axis}")
+    ax.grid(alpha=0.3)
+    return save_figure(fig, path)
+
+
+def position_responses(trajs: Mapping[str, Mapping[str, np.ndarray]], path: Path):
+    """x, y, z responses of every controller against the path (Figs. 18-20)."""
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
+    first = next(iter(trajs.values()))
+    for j, (ax, coord) in enumerate(zip(axes, "xyz", strict=True)):
+        ax.plot(first["t"], first["pos_ref"][:, j], "k--", lw=1.2, label="desired")
+        for name, tr in trajs.items():
+            ax.plot(tr["t"], tr["state"][:, j], lw=0.9, label=label(name))
+        ax.set_ylabel(f"{coord} [m]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, ncol=4)
+    axes[-1].set_xlabel("t [s]")
+    fig.suptitle("Position responses (with gusts)")
+    return save_figure(fig, path)
+
+
+def path_3d(trajs: Mapping[str, Mapping[str, np.ndarray]], path: Path):
+    """The flown paths in 3D (Fig. 21)."""
+    fig = plt.figure(figsize=(7, 6))
+    ax = fig.add_subplot(projection="3d")
+    first = next(iter(trajs.values()))
+    ref = first["pos_ref"]
+    ax.plot(ref[:, 0], ref[:, 1], ref[:, 2], "k--", lw=1.2, label="desired")
+    for name, tr in trajs.items():
+        s = tr["state"]
+        ax.plot(s[:, 0], s[:, 1], s[:, 2], lw=0.8, label=label(name))
+    ax.set(xlabel="x [m]", ylabel="y [m]", zlabel="z [m]", title="Trajectory in 3D (with gusts)")
+    ax.legend(fontsize=7)
+    return save_figure(fig, path)
+
+
+def closed_loop_figures(trajs: Mapping[str, Mapping[str, np.ndarray]], out: Path) -> list[Path]:
+    """Every paper-style figure for the given trajectories; returns the files written."""
+    out = Path(out)
+    files = [
+        attitude_responses(trajs, "roll", out / "fig02_roll.png"),
+        attitude_responses(trajs, "pitch", out / "fig10_pitch.png"),
+    ]
+    order = list(LABELS)
+    for axis, start in (("roll", 3), ("pitch", 11)):
+        for name in trajs:
+            n = start + (order.index(name) if name in order else len(order))
+            files.append(
+                control_signal(trajs[name], name, axis, out / f"fig{n:02d}_{axis}_{name}.png")
+            )
+    files.append(position_responses(trajs, out / "fig18-20_xyz.png"))
+    files.append(path_3d(trajs, out / "fig21_path3d.png"))
+    return files

@@ -1,0 +1,107 @@
+"""Sweep figures: metrics against intensity with CI bands, distributions, failure rates and
+the gust-tolerance envelope."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from coaxjax.plots.closed_loop import label
+from coaxjax.results import save_figure
+
+
+def metric_vs_intensity(rows: list[dict], metric: str, unit: str, path: Path, gain_set: str):
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    ctrls = list(dict.fromkeys(r["controller"] for r in rows))
+    for c in ctrls:
+        rs = [r for r in rows if r["controller"] == c and r["metric"] == metric
+              and r["gain_set"] == gain_set]  # fmt: skip
+        x = np.array([r["intensity"] for r in rs])
+        m = np.array([r["mean"] for r in rs])
+        lo = np.array([r["ci_low"] for r in rs])
+        hi = np.array([r["ci_high"] for r in rs])
+        (line,) = ax.plot(x, m, "o-", ms=3, label=label(c))
+        ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2)
+    ax.set(xlabel="gust intensity [m/s]", ylabel=f"{metric} [{unit}]",
+           title=f"{metric}: mean and 95% bootstrap CI ({gain_set} gains)")  # fmt: skip
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    return save_figure(fig, path)
+
+
+def distributions(ds, metric: str, unit: str, path: Path, gain_set: str):
+    """Box plots of the per-realisation metric per controller at every intensity."""
+    n_int = ds.sizes["intensity"]
+    fig, axes = plt.subplots(1, n_int, figsize=(3 * n_int, 4), sharey=True, squeeze=False)
+    ctrls = [str(c) for c in ds.controller.values]
+    for j, ax in enumerate(axes[0]):
+        data = []
+        for c in ctrls:
+            v = ds[metric].sel(controller=c, gain_set=gain_set).isel(intensity=j).values
+            data.append(v[np.isfinite(v)])
+        ax.boxplot(data, showfliers=False)
+        ax.set_xticks(range(1, len(ctrls) + 1), [label(c) for c in ctrls], rotation=70,
+                      fontsize=7)  # fmt: skip
+        ax.set_title(f"{str(ds.intensity_label.values[j])} ({float(ds.intensity[j]):.2g} m/s)",
+                     fontsize=8)  # fmt: skip
+        ax.grid(alpha=0.3, axis="y")
+    axes[0][0].set_ylabel(f"{metric} [{unit}]")
+    fig.suptitle(f"Distribution of {metric} over realisations (failed excluded)")
+    return save_figure(fig, path)
+
+
+def failure_rates(ds, path: Path):
+    from coaxjax.stats import wilson_interval
+
+    fig, ax = plt.subplots(figsize=(8, 4))
+    x = ds.intensity.values
+    for c in ds.controller.values:
+        f = ds["failed"].sel(controller=c).values.astype(bool)  # (I, G, R)
+        k = f.reshape(f.shape[0], -1).sum(axis=1)
+        n = f.reshape(f.shape[0], -1).shape[1]
+        rate = k / n
+        ci = np.array([wilson_interval(int(ki), n) for ki in k])
+        (line,) = ax.plot(x, rate * 100, "o-", ms=3, label=label(str(c)))
+        ax.fill_between(x, ci[:, 0] * 100, ci[:, 1] * 100, color=line.get_color(), alpha=0.2)
+    ax.set(xlabel="gust intensity [m/s]", ylabel="failure rate [%]",
+           title="Failure rate (Wilson 95% CI)")  # fmt: skip
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, ncol=2)
+    return save_figure(fig, path)
+
+
+def envelope(env: dict[str, dict[str, Any]], spec: Any, path: Path):
+    fig, ax = plt.subplots(figsize=(8, 4))
+    ctrls = list(env)
+    sets = list(next(iter(env.values())))
+    width = 0.8 / max(1, len(sets))
+    for k, g in enumerate(sets):
+        vals = [env[c][g] if env[c][g] is not None else 0.0 for c in ctrls]
+        ax.bar(np.arange(len(ctrls)) + k * width, vals, width, label=g)
+    ax.set_xticks(np.arange(len(ctrls)) + 0.4 - width / 2, [label(c) for c in ctrls],
+                  rotation=30, fontsize=8)  # fmt: skip
+    ax.set(ylabel="largest tolerated intensity [m/s]",
+           title=f"Gust-tolerance envelope: P({spec.envelope_metric} <= "
+           f"{spec.envelope_threshold:g}) >= {spec.envelope_probability:g}")  # fmt: skip
+    ax.grid(alpha=0.3, axis="y")
+    if len(sets) > 1:
+        ax.legend(fontsize=7)
+    return save_figure(fig, path)
+
+
+def sweep_figures(ds, rows, env, spec, out: Path) -> list[Path]:
+    from coaxjax.metrics import UNITS
+    from coaxjax.sweep import SUMMARY_METRICS
+
+    out = Path(out)
+    g0 = spec.gain_sets[0].name
+    files = [metric_vs_intensity(rows, m, UNITS[m], out / f"{m}_vs_intensity.png", g0)
+             for m in SUMMARY_METRICS]  # fmt: skip
+    files.append(distributions(ds, "l2_error_roll", "deg", out / "distributions_roll.png", g0))
+    files.append(distributions(ds, "l2_error_pitch", "deg", out / "distributions_pitch.png", g0))
+    files.append(failure_rates(ds, out / "failure_rate.png"))
+    files.append(envelope(env, spec, out / "tolerance_envelope.png"))
+    return files

@@ -1,0 +1,577 @@
+"""Monte Carlo sweeps (`coaxjax sweep`): controllers x gust intensities x gain sets x
+realisations, chunked, sharded over local devices, resumable, with common random numbers.
+
+Semantics (DESIGN.md section 9):
+* the gust key of realisation i at intensity index j is fold_in(fold_in(key(seed), j), i), so
+  every controller and gain set sees the same gusts (paired comparisons) and results do not
+  depend on chunk size, device count or resume point;
+* each chunk of realisations of one (controller, gain set, intensity) cell is written atomically
+  to DIR/chunks/ as soon as it is done; `--resume` skips finished chunks, and a finished sweep
+  is assembled again without recomputation;
+* failed (diverged) realisations are flagged per realisation, stored with NaN metrics in
+  results.nc, excluded from means and counted in the failure rate.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import shutil
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from coaxjax import controllers as ctl
+from coaxjax.config import (
+    REPO_ROOT,
+    ConfigError,
+    Scenario,
+    as_float,
+    as_int,
+    as_str,
+    check_keys,
+    get_table,
+    load_scenario,
+    load_toml,
+)
+from coaxjax.metrics import METRIC_KEYS
+from coaxjax.rollout import make_batch_rollout, realisation_keys
+
+SWEEP_KEYS = {
+    "sweep": (
+        "name",
+        "description",
+        "controllers",
+        "gust",
+        "intensities",
+        "realisations",
+        "duration",
+        "scenario",
+        "seed",
+        "chunk_size",
+    ),
+    "gains": ("sets", "samples", "spread"),
+    "vehicle": ("mass_spread", "inertia_spread"),
+    "envelope": ("metric", "threshold", "probability"),
+}
+MAX_INTENSITY = 30.0  # m/s: beyond any MIL-F-8785C or discrete-gust design value
+DEFAULT_CHUNK = 500
+
+
+@dataclasses.dataclass(frozen=True)
+class GainSet:
+    """A named gain set: `file` (TOML of coaxjax tune or configs/gains) or the defaults,
+    optionally multiplied by a log-normal sample of relative spread `spread`."""
+
+    name: str
+    file: str | None = None
+    sample: int | None = None
+    spread: float = 0.0
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepSpec:
+    """A resolved sweep definition."""
+
+    name: str
+    controllers: tuple[str, ...]
+    gust: str
+    intensities: tuple[float, ...]
+    intensity_labels: tuple[str, ...]
+    realisations: int
+    scenario: Scenario
+    seed: int
+    chunk_size: int
+    gain_sets: tuple[GainSet, ...]
+    mass_spread: float = 0.0
+    inertia_spread: float = 0.0
+    envelope_metric: str = "l2_error_roll"
+    envelope_threshold: float = 5.0
+    envelope_probability: float = 0.95
+    description: str = ""
+    source: str = ""
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["scenario"] = self.scenario.to_dict()
+        d["gain_sets"] = [dataclasses.asdict(g) for g in self.gain_sets]
+        return d
+
+    def fingerprint(self) -> str:
+        """Hash of everything that determines the numbers (not the chunking)."""
+        d = self.to_dict()
+        d.pop("chunk_size")
+        d.pop("source")
+        d.pop("description")
+        return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def load_sweep(path: str | Path, realisations: int | None = None) -> SweepSpec:
+    """Validate a sweep TOML (sweeps/*.toml); `realisations` overrides the file's count."""
+    from coaxjax.gusts import GUSTS, resolve_intensity
+    from coaxjax.simulate import resolve_controllers
+
+    path = Path(path)
+    if not path.exists() and path.suffix != ".toml":
+        path = REPO_ROOT / "sweeps" / f"{path}.toml"
+    data = load_toml(path)
+    check_keys(data, SWEEP_KEYS, path)
+    sw = get_table(data, "sweep", path)
+    check_keys(sw, SWEEP_KEYS["sweep"], path, "sweep.")
+    for key in ("controllers", "gust", "intensities", "realisations"):
+        if key not in sw:
+            raise ConfigError(path, f"sweep.{key}", "required key is missing")
+    names = sw["controllers"]
+    if not (isinstance(names, str) or (isinstance(names, list) and names)):
+        raise ConfigError(path, "sweep.controllers", 'must be "all" or a non-empty list')
+    if isinstance(names, list):
+        for n in names:
+            as_str(n, path, "sweep.controllers", list(ctl.CONTROLLERS))
+    elif names != "all":
+        as_str(names, path, "sweep.controllers", ["all", *ctl.CONTROLLERS])
+    controllers = tuple(resolve_controllers(names, str(path)))
+    gust = as_str(sw["gust"], path, "sweep.gust", list(GUSTS))
+    raw = sw["intensities"]
+    if not isinstance(raw, list) or not raw:
+        raise ConfigError(
+            path, "sweep.intensities", "must be a non-empty list of numbers or presets"
+        )
+    intensities, labels = [], []
+    for i, v in enumerate(raw):
+        key = f"sweep.intensities[{i}]"
+        if isinstance(v, str):
+            value = resolve_intensity(gust, v, f"{path}: {key}")
+        else:
+            value = as_float(v, path, key, nonnegative=True)
+        if value > MAX_INTENSITY:
+            raise ConfigError(path, key, f"intensity {value} out of range [0, {MAX_INTENSITY}] m/s")
+        intensities.append(float(value))
+        labels.append(v if isinstance(v, str) else f"{value:g}")
+    n = as_int(sw["realisations"], path, "sweep.realisations", minimum=1)
+    if realisations is not None:
+        n = realisations
+    scenario = load_scenario(as_str(sw.get("scenario", "paper"), path, "sweep.scenario"))
+    scenario = scenario.replace(gust=gust)
+    if "duration" in sw:
+        duration = as_float(sw["duration"], path, "sweep.duration", positive=True)
+        if scenario.t0 >= duration:
+            raise ConfigError(
+                path, "sweep.duration", f"must exceed the scenario's t0 {scenario.t0}"
+            )
+        scenario = scenario.replace(duration=duration)
+    seed = as_int(sw.get("seed", 0), path, "sweep.seed", minimum=0)
+    chunk = as_int(sw.get("chunk_size", DEFAULT_CHUNK), path, "sweep.chunk_size", minimum=1)
+
+    g = get_table(data, "gains", path)
+    check_keys(g, SWEEP_KEYS["gains"], path, "gains.")
+    sets = [GainSet("nominal", scenario.gains)]
+    if "sets" in g:
+        if not isinstance(g["sets"], list):
+            raise ConfigError(path, "gains.sets", "must be a list of {name, file} tables")
+        sets = []
+        for i, s in enumerate(g["sets"]):
+            if not isinstance(s, dict):
+                raise ConfigError(path, f"gains.sets[{i}]", "must be a table {name, file}")
+            check_keys(s, ("name", "file"), path, f"gains.sets[{i}].")
+            nm = as_str(s.get("name", f"set{i}"), path, f"gains.sets[{i}].name")
+            file = s.get("file")
+            if file:
+                file = as_str(file, path, f"gains.sets[{i}].file")
+                fpath = Path(file) if Path(file).is_absolute() else path.parent / file
+                if not fpath.exists():
+                    fpath = Path(file)
+                if not fpath.is_file():
+                    raise ConfigError(path, f"gains.sets[{i}].file", f"no gains file {file}")
+                ctl.load_gains(fpath)  # validate now, before anything is computed
+                file = str(fpath)
+            sets.append(GainSet(nm, file or None))
+        if len({s.name for s in sets}) != len(sets):
+            raise ConfigError(path, "gains.sets", "gain-set names must be unique")
+    samples = as_int(g.get("samples", 0), path, "gains.samples", minimum=0)
+    spread = as_float(g.get("spread", 0.2), path, "gains.spread", nonnegative=True, high=1.0)
+    for k in range(samples):
+        sets.append(GainSet(f"sample{k:03d}", sets[0].file, sample=k, spread=spread))
+
+    v = get_table(data, "vehicle", path)
+    check_keys(v, SWEEP_KEYS["vehicle"], path, "vehicle.")
+    ms = as_float(
+        v.get("mass_spread", 0.0), path, "vehicle.mass_spread", nonnegative=True, high=0.3
+    )
+    js = as_float(v.get("inertia_spread", 0.0), path, "vehicle.inertia_spread", nonnegative=True,
+                  high=0.3)  # fmt: skip
+
+    e = get_table(data, "envelope", path)
+    check_keys(e, SWEEP_KEYS["envelope"], path, "envelope.")
+    metric = as_str(e.get("metric", "l2_error_roll"), path, "envelope.metric",
+                    [k for k in METRIC_KEYS if k not in ("failed", "failure_time")])  # fmt: skip
+    return SweepSpec(
+        name=as_str(sw.get("name", path.stem), path, "sweep.name"),
+        description=as_str(sw.get("description", ""), path, "sweep.description"),
+        controllers=controllers,
+        gust=gust,
+        intensities=tuple(intensities),
+        intensity_labels=tuple(labels),
+        realisations=n,
+        scenario=scenario,
+        seed=seed,
+        chunk_size=chunk,
+        gain_sets=tuple(sets),
+        mass_spread=ms,
+        inertia_spread=js,
+        envelope_metric=metric,
+        envelope_threshold=as_float(
+            e.get("threshold", 5.0), path, "envelope.threshold", positive=True
+        ),  # fmt: skip
+        envelope_probability=as_float(
+            e.get("probability", 0.95), path, "envelope.probability", positive=True, high=1.0
+        ),  # fmt: skip
+        source=str(path),
+    )
+
+
+def gains_for(spec: SweepSpec, gain_set: GainSet, controller: str) -> Any:
+    """The gain pytree of `controller` in `gain_set` (log-normal sample if requested).
+
+    Samples are drawn from numpy's generator seeded by (sweep seed, sample index, controller
+    index), so they are the same whatever the chunking or resume point.
+    """
+    from coaxjax.simulate import resolve_gains
+
+    gains = resolve_gains([controller], gain_set.file)[controller]
+    if gain_set.sample is None or gain_set.spread == 0.0:
+        return gains
+    idx = list(ctl.CONTROLLERS).index(controller)
+    rng = np.random.default_rng([spec.seed, 1 + gain_set.sample, idx])
+    leaves, tree = jax.tree.flatten(gains)
+    s = gain_set.spread
+    new = [np.asarray(x) * np.exp(rng.normal(0.0, s, np.shape(x)) - 0.5 * s**2) for x in leaves]
+    return jax.tree.unflatten(tree, [jnp.asarray(x, jnp.asarray(o).dtype) for x, o in
+                                     zip(new, leaves, strict=True)])  # fmt: skip
+
+
+def perturbed_vehicles(spec: SweepSpec, keys: jnp.ndarray):
+    """Per-realisation plant (mass and inertia scaled by 1 + spread * N(0,1), clipped to
+    +-3 spread), from the realisation key: the same vehicle for every controller (CRN)."""
+    from coaxjax.rollout import plant_vehicle
+
+    base = plant_vehicle(spec.scenario)
+
+    def one(key):
+        k = jax.random.fold_in(key, 0x7E41C1E)
+        z = jnp.clip(jax.random.normal(k, (4,)), -3.0, 3.0)
+        sm = 1.0 + spec.mass_spread * z[0]
+        sj = 1.0 + spec.inertia_spread * z[1:]
+        return base.replace(mass=base.mass * sm, Ixx=base.Ixx * sj[0], Iyy=base.Iyy * sj[1],
+                            Izz=base.Izz * sj[2])  # fmt: skip
+
+    return jax.vmap(one)(keys)
+
+
+def local_mesh():
+    """A 1-D mesh over all local devices, realisation axis 'r'."""
+    from jax.sharding import Mesh
+
+    return Mesh(np.array(jax.local_devices()), ("r",))
+
+
+def make_cell_fn(spec: SweepSpec, controller: str, mesh=None):
+    """jit-compiled f(gains, indices (C,), j, intensity) -> dict of (C,) numpy metric arrays,
+    sharded along the realisation axis over `mesh` (C must be a multiple of its size)."""
+    from jax.sharding import NamedSharding
+    from jax.sharding import PartitionSpec as P
+
+    mesh = mesh or local_mesh()
+    batch = make_batch_rollout(spec.scenario, controller)
+    perturb = spec.mass_spread > 0 or spec.inertia_spread > 0
+    shard = NamedSharding(mesh, P("r"))
+
+    @jax.jit
+    def cell(gains, keys, intensity):
+        keys = jax.lax.with_sharding_constraint(keys, shard)
+        vehicles = perturbed_vehicles(spec, keys) if perturb else None
+        return batch(gains, keys, intensity, vehicles)
+
+    def run(gains, indices, j, intensity):
+        keys = realisation_keys(spec.seed, j, indices)
+        keys = jax.device_put(keys, shard)
+        m = cell(gains, keys, jnp.float32(intensity))
+        return {k: np.asarray(getattr(m, k)) for k in METRIC_KEYS}
+
+    return run
+
+
+def _chunk_path(out: Path, c: str, g: str, j: int, start: int) -> Path:
+    return out / "chunks" / c / g / f"i{j:02d}_{start:08d}.npz"
+
+
+def run_sweep(
+    sweep: str | Path,
+    out: str | Path,
+    realisations: int | None = None,
+    chunk_size: int | None = None,
+    resume: bool = False,
+    progress: bool = True,
+    max_chunks: int | None = None,
+) -> dict[str, Any]:
+    """Run (or resume) a sweep and write results.nc, summary.{csv,md,json} and figures.
+
+    `max_chunks` stops after computing that many chunks (used to test interruption).
+    """
+    from tqdm.auto import tqdm
+
+    from coaxjax import results
+    from coaxjax.metrics import UNITS
+
+    spec = load_sweep(sweep, realisations)
+    if chunk_size is not None:
+        spec = dataclasses.replace(spec, chunk_size=chunk_size)
+    out = Path(out)
+    manifest_path = out / "chunks" / "manifest.json"
+    fp = spec.fingerprint()
+    if manifest_path.exists():
+        old = json.loads(manifest_path.read_text())
+        if resume and old.get("fingerprint") != fp:
+            raise ConfigError(str(sweep), "", f"--resume: {out} holds a different sweep "
+                              f"({old.get('source')}); use another --out")  # fmt: skip
+        if resume:
+            spec = dataclasses.replace(spec, chunk_size=int(old["chunk_size"]))
+        else:
+            shutil.rmtree(out / "chunks")
+    elif resume and (out / "results.nc").exists():
+        raise ConfigError(str(out), "", "--resume: no chunk manifest in this directory")
+    results.write_json(manifest_path, {"fingerprint": fp, "chunk_size": spec.chunk_size,
+                                       "source": spec.source})  # fmt: skip
+
+    mesh = local_mesh()
+    n_dev = mesh.size
+    C = spec.chunk_size
+    Cp = -(-C // n_dev) * n_dev  # compiled chunk shape: a multiple of the device count
+    N = spec.realisations
+    starts = list(range(0, N, C))
+    cells = [(c, g, j) for c in spec.controllers for g in spec.gain_sets
+             for j in range(len(spec.intensities))]  # fmt: skip
+    todo = [(c, g, j, s) for (c, g, j) in cells for s in starts
+            if not _chunk_path(out, c, g.name, j, s).exists()]  # fmt: skip
+    steps_per_real = spec.scenario.n_steps
+    t_start = time.perf_counter()
+    computed = 0
+    bar = tqdm(total=len(todo) * C, unit="real", desc=f"sweep {spec.name}", disable=not progress,
+               smoothing=0.1)  # fmt: skip
+    fns: dict[str, Any] = {}
+    gains_cache: dict[tuple[str, str], Any] = {}
+    for c, g, j, s in todo:
+        if max_chunks is not None and computed >= max_chunks:
+            break
+        if c not in fns:
+            fns = {c: make_cell_fn(spec, c, mesh)}  # one compiled controller at a time
+        key = (c, g.name)
+        if key not in gains_cache:
+            gains_cache[key] = gains_for(spec, g, c)
+        stop = min(s + C, N)
+        idx = np.arange(s, s + Cp, dtype=np.uint32)  # padded lanes are computed and dropped
+        m = fns[c](gains_cache[key], idx, j, spec.intensities[j])
+        results.write_npz(_chunk_path(out, c, g.name, j, s), **{k: v[: stop - s] for k, v in
+                                                                  m.items()})  # fmt: skip
+        computed += 1
+        bar.update(stop - s)
+    bar.close()
+    wall = time.perf_counter() - t_start
+    remaining = len(todo) - computed
+    if remaining:
+        return {
+            "command": "sweep",
+            "complete": False,
+            "chunks_left": remaining,
+            "message": f"coaxjax sweep: stopped with {remaining} chunks left; --resume",
+        }
+    done_reals = sum(min(s + C, N) - s for (_, _, _, s) in todo)
+    ds = assemble(spec, out)
+    summary = write_outputs(spec, ds, out)
+    summary |= {
+        "command": "sweep",
+        "complete": True,
+        "units": UNITS,
+        "wall_time_s": wall,
+        "realisations_computed": done_reals,
+        "realisation_steps_per_s": done_reals * steps_per_real / wall if done_reals else None,
+        "devices": n_dev,
+        "message": f"coaxjax sweep: {spec.name} done in {wall:.1f} s; results in {out}",
+    }
+    results.write_summary(out, summary)
+    return summary
+
+
+def assemble(spec: SweepSpec, out: Path):
+    """Gather every chunk into an xarray Dataset controller x intensity x gain_set x
+    realisation (failed realisations: NaN metrics, failed = 1)."""
+    import xarray as xr
+
+    import coaxjax
+
+    C, N = spec.chunk_size, spec.realisations
+    shape = (len(spec.controllers), len(spec.intensities), len(spec.gain_sets), N)
+    arrays = {k: np.full(shape, np.nan, np.float32) for k in METRIC_KEYS if k != "failed"}
+    failed = np.zeros(shape, np.int8)
+    for a, c in enumerate(spec.controllers):
+        for b, g in enumerate(spec.gain_sets):
+            for j in range(len(spec.intensities)):
+                for s in range(0, N, C):
+                    with np.load(_chunk_path(out, c, g.name, j, s)) as z:
+                        f = z["failed"].astype(bool)
+                        failed[a, j, b, s : s + f.size] = f
+                        for k in arrays:
+                            v = z[k].astype(np.float32)
+                            if k != "failure_time":
+                                v = np.where(f, np.nan, v)
+                            arrays[k][a, j, b, s : s + f.size] = v
+    dims = ("controller", "intensity", "gain_set", "realisation")
+    data = {k: (dims, v) for k, v in arrays.items()}
+    data["failed"] = (dims, failed)
+    ds = xr.Dataset(
+        data,
+        coords={
+            "controller": list(spec.controllers),
+            "intensity": np.asarray(spec.intensities, np.float64),
+            "intensity_label": ("intensity", list(spec.intensity_labels)),
+            "gain_set": [g.name for g in spec.gain_sets],
+            "realisation": np.arange(N),
+        },
+        attrs={
+            "config": json.dumps(spec.to_dict(), default=str),
+            "seed": spec.seed,
+            "gust": spec.gust,
+            "coaxjax_version": coaxjax.__version__,
+            "jax_version": jax.__version__,
+            "fingerprint": spec.fingerprint(),
+        },
+    )
+    from coaxjax.metrics import UNITS
+
+    for k in METRIC_KEYS:
+        ds[k].attrs["units"] = UNITS[k]
+    return ds
+
+
+def cell_statistics(ds, metric: str, **kw) -> list[dict[str, Any]]:
+    """stats.summarize for every (controller, intensity, gain_set) cell of `metric`."""
+    from coaxjax import stats
+
+    rows = []
+    for c in ds.controller.values:
+        for j, x in enumerate(ds.intensity.values):
+            for g in ds.gain_set.values:
+                sel = dict(controller=c, gain_set=g)
+                v = ds[metric].sel(**sel).isel(intensity=j).values
+                f = ds["failed"].sel(**sel).isel(intensity=j).values.astype(bool)
+                rows.append({"controller": str(c), "intensity": float(x), "gain_set": str(g),
+                             "metric": metric} | stats.summarize(v, f, **kw))  # fmt: skip
+    return rows
+
+
+def tolerance_envelope(ds, metric: str, threshold: float, probability: float) -> dict:
+    """Largest swept intensity up to which each (controller, gain set) keeps P(metric <=
+    threshold) >= probability at every intensity (failures count as exceeding)."""
+    env: dict[str, dict[str, float | None]] = {}
+    for c in ds.controller.values:
+        env[str(c)] = {}
+        for g in ds.gain_set.values:
+            best = None
+            for j, x in enumerate(ds.intensity.values):
+                v = ds[metric].sel(controller=c, gain_set=g).isel(intensity=j).values
+                ok = np.isfinite(v) & (v <= threshold)
+                if ok.mean() >= probability:
+                    best = float(x)
+                else:
+                    break
+            env[str(c)][str(g)] = best
+    return env
+
+
+SUMMARY_METRICS = (
+    "l2_error_roll",
+    "l2_error_pitch",
+    "l2_effort_roll",
+    "l2_effort_pitch",
+    "rms_position_error",
+)
+
+
+def write_outputs(spec: SweepSpec, ds, out: Path) -> dict[str, Any]:
+    """results.nc, summary.csv, summary.md and the figures; returns the summary dict."""
+    from coaxjax import results
+    from coaxjax.plots import sweep as sweep_plots
+    from coaxjax.stats import SUMMARY_FIELDS
+
+    with results.atomic_path(out / "results.nc") as tmp:
+        ds.to_netcdf(tmp, engine="scipy")
+    rows = [r for m in SUMMARY_METRICS for r in cell_statistics(ds, m, seed=spec.seed)]
+    header = ["controller", "intensity", "gain_set", "metric", *SUMMARY_FIELDS]
+    results.write_csv(out / "summary.csv", header, [[r[h] for h in header] for r in rows])
+    env = tolerance_envelope(ds, spec.envelope_metric, spec.envelope_threshold,
+                             spec.envelope_probability)  # fmt: skip
+    md = [f"# Sweep `{spec.name}`\n", spec.description + "\n" if spec.description else "",
+          f"{spec.realisations} realisations per cell, gust `{spec.gust}`, seed {spec.seed}, "
+          f"scenario `{spec.scenario.name}` ({spec.scenario.duration:g} s).\n"]  # fmt: skip
+    for m in SUMMARY_METRICS:
+        md.append(f"\n## {m} (mean [95% CI], failure rate)\n\n")
+        head = ["controller", "gain set", *spec.intensity_labels]
+        body = []
+        for c in spec.controllers:
+            for g in spec.gain_sets:
+                cells = [r for r in rows if r["metric"] == m and r["controller"] == c
+                         and r["gain_set"] == g.name]  # fmt: skip
+                body.append(
+                    [
+                        c,
+                        g.name,
+                        *[
+                            f"{r['mean']:.3g} [{r['ci_low']:.3g}, "
+                            f"{r['ci_high']:.3g}] {100 * r['failure_rate']:.0f}%"
+                            for r in cells
+                        ],
+                    ]
+                )
+        md.append(results.markdown_table(head, body))
+    md.append(
+        f"\n## Gust-tolerance envelope\n\nLargest intensity at which P({spec.envelope_metric}"
+        f" <= {spec.envelope_threshold:g}) >= {spec.envelope_probability:g}:\n\n"
+    )
+    md.append(
+        results.markdown_table(
+            ["controller", *[g.name for g in spec.gain_sets]],
+            [[c, *[env[c][g.name] for g in spec.gain_sets]] for c in spec.controllers],
+        )
+    )
+    results.write_text(out / "summary.md", "".join(md))
+    figures = sweep_plots.sweep_figures(ds, rows, env, spec, out)
+    return {
+        "sweep": spec.to_dict(),
+        "cells": rows,
+        "envelope": {
+            "metric": spec.envelope_metric,
+            "threshold": spec.envelope_threshold,
+            "probability": spec.envelope_probability,
+            "intensity": env,
+        },
+        "files": ["results.nc", "summary.csv", "summary.md", *[f.name for f in figures]],
+    }
+
+
+def load_results(out: str | Path):
+    """Open DIR/results.nc as an xarray Dataset (loaded into memory)."""
+    import xarray as xr
+
+    with xr.open_dataset(Path(out) / "results.nc", engine="scipy") as ds:
+        return ds.load()
+
+
+def failure_summary(ds) -> Mapping[str, Any]:
+    """Failure rate per controller and intensity (all gain sets pooled)."""
+    f = ds["failed"].astype(float).mean(dim=("gain_set", "realisation"))
+    return {str(c): f.sel(controller=c).values.tolist() for c in ds.controller.values}

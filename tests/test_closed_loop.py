@@ -1,0 +1,88 @@
+"""The closed loop (paper sections 3-4): every controller follows the path, none fails under
+moderate Dryden turbulence, divergence is flagged per realisation, and the streaming metrics
+(54)-(55) agree with an independent computation from the stored trajectory."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from coaxjax import controllers as ctl
+from coaxjax.config import load_scenario
+from coaxjax.gusts import resolve_intensity
+from coaxjax.metrics import RAD2DEG
+from coaxjax.rollout import make_batch_rollout, make_rollout, realisation_keys
+
+NAMES = list(ctl.CONTROLLERS)
+N = 4
+
+
+@pytest.fixture(scope="module")
+def scenario():
+    return load_scenario("paper").replace(duration=10.0)
+
+
+@pytest.fixture(scope="module")
+def batches(scenario):
+    return {n: jax.jit(make_batch_rollout(scenario, n)) for n in NAMES}
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_follows_path_calm_and_survives_moderate_dryden(name, scenario, batches):
+    keys = realisation_keys(0, 0, np.arange(N))
+    gains = ctl.default_gains(name)
+    calm = batches[name](gains, keys, 0.0)
+    assert not np.any(calm.failed)
+    # The path (18)-(19) moves at up to a_* w pi/2 = 0.47 m/s; a 1 rad/s position loop lags
+    # it by centimetres. 0.15 m is a loose bound for "follows" that a broken law cannot meet.
+    assert np.all(calm.rms_position_error < 0.15), calm.rms_position_error
+    assert np.all(calm.l2_error_roll < 2.0) and np.all(calm.l2_error_pitch < 2.0)
+    moderate = resolve_intensity(scenario.gust, "moderate")
+    gust = batches[name](gains, keys, moderate)
+    assert not np.any(gust.failed), name
+    assert np.all(np.isfinite(gust.l2_error_roll))
+
+
+def test_divergence_flagged_and_isolated(scenario):
+    batch = jax.jit(make_batch_rollout(scenario, "pd", gains_axis=0))
+    good = ctl.default_gains("pd")
+    bad = jax.tree.map(lambda g: -10.0 * g, good)  # negative PD gains: unstable
+    both = jax.tree.map(lambda a, b: jnp.stack([a, b]), good, bad)
+    keys = realisation_keys(0, 0, np.arange(2))
+    m = batch(both, keys, 1.0)
+    assert not bool(m.failed[0]) and bool(m.failed[1])
+    assert 0.0 < float(m.failure_time[1]) < scenario.duration
+    assert np.all(np.isfinite(np.asarray(m.l2_error_roll)))  # frozen state: nothing NaN
+    alone = jax.jit(make_batch_rollout(scenario, "pd", gains_axis=0))(
+        jax.tree.map(lambda a: a[None], good), keys[:1], 1.0
+    )
+    assert float(alone.l2_error_roll[0]) == float(m.l2_error_roll[0])
+
+
+def test_metrics_match_trapezoid_on_the_trajectory(scenario):
+    sc = scenario.replace(duration=4.0, t0=1.0)
+    run = jax.jit(make_rollout(sc, "pid", record_every=1))
+    out = run(ctl.default_gains("pid"), realisation_keys(0, 0, np.arange(1))[0], 1.0)
+    tr = out.trajectory
+    t = np.asarray(tr.t)
+    win = t >= sc.t0 - 1e-9
+    e = (np.asarray(tr.att_ref) - np.asarray(tr.state)[:, 6:8])[win]
+    u = np.asarray(tr.torque)[win, :2]
+    tt = t[win]
+    span = sc.duration - sc.t0
+    # trapezoid on the samples (plus the held last value to T) vs the scan's rectangle sums:
+    # the difference is O(dt) times the variation of e^2, below 1e-3 relative at dt = 1 ms.
+    e2 = np.trapezoid(e**2, tt, axis=0) + e[-1] ** 2 * sc.control_dt
+    l2e = np.sqrt(e2 / span) * RAD2DEG
+    np.testing.assert_allclose([out.metrics.l2_error_roll, out.metrics.l2_error_pitch], l2e,
+                               rtol=2e-3)  # fmt: skip
+    # The effort is piecewise constant: the left-rectangle sum is exact.
+    l2u = np.sqrt(np.sum(u**2, axis=0) * sc.control_dt / span)
+    np.testing.assert_allclose([out.metrics.l2_effort_roll, out.metrics.l2_effort_pitch], l2u,
+                               rtol=1e-4)  # fmt: skip
+    pe = np.asarray(tr.pos_ref) - np.asarray(tr.state)[:, 0:3]
+    rms = np.sqrt(np.sum(np.sum(pe[win] ** 2, axis=1)) * sc.control_dt / span)
+    np.testing.assert_allclose(out.metrics.rms_position_error, rms, rtol=1e-4)
+    maxe = np.max(np.abs(e), axis=0) * RAD2DEG
+    np.testing.assert_allclose([out.metrics.max_error_roll, out.metrics.max_error_pitch], maxe,
+                               rtol=1e-5)  # fmt: skip

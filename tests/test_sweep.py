@@ -1,0 +1,144 @@
+"""Monte Carlo semantics: chunk-size, device-count and resume invariance (bitwise), failures
+flagged and excluded, summary statistics against numpy, and bad sweep files."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from coaxjax.cli import main
+from coaxjax.sweep import load_results, run_sweep
+
+SWEEP = """
+[sweep]
+name = "t"
+controllers = ["pd", "smc"]
+gust = "dryden"
+intensities = [0.0, "moderate"]
+realisations = 6
+duration = 0.5
+scenario = "paper"
+seed = 3
+chunk_size = 6
+"""
+VARS = ("l2_error_roll", "l2_error_pitch", "l2_effort_roll", "rms_position_error", "failed")
+
+
+@pytest.fixture(scope="module")
+def sweep_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("sweep") / "t.toml"
+    path.write_text(SWEEP)
+    return path
+
+
+@pytest.fixture(scope="module")
+def reference(sweep_file, tmp_path_factory):
+    out = tmp_path_factory.mktemp("ref")
+    run_sweep(sweep_file, out, progress=False)
+    return out, load_results(out)
+
+
+def _same(a, b):
+    for v in VARS:
+        np.testing.assert_array_equal(a[v].values, b[v].values, err_msg=v)
+
+
+def test_outputs_written(reference):
+    out, ds = reference
+    for name in ("results.nc", "summary.csv", "summary.md", "summary.json",
+                 "failure_rate.png", "tolerance_envelope.png"):  # fmt: skip
+        assert (out / name).is_file(), name
+    assert dict(ds.sizes) == {"controller": 2, "intensity": 2, "gain_set": 1, "realisation": 6}
+    cfg = json.loads(ds.attrs["config"])
+    assert cfg["seed"] == 3 and ds.attrs["jax_version"]
+    s = json.loads((out / "summary.json").read_text())
+    assert s["complete"] and s["realisation_steps_per_s"] > 0
+
+
+def test_chunk_size_invariance(sweep_file, reference, tmp_path):
+    run_sweep(sweep_file, tmp_path, chunk_size=4, progress=False)  # 4 + 2 (padded to 4)
+    _same(load_results(tmp_path), reference[1])
+
+
+def test_resume_after_interruption_is_bitwise_identical(sweep_file, reference, tmp_path):
+    part = run_sweep(sweep_file, tmp_path, chunk_size=2, progress=False, max_chunks=5)
+    assert not part["complete"] and not (tmp_path / "results.nc").exists()
+    done = run_sweep(sweep_file, tmp_path, resume=True, progress=False)
+    assert done["complete"] and done["realisations_computed"] == 24 - 10
+    _same(load_results(tmp_path), reference[1])
+    again = run_sweep(sweep_file, tmp_path, resume=True, progress=False)
+    assert again["realisations_computed"] == 0  # a finished sweep is not recomputed
+
+
+def test_device_count_invariance(sweep_file, reference, tmp_path):
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2")
+    code = (
+        "import jax, sys; from coaxjax.sweep import run_sweep; assert jax.device_count() == 2;"
+        f"run_sweep({str(sweep_file)!r}, {str(tmp_path)!r}, chunk_size=3, progress=False)"
+    )
+    subprocess.run([sys.executable, "-c", code], env=env, check=True)
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["devices"] == 2
+    _same(load_results(tmp_path), reference[1])
+
+
+def test_summary_statistics_match_numpy(reference):
+    out, ds = reference
+    import csv
+
+    rows = list(csv.DictReader((out / "summary.csv").open()))
+    row = next(r for r in rows if r["controller"] == "smc" and r["metric"] == "l2_error_pitch"
+               and float(r["intensity"]) > 0)  # fmt: skip
+    v = ds["l2_error_pitch"].sel(controller="smc", gain_set="nominal").isel(intensity=1).values
+    ok = v[ds["failed"].sel(controller="smc", gain_set="nominal").isel(intensity=1).values == 0]
+    assert float(row["mean"]) == pytest.approx(float(np.mean(ok.astype(float))), rel=1e-6)
+    assert float(row["median"]) == pytest.approx(float(np.median(ok.astype(float))), rel=1e-6)
+    assert float(row["p95"]) == pytest.approx(float(np.quantile(ok.astype(float), 0.95)), rel=1e-6)
+    assert float(row["ci_low"]) <= float(row["mean"]) <= float(row["ci_high"])
+
+
+def test_failures_flagged_and_excluded(tmp_path):
+    path = tmp_path / "f.toml"
+    path.write_text(SWEEP.replace('[0.0, "moderate"]', "[0.0, 30.0]").replace('"smc"', '"pid"'))
+    run_sweep(path, tmp_path / "o", progress=False)
+    ds = load_results(tmp_path / "o")
+    f = ds["failed"].values.astype(bool)
+    assert not f[:, 0].any()  # calm: nobody fails
+    assert f[:, 1].any(), "30 m/s sigma_w should defeat the torque authority"
+    v = ds["l2_error_roll"].values
+    assert np.all(np.isnan(v[f])) and np.all(np.isfinite(v[~f]))
+    assert np.all(np.isfinite(ds["failure_time"].values[f]))
+    s = json.loads((tmp_path / "o" / "summary.json").read_text())
+    cells = [c for c in s["cells"] if c["metric"] == "l2_error_roll" and c["intensity"] == 30.0]
+    for c in cells:
+        assert c["failure_rate"] > 0 or c["n_failed"] == 0
+        assert c["mean"] is None or np.isfinite(c["mean"])
+
+
+@pytest.mark.parametrize(
+    "edit, key",
+    [
+        (("seed = 3", "seed = 3\nbogus = 1"), "sweep.bogus"),
+        (('"smc"', '"smcc"'), "sweep.controllers"),
+        (('gust = "dryden"', 'gust = "hurricane"'), "sweep.gust"),
+        (("realisations = 6", "realisations = -6"), "sweep.realisations"),
+        (("realisations = 6", "realisations = 6.5"), "sweep.realisations"),
+        (('[0.0, "moderate"]', "[0.0, 100.0]"), "sweep.intensities[1]"),
+        (('[0.0, "moderate"]', "[0.0, -1.0]"), "sweep.intensities[1]"),
+        (('[0.0, "moderate"]', '[0.0, "hurricane"]'), "sweep.intensities[1]"),
+    ],
+)
+def test_bad_sweep_files_exit_2_and_touch_nothing(tmp_path, capsys, edit, key):
+    path = tmp_path / "bad.toml"
+    path.write_text(SWEEP.replace(*edit))
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "summary.json").write_text("precious")
+    assert main(["sweep", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and key in err, err
+    assert sorted(p.name for p in out.iterdir()) == ["summary.json"]
+    assert (out / "summary.json").read_text() == "precious"
