@@ -165,8 +165,9 @@ def make_rollout(
                 return s, jax.tree.map(lambda r: r[0], recs)
             return s, None
 
-        pos0 = path(jnp.zeros(()))
-        x0 = jnp.zeros(12).at[0:3].set(pos0)
+        # start on the path with its velocity, level, at rest in rotation
+        pos0, vel0, _ = guidance.path_derivatives(path, jnp.zeros(()))
+        x0 = jnp.zeros(12).at[0:3].set(pos0).at[3:6].set(vel0)
         s0 = LoopState(
             x=x0,
             ctrl=law.init(gains),

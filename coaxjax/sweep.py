@@ -61,7 +61,11 @@ SWEEP_KEYS = {
     "envelope": ("metric", "threshold", "probability"),
 }
 MAX_INTENSITY = 30.0  # m/s: beyond any MIL-F-8785C or discrete-gust design value
-DEFAULT_CHUNK = 500
+DEFAULT_CHUNK = 512
+# Realisations per device are padded to a multiple of this: XLA's CPU code handles a batch
+# tail (sizes not a multiple of the vector width) with different instructions, which changes
+# the last bit of a lane's result; full blocks make every lane's arithmetic identical.
+LANE_BLOCK = 64
 
 
 @dataclasses.dataclass(frozen=True)
@@ -351,7 +355,9 @@ def run_sweep(
     mesh = local_mesh()
     n_dev = mesh.size
     C = spec.chunk_size
-    Cp = -(-C // n_dev) * n_dev  # compiled chunk shape: a multiple of the device count
+    # compiled chunk shape: LANE_BLOCK lanes per device at least, so every realisation runs
+    # through full-width vector code whatever the chunk size or device count (bitwise invariance)
+    Cp = -(-C // (n_dev * LANE_BLOCK)) * n_dev * LANE_BLOCK
     N = spec.realisations
     starts = list(range(0, N, C))
     cells = [(c, g, j) for c in spec.controllers for g in spec.gain_sets

@@ -65,8 +65,8 @@ class VehicleParams:
     tau_psi_max: Any = 0.02  # est.: differential rotor torque
     thrust_max: Any = 5.9  # est.: twice hover thrust
     tilt_max: Any = math.radians(30.0)  # est.: keeps the outer loop's commands modest
-    drag_xy: Any = 0.1  # est.: rotor drag ~ 0.33 m g per (10 m/s) of relative air speed
-    drag_z: Any = 0.05  # est.: vertical drag, half the horizontal
+    drag_xy: Any = 0.05  # est.: rotor drag, 0.5 N at 10 m/s of relative air speed
+    drag_z: Any = 0.025  # est.: vertical drag, half the horizontal
 
     @classmethod
     def default(cls) -> VehicleParams:

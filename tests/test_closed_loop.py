@@ -53,10 +53,11 @@ def test_divergence_flagged_and_isolated(scenario):
     assert not bool(m.failed[0]) and bool(m.failed[1])
     assert 0.0 < float(m.failure_time[1]) < scenario.duration
     assert np.all(np.isfinite(np.asarray(m.l2_error_roll)))  # frozen state: nothing NaN
-    alone = jax.jit(make_batch_rollout(scenario, "pd", gains_axis=0))(
-        jax.tree.map(lambda a: a[None], good), keys[:1], 1.0
-    )
+    # the same batch shape with a healthy neighbour gives the healthy lane bit for bit
+    pair = jax.tree.map(lambda a: jnp.stack([a, a]), good)
+    alone = batch(pair, keys, 1.0)
     assert float(alone.l2_error_roll[0]) == float(m.l2_error_roll[0])
+    assert not np.any(alone.failed)
 
 
 def test_metrics_match_trapezoid_on_the_trajectory(scenario):

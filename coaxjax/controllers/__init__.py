@@ -1,0 +1,182 @@
+"""The seven roll/pitch attitude laws of the paper (eqs. 20-53) and Levant's differentiators.
+
+Every law is a factory `make_<name>(model: AxisModel, *, eps=0.0, **law_settings)` returning
+`Controller(init, step)` (see base.py); gains are a per-law NamedTuple whose leaves are () for
+one axis or (2,) for (roll, pitch) at once. `eps` = 0 gives the exact sign functions
+(evaluation), eps > 0 the tanh boundary layer (tuning only).
+
+Registry:
+  CONTROLLERS: name -> factory; GAINS: name -> Gains class
+  default_gains(name)            gains from configs/gains/<name>.toml, leaves (2,) float32
+  load_gains(path, controllers)  {name: Gains} from a gains TOML (either format, gains.py)
+  gains_to_dict(name, gains)     table for coaxjax.results.write_toml (multi-controller format)
+  make_axis_model(vehicle)       AxisModel of (14)-(17), roll and pitch stacked, shape (2,)
+  make_controller(name, vehicle, *, eps=0.0, **settings)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax.numpy as jnp
+
+from coaxjax import config as _config
+from coaxjax.controllers.adaptive_backstepping import (
+    AdaptiveBacksteppingGains,
+    AdaptiveBacksteppingState,
+    gust_estimate,
+    make_adaptive_backstepping,
+)
+from coaxjax.controllers.base import (
+    AxisMeasurement,
+    AxisModel,
+    AxisReference,
+    Controller,
+    abs_pow,
+    saturate,
+    sign,
+    signed_pow,
+)
+from coaxjax.controllers.differentiators import (
+    Levant1State,
+    Levant2State,
+    levant1_init,
+    levant1_step,
+    levant2_init,
+    levant2_paper_step,
+    levant2_step,
+)
+from coaxjax.controllers.gains import gains_dir, gains_table, load_gains_file
+from coaxjax.controllers.hosm import HOSMGains, HOSMState, make_hosm
+from coaxjax.controllers.nested_saturation import (
+    NestedSaturationGains,
+    NestedSaturationState,
+    make_nested_saturation,
+    outer_level,
+)
+from coaxjax.controllers.pd import PDGains, PDState, make_pd
+from coaxjax.controllers.pid import PIDGains, PIDState, make_pid
+from coaxjax.controllers.smc import SMCGains, SMCState, make_smc, sliding_variable
+from coaxjax.controllers.smc2 import SMC2Gains, SMC2State, make_smc2
+from coaxjax.vehicle import VehicleParams
+
+CONTROLLERS: dict[str, Callable[..., Controller]] = {
+    "pd": make_pd,
+    "pid": make_pid,
+    "nested_saturation": make_nested_saturation,
+    "smc": make_smc,
+    "smc2": make_smc2,
+    "hosm": make_hosm,
+    "adaptive_backstepping": make_adaptive_backstepping,
+}
+
+GAINS: dict[str, type] = {
+    "pd": PDGains,
+    "pid": PIDGains,
+    "nested_saturation": NestedSaturationGains,
+    "smc": SMCGains,
+    "smc2": SMC2Gains,
+    "hosm": HOSMGains,
+    "adaptive_backstepping": AdaptiveBacksteppingGains,
+}
+
+
+def _check_name(name: str) -> None:
+    if name not in CONTROLLERS:
+        raise _config.ConfigError(
+            "controllers", name, f"unknown controller (allowed: {', '.join(CONTROLLERS)})"
+        )
+
+
+def default_gains(name: str) -> NamedTuple:
+    """The default gains of controller `name` (configs/gains/<name>.toml), leaves (2,) float32."""
+    _check_name(name)
+    return load_gains_file(gains_dir() / f"{name}.toml", GAINS, [name])[name]
+
+
+def load_gains(path: str | Path, controllers: Iterable[str] | None = None) -> dict[str, NamedTuple]:
+    """{controller: Gains} from a gains TOML: [<controller>.roll]/[<controller>.pitch] tables,
+    or a per-controller file <controller>.toml with [roll]/[pitch]. controllers: the names to
+    return (each must be in the file); None: all in the file. Raises ConfigError."""
+    return load_gains_file(path, GAINS, controllers)
+
+
+def gains_to_dict(name: str, gains: NamedTuple) -> dict[str, dict[str, dict[str, float]]]:
+    """{name: {roll: {...}, pitch: {...}}}: write with coaxjax.results.write_toml; several
+    controllers merge with `{**gains_to_dict(a, ga), **gains_to_dict(b, gb)}`."""
+    _check_name(name)
+    if not isinstance(gains, GAINS[name]):
+        raise TypeError(f"gains for {name!r} must be {GAINS[name].__name__}, got {type(gains)}")
+    return {name: gains_table(gains)}
+
+
+def make_axis_model(vehicle: VehicleParams) -> AxisModel:
+    """Design-model constants of (14)-(17) for (roll, pitch), leaves of shape (2,)."""
+    return AxisModel(
+        inertia=jnp.stack([jnp.asarray(vehicle.Ixx), jnp.asarray(vehicle.Iyy)]),
+        moment=jnp.stack([jnp.asarray(vehicle.L_bar), jnp.asarray(vehicle.M_bar)]),
+        k_star=jnp.stack([jnp.asarray(vehicle.k_star), jnp.asarray(vehicle.k_star)]),
+        torque_limit=jnp.stack(
+            [jnp.asarray(vehicle.tau_phi_max), jnp.asarray(vehicle.tau_theta_max)]
+        ),
+    )
+
+
+def make_controller(
+    name: str, vehicle: VehicleParams, *, eps: float = 0.0, **settings: Any
+) -> Controller:
+    """CONTROLLERS[name](make_axis_model(vehicle), eps=eps, **settings)."""
+    _check_name(name)
+    return CONTROLLERS[name](make_axis_model(vehicle), eps=eps, **settings)
+
+
+__all__ = [
+    "CONTROLLERS",
+    "GAINS",
+    "AdaptiveBacksteppingGains",
+    "AdaptiveBacksteppingState",
+    "AxisMeasurement",
+    "AxisModel",
+    "AxisReference",
+    "Controller",
+    "HOSMGains",
+    "HOSMState",
+    "Levant1State",
+    "Levant2State",
+    "NestedSaturationGains",
+    "NestedSaturationState",
+    "PDGains",
+    "PDState",
+    "PIDGains",
+    "PIDState",
+    "SMC2Gains",
+    "SMC2State",
+    "SMCGains",
+    "SMCState",
+    "abs_pow",
+    "default_gains",
+    "gains_to_dict",
+    "gust_estimate",
+    "levant1_init",
+    "levant1_step",
+    "levant2_init",
+    "levant2_paper_step",
+    "levant2_step",
+    "load_gains",
+    "make_adaptive_backstepping",
+    "make_axis_model",
+    "make_controller",
+    "make_hosm",
+    "make_nested_saturation",
+    "make_pd",
+    "make_pid",
+    "make_smc",
+    "make_smc2",
+    "outer_level",
+    "saturate",
+    "sign",
+    "signed_pow",
+    "sliding_variable",
+]

@@ -1,17 +1,27 @@
-"""High-order sliding-mode attitude law, paper eqs. (34) (roll) and (50) (pitch), with
+"""High-order (3-)sliding-mode attitude law, paper eqs. (34) (roll) and (50) (pitch), with
 Levant's second-order robust exact differentiator (31)-(33) in its corrected form.
 
-Tracking error e = angle - angle_d, e' = rate - rate_d; s = e' + k1 e (as in smc.py).
-  (z0, z1, z2) = Levant-2 differentiator of s, L bounds |s'''|          (31)-(33) corrected
-  psi = s'' + 2 (|s'|^3 + |s|^2)^(1/6) sign(s' + |s|^(2/3) sign(s))     with s' = z1, s'' = z2
-  form "paper":  tau = sat( -L_bar + I [ angle_d'' - k1 e' - alpha psi ] )        (34)/(50)
-  form "levant": tau = sat( -L_bar + I [ angle_d'' - k1 e' - alpha sign(psi) ] )
-                 (Levant 2003, nested 3-sliding controller)
-The same erratum as (27) applies (-k1 e' instead of -k1 e, plus the feed-forward angle_d'').
-s is measured exactly; z1, z2 estimate s', s''. Units: (34) mixes powers of s; it is
-dimensionally consistent only with s measured in rad/s and time in s, as here.
-The differentiator state is set to (s, 0, 0) at the first sample; at sample k the law uses
-the estimates for t_k (from samples up to k-1), then feeds s(t_k) to the differentiator.
+Tracking error e = angle - angle_d, e' = rate - rate_d; s = e' + k1 e (as in smc.py), which
+has relative degree 1 (s' contains tau). With the 3-sliding expression (Levant 2003)
+  psi(s, s', s'') = s'' + 2 (|s'|^3 + |s|^2)^(1/6) sign(s' + |s|^(2/3) sign(s))
+evaluated on the time-scaled derivatives psi_lam = psi(s, z1 / lam, z2 / lam^2)
+(z1, z2: Levant-2 estimates of s', s''; lam [1/s] is Levant's homogeneous time scale, lam = 1
+gives the printed coefficients; Levant 2005):
+  form "paper":  g = -alpha psi_lam                  (34)/(50) as printed (no outer sign)
+  form "levant": g = -alpha sign(psi_lam)            Levant's nested 3-sliding controller
+realization "integrated" (default): g drives the second derivative of the switching part u of
+  the control (artificial increase of the relative degree to 3, Levant 2003 "chattering
+  removal"; Shtessel et al. 2014, ch. 7), so that s''' = g + (gust terms) / I:
+      u'' = g,   tau = sat( -L_bar + I [ angle_d'' - k1 e' + u ] )
+  u and u' are integrated exactly over the held period; |I u| is kept within the actuator
+  range (anti-windup: u' is stopped at the bound).
+realization "direct": tau = sat( -L_bar + I [ angle_d'' - k1 e' + g ] ), (34) read literally;
+  s'' then contains tau', an algebraic loop through the differentiator (docs/controllers.md,
+  erratum C5: it does not converge with any gains tried). Kept to document why.
+The same erratum as (27) applies (-k1 e' instead of -k1 (phi - phi_d), feed-forward angle_d'').
+L bounds |s'''|: |u''| = alpha |psi_lam| (paper) or alpha (levant), plus gust terms.
+At sample k the law uses the differentiator's estimates for t_k (from samples up to k-1),
+then feeds s(t_k) to it; the differentiator starts at (s, 0, 0) at the first sample.
 """
 
 from __future__ import annotations
@@ -34,10 +44,13 @@ from coaxjax.controllers.differentiators import Levant2State, levant2_step
 from coaxjax.controllers.smc import sliding_variable
 
 FORMS = ("paper", "levant")
+REALIZATIONS = ("integrated", "direct")
 
 
 class HOSMGains(NamedTuple):
-    """k1 [1/s]; alpha (paper form: [s]; Levant form: [rad/s^2]); L [rad/s^4]."""
+    """k1 [1/s] surface slope; alpha: 3-sliding gain (integrated realization: paper form
+    [rad/s^3 per unit psi], Levant form [rad/s^4]); lam [1/s] time scale; L [rad/s^4] bound on
+    |s'''| for the differentiator. Leaves () or (2,) (roll, pitch)."""
 
     k1: jnp.ndarray
     alpha: jnp.ndarray
@@ -46,8 +59,8 @@ class HOSMGains(NamedTuple):
 
 
 class HOSMState(NamedTuple):
-    """diff: Levant-2 estimates of (s, s', s''); u [rad/s^2], u_dot [rad/s^3]: the switching
-    part of the control and its derivative; started: False until the first sample."""
+    """diff: Levant-2 estimates of (s, s', s''); u [rad/s^2], u_dot [rad/s^3]: switching part
+    of the control and its derivative (integrated realization); started: first sample seen."""
 
     diff: Levant2State
     u: jnp.ndarray
@@ -56,18 +69,35 @@ class HOSMState(NamedTuple):
 
 
 def nested_3sliding(s, s_dot, s_ddot, eps: float = 0.0):
-    """psi = s'' + 2 (|s'|^3 + |s|^2)^(1/6) sign(s' + |s|^(2/3) sign s) (eq. 34, Levant 2003)."""
+    """psi = s'' + 2 (|s'|^3 + |s|^2)^(1/6) sign(s' + |s|^(2/3) sign s) (eq. 34, Levant 2003).
+
+    eps > 0: boundary layers eps on s and, by the homogeneity weights (3, 2, 1) of
+    (s, s', s''), eps^(2/3) on the weight-2 argument of the outer sign.
+    """
     n = abs_pow(abs_pow(s_dot, 3.0) + abs_pow(s, 2.0), 1.0 / 6.0)
-    return s_ddot + 2.0 * n * sign(s_dot + signed_pow(s, 2.0 / 3.0, eps), eps)
+    arg = s_dot + signed_pow(s, 2.0 / 3.0, eps)
+    return s_ddot + 2.0 * n * sign(arg, eps ** (2.0 / 3.0))
 
 
 def make_hosm(
-    model: AxisModel, *, eps: float = 0.0, form: str = "paper", n_sub: int = 1
+    model: AxisModel,
+    *,
+    eps: float = 0.0,
+    form: str = "paper",
+    realization: str = "integrated",
+    n_sub: int = 1,
 ) -> Controller:
-    """HOSM (34)/(50), corrected. form: "paper" (default) or "levant"; eps: 0 exact signs,
-    > 0 tanh boundary layer (law and differentiator); n_sub: Euler sub-steps per period."""
+    """HOSM (34)/(50), corrected (see module docstring).
+
+    form: "paper" (default) or "levant"; realization: "integrated" (default) or "direct";
+    eps: 0 exact signs, > 0 tanh boundary layers (width eps [rad/s] on s, scaled by
+    homogeneity for the other signs and inside the differentiator);
+    n_sub: static Euler sub-steps of the differentiator per control period.
+    """
     if form not in FORMS:
         raise ValueError(f"form must be one of {FORMS}, got {form!r}")
+    if realization not in REALIZATIONS:
+        raise ValueError(f"realization must be one of {REALIZATIONS}, got {realization!r}")
 
     def init(gains: HOSMGains) -> HOSMState:
         zero = jnp.zeros_like(jnp.asarray(gains.k1))
@@ -86,19 +116,23 @@ def make_hosm(
             jnp.where(state.started, state.diff.z1, 0.0),
             jnp.where(state.started, state.diff.z2, 0.0),
         )
-        psi = nested_3sliding(s, z.z1 / gains.lam, z.z2 / gains.lam**2, eps)
-        sw = psi if form == "paper" else sign(psi, eps)
-        u_ddot = -gains.alpha * sw  # (34)/(50): the 3-sliding term drives u''
+        psi = nested_3sliding(s, z.z1 / gains.lam, z.z2 / gains.lam**2, eps)  # (34), Levant 2005
+        # (34)/(50); Levant's outer sign has weight 1: boundary layer eps^(1/3)
+        g = -gains.alpha * (psi if form == "paper" else sign(psi, eps ** (1.0 / 3.0)))
         e_dot = meas.rate - ref.rate
-        v = ref.accel - gains.k1 * e_dot + state.u  # (34)/(50) corrected
+        u_now = state.u if realization == "integrated" else g
+        v = ref.accel - gains.k1 * e_dot + u_now  # (34)/(50), corrected as (27)
         tau = -model.moment + model.inertia * v
         diff = levant2_step(z, s, gains.L, dt, n_sub, eps)  # (31)-(33) corrected
-        u = state.u + dt * state.u_dot + 0.5 * dt**2 * u_ddot  # exact for u'' held over dt
-        u_dot = state.u_dot + dt * u_ddot
-        # anti-windup: |I u| cannot exceed the actuator range, and u' stops at the bound
-        u_max = (model.torque_limit + jnp.abs(model.moment)) / model.inertia
-        u_dot = jnp.where(jnp.abs(u) > u_max, jnp.where(u * u_dot > 0, 0.0, u_dot), u_dot)
-        u = jnp.clip(u, -u_max, u_max)
+        if realization == "integrated":
+            u = state.u + dt * state.u_dot + 0.5 * dt**2 * g  # exact for u'' = g held over dt
+            u_dot = state.u_dot + dt * g
+            # anti-windup: |I u| stays within the actuator range, u' stops at the bound
+            u_max = (model.torque_limit + jnp.abs(model.moment)) / model.inertia
+            u_dot = jnp.where((jnp.abs(u) >= u_max) & (u * u_dot > 0), 0.0, u_dot)
+            u = jnp.clip(u, -u_max, u_max)
+        else:
+            u, u_dot = state.u, state.u_dot
         new = HOSMState(diff, u, u_dot, jnp.ones_like(state.started))
         return saturate(tau, model.torque_limit), new
 

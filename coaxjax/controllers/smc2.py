@@ -25,7 +25,7 @@ from coaxjax.controllers.base import (
     saturate,
     sign,
 )
-from coaxjax.controllers.differentiators import Levant1State, levant1_step
+from coaxjax.controllers.differentiators import Levant1State, boundary_scale, levant1_step
 from coaxjax.controllers.smc import sliding_variable
 
 
@@ -46,9 +46,12 @@ class SMC2State(NamedTuple):
 
 
 def make_smc2(model: AxisModel, *, eps: float = 0.0, n_sub: int = 1) -> Controller:
-    """Second-order SMC (30)/(49), corrected. eps: 0 exact signs, > 0 tanh boundary layer
-    (in the law and the differentiator); n_sub: static Euler sub-steps of the differentiator
-    per control period (1 = Levant's sampled differentiator, see docs/controllers.md)."""
+    """Second-order SMC (30)/(49), corrected.
+
+    eps: 0 exact signs, > 0 tanh boundary layers of width eps [rad/s] on s and sqrt(L eps) on
+    s' (as in the differentiator); n_sub: static Euler sub-steps of the differentiator per
+    control period (1 = Levant's sampled differentiator, see docs/controllers.md).
+    """
 
     def init(gains: SMC2Gains) -> SMC2State:
         zero = jnp.zeros_like(jnp.asarray(gains.k1))
@@ -71,7 +74,7 @@ def make_smc2(model: AxisModel, *, eps: float = 0.0, n_sub: int = 1) -> Controll
             ref.accel
             - gains.k1 * e_dot
             - gains.beta1 * sign(s, eps)
-            - gains.beta2 * sign(z.z1, eps)
+            - gains.beta2 * sign(z.z1 / boundary_scale(gains.L, eps, 1, 1), eps)
         )  # (30)/(49) corrected
         tau = -model.moment + model.inertia * v
         diff = levant1_step(z, s, gains.L, dt, n_sub, eps)  # (28)-(29)

@@ -1,0 +1,234 @@
+"""Gust models: registry, presets, analytic spectra and config parsing.
+
+Every model is a `GustModel(init, step)` (coaxjax/gusts/base.py) for one realisation:
+  gust = make_gust("dryden", dt=1e-3, altitude=10.0)
+  state = gust.init(key, intensity)          # intensity: () [m/s], may be traced / vmapped
+  wind, state = gust.step(state)             # wind: (3,) [m/s], inertial x, y, z (z up)
+Intensity is one number per model: sigma_w for dryden / dryden_1797 / von_karman, V_m for
+one_minus_cosine, the amplitude for constant / sinusoid / step (see docs/gusts.md).
+"""
+
+from __future__ import annotations
+
+import inspect
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from coaxjax.config import ConfigError, as_float, check_keys, get_table, load_toml
+from coaxjax.gusts import deterministic, discrete, turbulence
+from coaxjax.gusts.base import GustModel
+from coaxjax.gusts.presets import PRESETS
+from coaxjax.gusts.turbulence import DEFAULT_AIRSPEED_FLOOR, DEFAULT_ALTITUDE
+
+__all__ = [
+    "DEFAULT_AIRSPEED_FLOOR",
+    "DEFAULT_ALTITUDE",
+    "GUSTS",
+    "GustModel",
+    "PRESETS",
+    "analytic_psd",
+    "gust_from_dict",
+    "gust_parameters",
+    "load_gust",
+    "make_gust",
+    "resolve_intensity",
+]
+
+GUSTS: dict[str, Callable[..., GustModel]] = {
+    "none": deterministic.none,
+    "constant": deterministic.constant,
+    "sinusoid": deterministic.sinusoid,
+    "step": deterministic.step,
+    "one_minus_cosine": discrete.one_minus_cosine,
+    "dryden": turbulence.dryden,
+    "dryden_1797": turbulence.dryden_1797,
+    "von_karman": turbulence.von_karman,
+}
+TURBULENCE = tuple(turbulence.MODELS)
+OPTIONS: dict[str, dict[str, Any]] = {
+    **deterministic.OPTIONS,
+    "one_minus_cosine": discrete.OPTIONS,
+    **{name: turbulence.OPTIONS for name in TURBULENCE},
+}
+_COMMON = ("airspeed", "altitude")
+
+
+def _check_name(name: Any, source: Any, key: str) -> str:
+    if not isinstance(name, str) or name not in GUSTS:
+        raise ConfigError(source, key, f"unknown gust model {name!r} (allowed: {', '.join(GUSTS)})")
+    return name
+
+
+def _resourced(err: ConfigError, source: Any, prefix: str) -> ConfigError:
+    return ConfigError(source, prefix + err.key if err.key else prefix.rstrip("."), err.message)
+
+
+def make_gust(
+    name: str,
+    *,
+    dt: float,
+    airspeed: float | None = None,
+    altitude: float | None = None,
+    source: Any = "gust",
+    prefix: str = "",
+    **options: Any,
+) -> GustModel:
+    """Build gust model `name` (a key of GUSTS) for step dt [s].
+
+    airspeed: mean air-relative speed [m/s]; None = hover (|mean_wind| for turbulence), floored
+    at `airspeed_floor` (default 2 m/s) where the model converts distance to time.
+    altitude: [m] above ground (default 10 m). options: the model's keyword options (see its
+    factory). Bad values raise ConfigError(source, prefix + key, ...).
+    """
+    _check_name(name, source, prefix + "model")
+    allowed = [p for p in inspect.signature(GUSTS[name]).parameters if p not in ("dt",) + _COMMON]
+    for key in options:
+        if key not in allowed:
+            raise ConfigError(
+                source,
+                prefix + key,
+                f"unknown option for {name} (allowed: {', '.join(sorted(allowed)) or 'none'})",
+            )
+    try:
+        return GUSTS[name](dt=dt, airspeed=airspeed, altitude=altitude, **options)
+    except ConfigError as err:
+        raise _resourced(err, source, prefix) from None
+
+
+def resolve_intensity(
+    name: str, value: float | str, source: Any = "--intensity", key: str = ""
+) -> float:
+    """Intensity [m/s] of model `name` from a number (or numeric string) or a preset name.
+
+    Presets: calm, light, moderate, severe, uav_light, uav_moderate (coaxjax.gusts.presets).
+    Unknown presets, negative or non-finite values raise ConfigError(source, key, ...).
+    """
+    _check_name(name, source, key)
+    presets = PRESETS[name]
+    if isinstance(value, str):
+        text = value.strip()
+        if text in presets:
+            return presets[text]
+        try:
+            number = float(text)
+        except ValueError:
+            raise ConfigError(
+                source,
+                key,
+                f"unknown intensity preset {value!r} for {name} (allowed: a number >= 0 in m/s "
+                f"or one of {', '.join(presets)})",
+            ) from None
+        return as_float(number, source, key, nonnegative=True)
+    if isinstance(value, np.generic) and np.ndim(value) == 0:
+        value = value.item()
+    return as_float(value, source, key, nonnegative=True)
+
+
+def gust_parameters(
+    name: str,
+    intensity: float,
+    airspeed: float | None = None,
+    altitude: float | None = None,
+    **options: Any,
+) -> dict[str, Any]:
+    """The parameters model `name` uses at `intensity` [m/s] (a number; see resolve_intensity).
+
+    Keys always present: model, intensity, sigma (3 values [m/s]: per-axis standard deviation
+    parameter of the turbulence; NaN where not defined), length_scale (3 values [m], in the
+    model's own MIL convention; NaN where not defined), airspeed [m/s] actually used, altitude
+    [m]. Turbulence adds sigma_model (std of the realised filter output), time_constant,
+    min_time_constant and max_dt; the others add their options.
+    """
+    _check_name(name, "gust_parameters", "model")
+    intensity = resolve_intensity(name, intensity, "gust_parameters", "intensity")
+    if name in TURBULENCE:
+        return turbulence.parameters(name, intensity, airspeed, altitude, **options)
+    if name == "one_minus_cosine":
+        return discrete.parameters(intensity, airspeed, altitude, **options)
+    out = deterministic.parameters(name, intensity, **options)
+    # informational only: deterministic models do not use airspeed or altitude
+    out["airspeed"] = 0.0 if airspeed is None else float(airspeed)
+    out["altitude"] = DEFAULT_ALTITUDE if altitude is None else float(altitude)
+    return out
+
+
+def analytic_psd(
+    name: str,
+    freqs_hz: Any,
+    *,
+    intensity: float,
+    airspeed: float | None = None,
+    altitude: float | None = None,
+    exact: bool = False,
+    **options: Any,
+) -> np.ndarray:
+    """(3, F) one-sided PSD [(m/s)^2/Hz] of (u, v, w) at `freqs_hz` [Hz].
+
+    dryden, dryden_1797: the MIL-F-8785C Dryden spectra (which the filters realise exactly).
+    von_karman: exact=False (default) the spectrum of the MIL-HDBK-1797 rational filters, i.e.
+    what the generator produces; exact=True the irrational von Karman form it approximates.
+    none: zeros. Other (deterministic / discrete) models have no continuous PSD: ConfigError.
+    Integrating over f in [0, inf) gives the per-axis variance.
+    """
+    _check_name(name, "analytic_psd", "model")
+    intensity = resolve_intensity(name, intensity, "analytic_psd", "intensity")
+    if name == "none":
+        return np.zeros((3, np.atleast_1d(np.asarray(freqs_hz)).size))
+    if name not in TURBULENCE:
+        raise ConfigError(
+            "analytic_psd",
+            "model",
+            f"{name} has no continuous PSD (allowed: none, {', '.join(TURBULENCE)})",
+        )
+    return turbulence.psd(name, freqs_hz, intensity, airspeed, altitude, exact, **options)
+
+
+def gust_from_dict(
+    table: Mapping[str, Any], source: Any, prefix: str = ""
+) -> tuple[str, float, dict[str, Any]]:
+    """Parse a `[gust]` table: keys model (required), intensity (number or preset, default
+    "light"), airspeed [m/s], altitude [m], plus the model's options.
+
+    Returns (name, intensity [m/s], options) where options holds airspeed/altitude when given
+    and the validated model options, ready for `make_gust(name, dt=dt, **options)`.
+    """
+    if not isinstance(table, Mapping):
+        raise ConfigError(source, prefix.rstrip("."), "must be a table")
+    if "model" not in table:
+        raise ConfigError(source, prefix + "model", f"missing (allowed: {', '.join(GUSTS)})")
+    name = _check_name(table["model"], source, prefix + "model")
+    spec = OPTIONS[name]
+    check_keys(table, ["model", "intensity", *_COMMON, *spec], source, prefix)
+    intensity = resolve_intensity(
+        name, table.get("intensity", "light"), source, prefix + "intensity"
+    )
+    options: dict[str, Any] = {}
+    if "airspeed" in table:
+        options["airspeed"] = as_float(
+            table["airspeed"], source, prefix + "airspeed", nonnegative=True
+        )
+    if "altitude" in table:
+        options["altitude"] = as_float(
+            table["altitude"], source, prefix + "altitude", positive=True
+        )
+    for key in spec:
+        if key in table:
+            options[key] = spec[key](table[key], source, prefix + key)
+    # settings that need no dt (e.g. the MIL-F-8785C altitude range) are checked now
+    try:
+        gust_parameters(name, intensity, **options)
+    except ConfigError as err:
+        raise _resourced(err, source, prefix) from None
+    return name, intensity, options
+
+
+def load_gust(path: str | Path) -> tuple[str, float, dict[str, Any]]:
+    """Load `configs/gusts/*.toml` (a `[gust]` table) with `gust_from_dict`."""
+    data = load_toml(path)
+    check_keys(data, ["gust"], path)
+    if "gust" not in data:
+        raise ConfigError(path, "gust", "missing [gust] table")
+    return gust_from_dict(get_table(data, "gust", path), path, "gust.")

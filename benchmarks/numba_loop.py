@@ -1,0 +1,370 @@
+"""Reference closed loop in Numba: `prange` over realisations, one realisation per iteration
+with scalar float64 arithmetic (the second baseline of `coaxjax bench`).
+
+The same equations as `numpy_loop.py` (paper sections 2-3, docs/closed_loop.md), written as
+scalar code: each realisation runs its whole time loop in registers and small local arrays,
+realisations are spread over the cores by `numba.prange`. Functions are compiled with
+`cache=True` (first call compiles, later processes load from benchmarks/__pycache__).
+fastmath allows contraction and reassociation but not `nnan`/`ninf`: the failure check must
+still see non-finite states.
+"""
+
+from __future__ import annotations
+
+import math
+import numba
+import numpy as np
+
+from benchmarks.common import (
+    ANTI_WINDUP_IDS,
+    COS_THETA_FLOOR,
+    GIMBAL_MARGIN,
+    HOSM_FORM_IDS,
+    HOSM_REALIZATION_IDS,
+    N_ACC,
+    SAT_FRACTION,
+    TILT_COS_FLOOR,
+    Z_INT_LIMIT,
+    GustFilter,
+    LoopParams,
+    finalize,
+)
+
+FASTMATH = {"contract", "arcp", "reassoc", "nsz"}
+JIT = dict(cache=True, fastmath=FASTMATH, error_model="numpy")
+
+# Layout of the float parameter vector `c` (plant, design model, loops, filter, limits).
+(MASS, G, IXX, IYY, IZZ, H, LBAR, MBAR, NBAR, KSTAR, DXY, DZ,  # plant
+ NIXX, NIYY, NLBAR, NMBAR, LIM0, LIM1, NIZZ, TPSI, NMASS, NG, TILT, TMAX,  # nominal
+ KPO, KDO, KPZ, KIZ, KDZ, KPY, KDY,  # outer, altitude and yaw loops
+ A00, A01, A10, A11, B0, B1, OM, ZE,  # command filter
+ DT, T0, MAXATT, MAXPOS, TRACK, KWMAX, X0) = range(46)  # fmt: skip
+NC = X0 + 6  # X0 .. X0 + 5: initial position and velocity
+# Layout of the int parameter vector `ci`.
+CID, NSTEPS, NSUB_PLANT, AW, HAS_TRACK, HAS_KWMAX, FF, FORM, REALIZATION, NSUB_DIFF, NCI = range(11)
+# Controller state per axis: integral, differentiator z0..z2, HOSM u, u', gust estimate, started.
+XI, DZ0, DZ1, DZ2, HU, HUD, KW, STARTED, NSTATE = range(9)
+
+
+def pack(p: LoopParams) -> tuple[np.ndarray, np.ndarray]:
+    """LoopParams -> (c float64 (NC,), ci int64 (NCI,)) for the kernel."""
+    P, N, st = p.plant, p.nominal, p.settings
+    c = np.zeros(NC)
+    c[[MASS, G, IXX, IYY, IZZ, H, LBAR, MBAR, NBAR, KSTAR, DXY, DZ]] = [
+        P[k] for k in ("mass", "g", "Ixx", "Iyy", "Izz", "h", "L_bar", "M_bar", "N_bar",
+                       "k_star", "drag_xy", "drag_z")]  # fmt: skip
+    c[[NIXX, NIYY, NLBAR, NMBAR, LIM0, LIM1, NIZZ, TPSI, NMASS, NG, TILT, TMAX]] = [
+        N[k] for k in ("Ixx", "Iyy", "L_bar", "M_bar", "tau_phi_max", "tau_theta_max", "Izz",
+                       "tau_psi_max", "mass", "g", "tilt_max", "thrust_max")]  # fmt: skip
+    c[[KPO, KDO]] = p.outer
+    c[[KPZ, KIZ, KDZ]] = p.altitude
+    c[[KPY, KDY]] = p.yaw
+    c[A00 : ZE + 1] = p.filt
+    c[[DT, T0, MAXATT, MAXPOS]] = [p.dt, p.t0, p.max_att, p.max_pos]
+    c[X0 : X0 + 6] = p.start
+    ci = np.zeros(NCI, np.int64)
+    ci[CID], ci[NSTEPS], ci[NSUB_PLANT] = p.controller_id, p.n_steps, p.substeps
+    if p.controller == "pid":
+        ci[AW] = ANTI_WINDUP_IDS[st["anti_windup"]]
+        ci[HAS_TRACK] = st["tracking_time"] is not None
+        c[TRACK] = st["tracking_time"] or 0.0
+    if p.controller == "adaptive_backstepping":
+        ci[HAS_KWMAX] = st["kw_max"] is not None
+        c[KWMAX] = st["kw_max"] or 0.0
+    if p.controller == "nested_saturation":
+        ci[FF] = bool(st["feedforward"])
+    if p.controller == "hosm":
+        ci[FORM] = HOSM_FORM_IDS[st["form"]]
+        ci[REALIZATION] = HOSM_REALIZATION_IDS[st["realization"]]
+    ci[NSUB_DIFF] = st.get("n_sub", 1)
+    return c, ci
+
+
+@numba.njit(**JIT)
+def _sign(x):
+    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
+
+
+@numba.njit(**JIT)
+def _spow(x, p):
+    """|x|^p sign(x)."""
+    return abs(x) ** p * _sign(x)
+
+
+@numba.njit(**JIT)
+def _clip(x, lo, hi):
+    return min(max(x, lo), hi)
+
+
+@numba.njit(**JIT)
+def derivative(c, x, thrust, t0, t1, t2, w0, w1, w2, out):
+    """Eqs. (1)-(4) with (11)-(13) (coupling counted once), z up, linear air-relative drag."""
+    vx, vy, vz = x[3], x[4], x[5]
+    phi, th, psi, p, q, r = x[6], x[7], x[8], x[9], x[10], x[11]
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(th), math.sin(th)
+    cp, sp = math.cos(psi), math.sin(psi)
+    m = c[MASS]
+    a = thrust / m
+    out[0], out[1], out[2] = vx, vy, vz  # (1)
+    out[3] = a * (cf * st * cp + sf * sp) + c[DXY] * (w0 - vx) / m  # (2), Phi (0, 0, T)
+    out[4] = a * (cf * st * sp - sf * cp) + c[DXY] * (w1 - vy) / m
+    out[5] = a * (cf * ct) - c[G] + c[DZ] * (w2 - vz) / m
+    if abs(ct) < COS_THETA_FLOOR:  # (3) with cos(theta) floored
+        ct = -COS_THETA_FLOOR if ct < 0.0 else COS_THETA_FLOOR
+    sq_cr = sf * q + cf * r
+    out[6] = p + st / ct * sq_cr
+    out[7] = cf * q - sf * r
+    out[8] = sq_cr / ct
+    h, ks = c[H], c[KSTAR]
+    out[9] = (t0 + q * h + c[LBAR] + q * r * (c[IYY] - c[IZZ]) + ks * w0) / c[IXX]  # (4), (11)
+    out[10] = (t1 - p * h + c[MBAR] - p * r * (c[IXX] - c[IZZ]) + ks * w1) / c[IYY]  # (12)
+    out[11] = (t2 + c[NBAR] + p * q * (c[IXX] - c[IYY]) + ks * w2) / c[IZZ]  # (13)
+
+
+@numba.njit(**JIT)
+def law(ci, c, g, cs, a, ang, rate, ref_a, ref_r, ref_acc, dt):
+    """Attitude law ci[CID] on axis a (0 roll, 1 pitch): returns tau [N m], updates cs[a]."""
+    cid = ci[CID]
+    inertia = c[NIXX + a]
+    moment = c[NLBAR + a]
+    lim = c[LIM0 + a]
+    if cid == 0:  # PD (20)/(45)
+        return _clip(g[a, 0] * (ref_a - ang) + g[a, 1] * (ref_r - rate), -lim, lim)
+    if cid == 1:  # PID (21)/(46) with anti-windup
+        e, e_dot = ref_a - ang, ref_r - rate
+        kp, ki, kd = g[a, 0], g[a, 1], g[a, 2]
+        u = kp * e + ki * cs[a, XI] + kd * e_dot
+        tau = _clip(u, -lim, lim)
+        if ci[AW] == 0:  # back-calculation (Astrom & Hagglund 1995, 3.5)
+            tt = c[TRACK] if ci[HAS_TRACK] else math.sqrt(kd / ki)
+            xi_dot = e + (tau - u) / (ki * tt)
+        elif ci[AW] == 1:  # clamping
+            xi_dot = 0.0 if (u != tau and _sign(e) == _sign(u)) else e
+        else:
+            xi_dot = e
+        cs[a, XI] += dt * xi_dot
+        return tau
+    if cid == 2:  # nested saturation (22)-(26)/(47), tracking form
+        k1, k2, a1, a2m = g[a, 0], g[a, 1], g[a, 2], g[a, 3]
+        x1, x2 = ang - ref_a, rate - ref_r
+        z1 = k2 * k1 * x1 + k2 * x2  # (24)
+        z2 = k1 * x2
+        a2 = 2.0 * a1 + a2m
+        v = -_clip(z2 + _clip(z1, -a1, a1), -a2, a2)  # (26), sigma of (25)
+        if ci[FF]:
+            v += ref_acc
+        return _clip(inertia * v - moment, -lim, lim)
+    k1 = g[a, 0]
+    s = (rate - ref_r) + k1 * (ang - ref_a)  # sliding variable under (26)
+    e_dot = rate - ref_r
+    if cid == 3:  # SMC (27)/(48) corrected
+        v = ref_acc - k1 * e_dot - g[a, 1] * _sign(s)
+        return _clip(-moment + inertia * v, -lim, lim)
+    if cid == 4:  # 2-SMC (30)/(49) with Levant's first-order differentiator (28)-(29)
+        beta1, beta2, L = g[a, 1], g[a, 2], g[a, 3]
+        if cs[a, STARTED] == 0.0:
+            cs[a, DZ0], cs[a, DZ1] = s, 0.0
+        z0, z1 = cs[a, DZ0], cs[a, DZ1]
+        v = ref_acc - k1 * e_dot - beta1 * _sign(s) - beta2 * _sign(z1)
+        tau = _clip(-moment + inertia * v, -lim, lim)
+        hs = dt / ci[NSUB_DIFF]
+        for _ in range(ci[NSUB_DIFF]):
+            v0 = -1.5 * math.sqrt(L) * _spow(z0 - s, 0.5) + z1  # (28)
+            dz1 = -1.1 * L * _sign(z1 - v0)  # (29)
+            z0, z1 = z0 + hs * v0, z1 + hs * dz1
+        cs[a, DZ0], cs[a, DZ1], cs[a, STARTED] = z0, z1, 1.0
+        return tau
+    if cid == 5:  # HOSM (34)/(50) with the corrected second-order differentiator (31)-(33)
+        alpha, lam, L = g[a, 1], g[a, 2], g[a, 3]
+        if cs[a, STARTED] == 0.0:
+            cs[a, DZ0], cs[a, DZ1], cs[a, DZ2] = s, 0.0, 0.0
+        z0, z1, z2 = cs[a, DZ0], cs[a, DZ1], cs[a, DZ2]
+        # Levant's nested 3-sliding psi on the time-scaled derivatives (Levant 2003, 2005)
+        s1, s2 = z1 / lam, z2 / (lam * lam)
+        nrm = (abs(s1) ** 3 + abs(s) ** 2) ** (1.0 / 6.0)
+        psi = s2 + 2.0 * nrm * _sign(s1 + _spow(s, 2.0 / 3.0))
+        gsw = -alpha * (psi if ci[FORM] == 0 else _sign(psi))
+        integrated = ci[REALIZATION] == 0
+        u_now = cs[a, HU] if integrated else gsw
+        tau = _clip(-moment + inertia * (ref_acc - k1 * e_dot + u_now), -lim, lim)
+        hs = dt / ci[NSUB_DIFF]
+        for _ in range(ci[NSUB_DIFF]):
+            v0 = -2.0 * np.cbrt(L) * _spow(z0 - s, 2.0 / 3.0) + z1  # (31)
+            v1 = -1.5 * math.sqrt(L) * _spow(z1 - v0, 0.5) + z2  # (32) corrected
+            dz2 = -1.1 * L * _sign(z2 - v1)  # (33) corrected
+            z0, z1, z2 = z0 + hs * v0, z1 + hs * v1, z2 + hs * dz2
+        cs[a, DZ0], cs[a, DZ1], cs[a, DZ2], cs[a, STARTED] = z0, z1, z2, 1.0
+        if integrated:  # u'' = g held over dt, |I u| kept within the actuator range
+            u = cs[a, HU] + dt * cs[a, HUD] + 0.5 * dt * dt * gsw
+            u_dot = cs[a, HUD] + dt * gsw
+            u_max = (lim + abs(moment)) / inertia
+            if abs(u) >= u_max and u * u_dot > 0.0:
+                u_dot = 0.0
+            cs[a, HU], cs[a, HUD] = _clip(u, -u_max, u_max), u_dot
+        return tau
+    # adaptive backstepping (42)/(51), adaptation derived from (38) (cf. (44)/(53))
+    k2, gamma = g[a, 1], g[a, 2]
+    e = ang - ref_a
+    z2 = e_dot + k1 * e
+    v = ref_acc - k1 * e_dot - e - k2 * z2
+    tau = _clip(-moment - cs[a, KW] + inertia * v, -lim, lim)
+    kw = cs[a, KW] + dt * gamma * z2 / inertia
+    if ci[HAS_KWMAX]:
+        kw = _clip(kw, -c[KWMAX], c[KWMAX])
+    cs[a, KW] = kw
+    return tau
+
+
+@numba.njit(**JIT)
+def realisation(i, ci, c, g, path, wind, Ad, Lq, Cg, P0, mean, acc):
+    """One realisation i of the closed loop; writes its accumulators acc[i] (common.ACC)."""
+    n_steps, dt = ci[NSTEPS], c[DT]
+    nsub = ci[NSUB_PLANT]
+    h = dt / nsub
+    x = np.zeros(12)
+    xn = np.empty(12)
+    tmp = np.empty(12)
+    k1 = np.empty(12)
+    k2 = np.empty(12)
+    k3 = np.empty(12)
+    k4 = np.empty(12)
+    x[0:6] = c[X0 : X0 + 6]  # on the path with its velocity, level, at rest in rotation
+    cs = np.zeros((2, NSTATE))
+    fa = np.zeros(2)  # command filter angle, rate (at rest on 0)
+    fr = np.zeros(2)
+    r = np.empty(2)
+    ref_a = np.empty(2)
+    ref_r = np.empty(2)
+    ref_acc = np.empty(2)
+    tau = np.empty(2)
+    in_loop = wind.shape[0] == 0
+    ng = Ad.shape[0]
+    gx = np.zeros(ng)
+    gn = np.empty(ng)
+    if in_loop:
+        for j in range(ng):
+            gn[j] = np.random.standard_normal()
+        gx[:] = P0 @ gn
+    z_int = 0.0
+    a_ = acc[i]
+    a_[15] = np.nan
+    failed = False
+    for k in range(n_steps):
+        t = k * dt
+        ex, ey, ez = path[k, 0] - x[0], path[k, 1] - x[1], path[k, 2] - x[2]
+        evx, evy, evz = path[k, 3] - x[3], path[k, 4] - x[4], path[k, 5] - x[5]
+        # outer position loop: theta_d = atan(a_x / g), phi_d = atan(-a_y cos theta_d / g)
+        axc = path[k, 6] + c[KPO] * ex + c[KDO] * evx
+        ayc = path[k, 7] + c[KPO] * ey + c[KDO] * evy
+        r[1] = _clip(math.atan(axc / c[NG]), -c[TILT], c[TILT])
+        r[0] = _clip(math.atan(-ayc * math.cos(r[1]) / c[NG]), -c[TILT], c[TILT])
+        for a in range(2):  # command filter: outputs at the start of the step, ZOH update
+            ref_a[a], ref_r[a] = fa[a], fr[a]
+            ref_acc[a] = c[OM] ** 2 * (r[a] - fa[a]) - 2.0 * c[ZE] * c[OM] * fr[a]
+            fa[a] = c[A00] * ref_a[a] + c[A01] * ref_r[a] + c[B0] * r[a]
+            fr[a] = c[A10] * ref_a[a] + c[A11] * ref_r[a] + c[B1] * r[a]
+        for a in range(2):
+            tau[a] = law(ci, c, g, cs, a, x[6 + a], x[9 + a], ref_a[a], ref_r[a], ref_acc[a], dt)
+        tau_psi = _clip(c[NIZZ] * (-c[KPY] * x[8] - c[KDY] * x[11]), -c[TPSI], c[TPSI])
+        tilt_cos = math.cos(x[6]) * math.cos(x[7])  # altitude PID under (19), tilt-compensated
+        u_z = c[NMASS] * (c[NG] + path[k, 8] + c[KPZ] * ez + c[KIZ] * z_int + c[KDZ] * evz)
+        thrust = _clip(u_z / max(tilt_cos, TILT_COS_FLOOR), 0.0, c[TMAX])
+        z_int = _clip(z_int + ez * dt, -Z_INT_LIMIT, Z_INT_LIMIT)
+        if in_loop:
+            w0 = mean[0] + Cg[0] @ gx
+            w1 = mean[1] + Cg[1] @ gx
+            w2 = mean[2] + Cg[2] @ gx
+            for j in range(ng):
+                gn[j] = np.random.standard_normal()
+            gx = Ad @ gx + Lq @ gn
+        else:
+            w0, w1, w2 = wind[i, k, 0], wind[i, k, 1], wind[i, k, 2]
+        xn[:] = x
+        for _ in range(nsub):  # RK4 with thrust, torque and gust held
+            derivative(c, xn, thrust, tau[0], tau[1], tau_psi, w0, w1, w2, k1)
+            for j in range(12):
+                tmp[j] = xn[j] + 0.5 * h * k1[j]
+            derivative(c, tmp, thrust, tau[0], tau[1], tau_psi, w0, w1, w2, k2)
+            for j in range(12):
+                tmp[j] = xn[j] + 0.5 * h * k2[j]
+            derivative(c, tmp, thrust, tau[0], tau[1], tau_psi, w0, w1, w2, k3)
+            for j in range(12):
+                tmp[j] = xn[j] + h * k3[j]
+            derivative(c, tmp, thrust, tau[0], tau[1], tau_psi, w0, w1, w2, k4)
+            for j in range(12):
+                xn[j] = xn[j] + (h / 6.0) * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
+        finite = True
+        for j in range(12):
+            finite = finite and math.isfinite(xn[j])
+        pe2 = ex * ex + ey * ey + ez * ez
+        failed_now = (
+            (not finite)
+            or abs(xn[6]) > c[MAXATT]
+            or abs(xn[7]) > c[MAXATT]
+            or math.sqrt(pe2) > c[MAXPOS]
+            or abs(math.cos(xn[7])) < GIMBAL_MARGIN
+        )
+        active = (t >= c[T0] - 0.5 * dt) and not failed  # metrics (54)-(55)
+        if active:
+            first = t < c[T0] + 0.5 * dt
+            for a in range(2):
+                e = ref_a[a] - x[6 + a]
+                a_[a] += dt * e * e
+                a_[2 + a] += dt * tau[a] * tau[a]
+                a_[5 + a] = max(a_[5 + a], abs(e))
+                if not first:
+                    a_[8 + a] += abs(tau[a] - a_[10 + a])
+                if abs(tau[a]) >= SAT_FRACTION * c[LIM0 + a]:
+                    a_[12 + a] += 1.0
+            a_[4] += dt * pe2
+            a_[7] = max(a_[7], math.sqrt(pe2))
+        a_[10], a_[11] = tau[0], tau[1]
+        if failed_now and not failed:
+            a_[15] = t
+        failed = failed or failed_now
+        a_[14] = 1.0 if failed else 0.0
+        if not failed:  # a failed realisation keeps its last state
+            x[:] = xn
+
+
+@numba.njit(parallel=True, **JIT)
+def _run(ci, c, g, path, wind, Ad, Lq, Cg, P0, mean, acc):
+    for i in numba.prange(acc.shape[0]):
+        realisation(i, ci, c, g, path, wind, Ad, Lq, Cg, P0, mean, acc)
+
+
+@numba.njit(cache=True)
+def _seed(seed):
+    np.random.seed(seed)
+
+
+def simulate(
+    p: LoopParams,
+    *,
+    wind: np.ndarray | None = None,
+    n: int | None = None,
+    gust: GustFilter | None = None,
+    seed: int = 0,
+) -> dict[str, np.ndarray]:
+    """Run N realisations (in parallel); returns the metric dict (arrays (N,)).
+
+    wind: (N, n_steps, 3) gust sequence [m/s], or None to draw the gust in the loop from
+    `gust` (common.GustFilter) with Numba's per-thread generators (then `n` gives N).
+    """
+    c, ci = pack(p)
+    if wind is not None:
+        n = wind.shape[0]
+        wind = np.ascontiguousarray(wind, np.float64)
+        gust_arrays = (np.zeros((0, 0)), np.zeros((0, 0)), np.zeros((3, 0)), np.zeros((0, 0)),
+                       np.zeros(3))  # fmt: skip
+    else:
+        if gust is None or n is None:
+            raise ValueError("give wind=(N, n_steps, 3) or both n and gust")
+        wind = np.zeros((0, 0, 3))
+        gust_arrays = tuple(np.ascontiguousarray(a, np.float64) for a in gust)
+        _seed(seed)
+    acc = np.zeros((n, N_ACC))
+    _run(ci, c, p.gains, np.ascontiguousarray(p.path), wind, *gust_arrays, acc)
+    return finalize(acc, p)
+
