@@ -357,6 +357,9 @@ def scenario_from_dict(data: Mapping[str, Any], source: Any) -> Scenario:
     for name, table in ctrl.items():
         if not isinstance(table, dict):
             raise ConfigError(source, f"controllers.{name}", "must be a table of law settings")
+        from coaxjax.controllers import check_settings
+
+        check_settings(name, table, source)
         settings.append((name, tuple(sorted(table.items()))))
     fields["controller_settings"] = tuple(settings)
     return default_scenario().replace(**fields)

@@ -91,9 +91,8 @@ def make_rollout(
 
     nominal = scenario.vehicle
     law = make_controller(controller, nominal, eps=eps, **scenario.settings_for(controller))
-    gust_model = make_gust(
-        scenario.gust, dt=dt, altitude=scenario.path.altitude, **dict(scenario.gust_options)
-    )
+    gust_options = {"altitude": scenario.path.altitude, **dict(scenario.gust_options)}
+    gust_model = make_gust(scenario.gust, dt=dt, **gust_options)
     path = guidance.make_path(scenario.path)
     filt_init, filt_step = guidance.make_command_filter(
         scenario.filter_omega, scenario.filter_zeta, dt

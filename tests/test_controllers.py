@@ -24,6 +24,7 @@ from coaxjax.controllers import (
     AxisMeasurement,
     AxisModel,
     AxisReference,
+    check_settings,
     default_gains,
     gains_to_dict,
     load_gains,
@@ -211,6 +212,31 @@ def test_nested_saturation_is_globally_attractive(rollouts):
     assert np.max(np.abs(np.degrees(xs[T >= 2.5, :, 0]))) < BAND_DEG
 
 
+SMALL_SWITCHING = {
+    "smc": {"beta1": 1e-3},
+    "smc2": {"beta1": 1e-3, "beta2": 5e-4},
+    "hosm": {"alpha": 1e-3},
+}
+
+
+@pytest.mark.parametrize("name", list(SMALL_SWITCHING))
+def test_equivalent_control_keeps_the_sliding_manifold(rollouts, name):
+    """Erratum C5: started on s = e' + k1 e = 0 with (almost) no switching gain, the corrected
+    equivalent control (-k1 e', L_bar cancelled) gives s' = 0, so e = e0 exp(-k1 t). The
+    printed -k1 e would give e'' = -k1 e, an undamped oscillation at sqrt(k1). Tolerance 2 %
+    of e0: holding the torque over dt changes the decay rate by O(k1 dt) = 1 %."""
+    g = default_gains(name)._replace(
+        **{k: jnp.full(2, v, jnp.float32) for k, v in SMALL_SWITCHING[name].items()}
+    )
+    k1 = float(g.k1[0])
+    e0 = math.radians(10.0)
+    x0 = [[e0, -k1 * e0], [-e0, k1 * e0]]
+    xs, _, _ = _simulate(rollouts[name], g, x0=x0)
+    expected = e0 * np.exp(-k1 * T)
+    np.testing.assert_allclose(xs[:, 0, 0], expected, atol=0.02 * e0)
+    np.testing.assert_allclose(xs[:, 1, 0], -expected, atol=0.02 * e0)
+
+
 # ---------------------------------------------------------------- constant gust torque
 
 WIND = (3.0, -2.0)  # [m/s]: gust torques k_* w = 6e-3, -4e-3 N m (~3.3, -2.2 rad/s^2)
@@ -319,7 +345,7 @@ def test_pd_pid_match_linear_theory(rollouts, name):
 
 def test_pid_anti_windup_limits_overshoot():
     """40 deg start: the PID saturates; without anti-windup the integrator winds up and the
-    overshoot grows (Astrom & Hagglund 1995, 3.5); back-calculation and clamping reduce it."""
+    overshoot grows (Astrom & Hagglund 1995); back-calculation and clamping reduce it."""
     g = default_gains("pid")
     x0 = np.radians([[40.0, 0.0], [40.0, 0.0]])
     over = {}
@@ -440,7 +466,8 @@ def test_gradient_matches_finite_differences(name):
 
         def unflatten(v):
             parts = jnp.split(v, np.cumsum([x.size for x in leaves])[:-1])
-            return jax.tree.unflatten(tree, [p.reshape(x.shape) for p, x in zip(parts, leaves)])
+            shaped = [p.reshape(x.shape) for p, x in zip(parts, leaves, strict=True)]
+            return jax.tree.unflatten(tree, shaped)
 
         costs = jax.jit(jax.vmap(lambda v: cost(unflatten(v))))(jnp.concatenate([plus, minus]))
         fd = (costs[:n] - costs[n:]) / (2 * h * flat)
@@ -450,3 +477,20 @@ def test_gradient_matches_finite_differences(name):
             np.asarray(flat * ad), np.asarray(flat * fd), rtol=1e-5, atol=1e-6 * float(value)
         )
         assert np.max(np.abs(np.asarray(flat * ad))) > 1e-3 * float(value)  # not all zero
+
+
+@pytest.mark.parametrize(
+    ("name", "settings", "key"),
+    [
+        ("hosm", {"form": "nested"}, "controllers.hosm.form"),
+        ("hosm", {"n_sub": 2.5}, "controllers.hosm.n_sub"),
+        ("pid", {"anti_windup": "off"}, "controllers.pid.anti_windup"),
+        ("pd", {"kp": 1.0}, "controllers.pd.kp"),
+        ("adaptive_backstepping", {"kw_max": 0.0}, "controllers.adaptive_backstepping.kw_max"),
+    ],
+)
+def test_bad_law_settings_raise_config_error(name, settings, key):
+    with pytest.raises(ConfigError) as err:
+        check_settings(name, settings, "scenario.toml")
+    assert err.value.key == key and "scenario.toml" in str(err.value)
+    check_settings("hosm", {"form": "levant", "realization": "direct", "n_sub": 2})  # valid

@@ -247,6 +247,14 @@ def _von_karman_w():
     return F.tf_to_ss(*mil.unit_filter("von_karman", 2, 10.0, 2.0))
 
 
+def test_state_space_realisation_matches_scipy():
+    for axis in range(3):
+        for family in ("dryden", "von_karman"):
+            num, den = mil.unit_filter(family, axis, 30.0, 4.0)
+            for ours, ref in zip(F.tf_to_ss(num, den), scipy.signal.tf2ss(num, den), strict=True):
+                np.testing.assert_allclose(ours, ref, rtol=1e-13, atol=1e-15)
+
+
 @pytest.mark.parametrize("make", [_dryden_v, _von_karman_w])
 def test_zoh_matches_scipy(make):
     """discretize_zoh equals scipy.signal.cont2discrete; the scanned response to a held

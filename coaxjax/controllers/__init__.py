@@ -12,11 +12,13 @@ Registry:
   gains_to_dict(name, gains)     table for coaxjax.results.write_toml (multi-controller format)
   make_axis_model(vehicle)       AxisModel of (14)-(17), roll and pitch stacked, shape (2,)
   make_controller(name, vehicle, *, eps=0.0, **settings)
+  check_settings(name, settings, source)   ConfigError for unknown / bad law settings
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+import inspect
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -124,6 +126,23 @@ def make_axis_model(vehicle: VehicleParams) -> AxisModel:
     )
 
 
+def check_settings(name: str, settings: Mapping[str, Any], source: Any = "controllers") -> None:
+    """Validate law settings (e.g. a scenario's [controllers.<name>] table) for `name`:
+    ConfigError naming `controllers.<name>.<key>` for an unknown key or a bad value."""
+    _check_name(name)
+    factory = CONTROLLERS[name]
+    allowed = [p for p in inspect.signature(factory).parameters if p not in ("model", "eps")]
+    for key, value in settings.items():
+        where = f"controllers.{name}.{key}"
+        if key not in allowed:
+            msg = f"unknown setting (allowed: {', '.join(allowed) or 'none'})"
+            raise _config.ConfigError(source, where, msg)
+        try:
+            factory(make_axis_model(VehicleParams.default()), **{key: value})
+        except (TypeError, ValueError) as err:
+            raise _config.ConfigError(source, where, str(err)) from None
+
+
 def make_controller(
     name: str, vehicle: VehicleParams, *, eps: float = 0.0, **settings: Any
 ) -> Controller:
@@ -156,6 +175,7 @@ __all__ = [
     "SMCGains",
     "SMCState",
     "abs_pow",
+    "check_settings",
     "default_gains",
     "gains_to_dict",
     "gust_estimate",

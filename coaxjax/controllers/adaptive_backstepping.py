@@ -13,7 +13,8 @@ Units: the "-e" term of (42) has an implicit 1 s^-2; gamma is in (N m s / rad)^2
 The linearised error dynamics (e, z2, kw_tilde) have the characteristic polynomial
   s^3 + (k1 + k2) s^2 + (k1 k2 + 1 + gamma / I^2) s + k1 gamma / I^2.
 Optional projection (off by default): kw_hat is kept in [-kw_max, kw_max] [N m]; the clipped
-Euler update is the discrete projection onto that interval (Ioannou & Sun 1996, sec. 4.11.3).
+Euler update is the discrete projection onto that interval (projection modification,
+Ioannou & Sun 1996).
 """
 
 from __future__ import annotations
@@ -61,7 +62,11 @@ def make_adaptive_backstepping(
     `eps` is accepted for a uniform factory signature (no sign inside).
     """
     del eps
-    if kw_max is not None and not kw_max > 0:
+    if kw_max is not None and (
+        isinstance(kw_max, bool)
+        or not isinstance(kw_max, int | float)
+        or not 0 < kw_max < float("inf")
+    ):
         raise ValueError(f"kw_max must be > 0, got {kw_max}")
 
     def init(gains: AdaptiveBacksteppingGains) -> AdaptiveBacksteppingState:

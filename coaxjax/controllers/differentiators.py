@@ -118,12 +118,18 @@ def _levant2_paper_field(
     return Levant2State(v0, v1, dz2)
 
 
+def check_n_sub(n_sub: Any) -> int:
+    """n_sub must be a (static) integer >= 1; ValueError otherwise."""
+    if isinstance(n_sub, bool) or not isinstance(n_sub, int) or n_sub < 1:
+        raise ValueError(f"n_sub must be an integer >= 1, got {n_sub!r}")
+    return n_sub
+
+
 def _euler_substeps(
     field: Callable[..., Any], state: Any, signal: Any, L: Any, dt: Any, n_sub: int, eps: float
 ) -> Any:
     """n_sub explicit Euler steps of dt / n_sub with the sample `signal` held."""
-    if n_sub < 1:
-        raise ValueError(f"n_sub must be >= 1, got {n_sub}")
+    check_n_sub(n_sub)
     f = jnp.asarray(signal)
     L = jnp.asarray(L, f.dtype)
     h = dt / n_sub

@@ -6,12 +6,12 @@ has relative degree 1 (s' contains tau). With the 3-sliding expression (Levant 2
   psi(s, s', s'') = s'' + 2 (|s'|^3 + |s|^2)^(1/6) sign(s' + |s|^(2/3) sign(s))
 evaluated on the time-scaled derivatives psi_lam = psi(s, z1 / lam, z2 / lam^2)
 (z1, z2: Levant-2 estimates of s', s''; lam [1/s] is Levant's homogeneous time scale, lam = 1
-gives the printed coefficients; Levant 2005):
+gives the printed coefficients; homogeneity, see docs/controllers.md):
   form "paper":  g = -alpha psi_lam                  (34)/(50) as printed (no outer sign)
   form "levant": g = -alpha sign(psi_lam)            Levant's nested 3-sliding controller
 realization "integrated" (default): g drives the second derivative of the switching part u of
   the control (artificial increase of the relative degree to 3, Levant 2003 "chattering
-  removal"; Shtessel et al. 2014, ch. 7), so that s''' = g + (gust terms) / I:
+  removal"; Shtessel et al. 2014), so that s''' = g + (gust terms) / I:
       u'' = g,   tau = sat( -L_bar + I [ angle_d'' - k1 e' + u ] )
   u and u' are integrated exactly over the held period; |I u| is kept within the actuator
   range (anti-windup: u' is stopped at the bound).
@@ -40,7 +40,7 @@ from coaxjax.controllers.base import (
     sign,
     signed_pow,
 )
-from coaxjax.controllers.differentiators import Levant2State, levant2_step
+from coaxjax.controllers.differentiators import Levant2State, check_n_sub, levant2_step
 from coaxjax.controllers.smc import sliding_variable
 
 FORMS = ("paper", "levant")
@@ -98,6 +98,7 @@ def make_hosm(
         raise ValueError(f"form must be one of {FORMS}, got {form!r}")
     if realization not in REALIZATIONS:
         raise ValueError(f"realization must be one of {REALIZATIONS}, got {realization!r}")
+    check_n_sub(n_sub)
 
     def init(gains: HOSMGains) -> HOSMState:
         zero = jnp.zeros_like(jnp.asarray(gains.k1))
@@ -116,7 +117,7 @@ def make_hosm(
             jnp.where(state.started, state.diff.z1, 0.0),
             jnp.where(state.started, state.diff.z2, 0.0),
         )
-        psi = nested_3sliding(s, z.z1 / gains.lam, z.z2 / gains.lam**2, eps)  # (34), Levant 2005
+        psi = nested_3sliding(s, z.z1 / gains.lam, z.z2 / gains.lam**2, eps)  # (34), time-scaled
         # (34)/(50); Levant's outer sign has weight 1: boundary layer eps^(1/3)
         g = -gains.alpha * (psi if form == "paper" else sign(psi, eps ** (1.0 / 3.0)))
         e_dot = meas.rate - ref.rate

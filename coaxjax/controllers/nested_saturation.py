@@ -58,6 +58,8 @@ def make_nested_saturation(
     `eps` is accepted for a uniform factory signature (saturations are not smoothed).
     """
     del eps
+    if not isinstance(feedforward, bool):
+        raise ValueError(f"feedforward must be true or false, got {feedforward!r}")
 
     def init(gains: NestedSaturationGains) -> NestedSaturationState:
         return NestedSaturationState()

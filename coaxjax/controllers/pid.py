@@ -4,7 +4,7 @@
   u   = kp e + ki xi + kd e'                               (21)/(46)
   tau = sat(u)                                             actuator limit
 Anti-windup (not in the paper; the actuator saturates, so the integrator must not wind up):
-  "back_calculation" (default; Astrom & Hagglund 1995, sec. 3.5):
+  "back_calculation" (default; Astrom & Hagglund 1995, integrator windup):
       xi' = e + (tau - u) / (ki T_t),  T_t = sqrt(T_i T_d) = sqrt(kd / ki) unless given
   "clamping" (conditional integration): xi' = e, except 0 while the output is saturated and
       e pushes further into the saturation
@@ -61,7 +61,11 @@ def make_pid(
     del eps
     if anti_windup not in ANTI_WINDUP:
         raise ValueError(f"anti_windup must be one of {ANTI_WINDUP}, got {anti_windup!r}")
-    if tracking_time is not None and not tracking_time > 0:
+    if tracking_time is not None and (
+        isinstance(tracking_time, bool)
+        or not isinstance(tracking_time, int | float)
+        or not 0 < tracking_time < float("inf")
+    ):
         raise ValueError(f"tracking_time must be > 0, got {tracking_time}")
 
     def init(gains: PIDGains) -> PIDState:

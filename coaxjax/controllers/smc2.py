@@ -25,7 +25,12 @@ from coaxjax.controllers.base import (
     saturate,
     sign,
 )
-from coaxjax.controllers.differentiators import Levant1State, boundary_scale, levant1_step
+from coaxjax.controllers.differentiators import (
+    Levant1State,
+    boundary_scale,
+    check_n_sub,
+    levant1_step,
+)
 from coaxjax.controllers.smc import sliding_variable
 
 
@@ -52,6 +57,7 @@ def make_smc2(model: AxisModel, *, eps: float = 0.0, n_sub: int = 1) -> Controll
     s' (as in the differentiator); n_sub: static Euler sub-steps of the differentiator per
     control period (1 = Levant's sampled differentiator, see docs/controllers.md).
     """
+    check_n_sub(n_sub)
 
     def init(gains: SMC2Gains) -> SMC2State:
         zero = jnp.zeros_like(jnp.asarray(gains.k1))

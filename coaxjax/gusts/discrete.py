@@ -67,12 +67,14 @@ def one_minus_cosine_profile(x: Any, length: Any, hold: Any) -> Any:
     return 0.5 * (1.0 - jnp.cos(jnp.pi * jnp.minimum(rise, fall)))  # MIL-F-8785C 3.7.3.2
 
 
-def settings(airspeed: Any = None, **options: Any) -> dict[str, Any]:
+def settings(airspeed: Any = None, altitude: Any = None, **options: Any) -> dict[str, Any]:
     """Validated options with defaults and the air-relative speed used (key 'airspeed')."""
     o = dict(DEFAULTS)
     o.update(opt.validate(OPTIONS, options, "gust"))
     if airspeed is not None:
         airspeed = opt.number(nonnegative=True)(airspeed, "gust", "airspeed")
+    if altitude is not None:  # accepted for a uniform interface; unused
+        opt.number(positive=True)(altitude, "gust", "altitude")
     o["airspeed"] = air_relative_speed(airspeed, (0.0, 0.0, 0.0), o["airspeed_floor"])
     return o
 
@@ -98,9 +100,9 @@ def one_minus_cosine(
     'horizontal' (uniform azimuth, z = 0), 'vertical' (+z or -z) or a fixed [x, y, z].
     init(key, intensity) -> OneMinusCosineState; step -> ((3,) wind [m/s], state).
     """
-    del altitude
     o = settings(
         airspeed,
+        altitude,
         onset=onset,
         length=length,
         hold=hold,
@@ -159,7 +161,7 @@ def one_minus_cosine(
 
 def parameters(intensity: float, airspeed: Any, altitude: Any, **options: Any) -> dict[str, Any]:
     """Resolved settings of the 1-cosine model (see `coaxjax.gusts.gust_parameters`)."""
-    o = settings(airspeed, **options)
+    o = settings(airspeed, altitude, **options)
     nan3 = [math.nan] * 3
     return {
         "model": "one_minus_cosine",

@@ -22,7 +22,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
-import scipy.signal
 
 
 class StateSpace(NamedTuple):
@@ -51,9 +50,24 @@ class NoiseFilter(NamedTuple):
 
 
 def tf_to_ss(num: Sequence[float], den: Sequence[float]) -> StateSpace:
-    """SISO transfer function num(s)/den(s) (descending powers) as a state space (scipy)."""
-    A, B, C, D = scipy.signal.tf2ss(np.asarray(num, float), np.asarray(den, float))
-    return StateSpace(A, B, C, D)
+    """Proper SISO transfer function num(s)/den(s) (descending powers) in controller canonical
+    form, the realisation of scipy.signal.tf2ss (not imported: it costs seconds at import):
+    A = [[-a_1 ... -a_n], [I 0]], B = e_1, C = b_1..n - b_0 a_1..n, D = b_0 (den monic)."""
+    den = np.asarray(den, float)
+    a = den[1:] / den[0]
+    n = a.size
+    b = np.zeros(n + 1)
+    num = np.asarray(num, float) / den[0]
+    if num.size > n + 1:
+        raise ValueError("improper transfer function")
+    b[n + 1 - num.size :] = num
+    A = np.zeros((n, n))
+    A[0] = -a
+    A[1:, :-1] = np.eye(n - 1)
+    B = np.zeros((n, 1))
+    B[0, 0] = 1.0
+    C = (b[1:] - b[0] * a)[None, :]
+    return StateSpace(A, B, C, np.array([[b[0]]]))
 
 
 def block_diag(systems: Sequence[StateSpace]) -> StateSpace:

@@ -202,9 +202,10 @@ def dryden_1797(
     scales: str = "mil",
     mean_wind: Any = (0.0, 0.0, 0.0),
 ) -> GustModel:
-    """Dryden turbulence, MIL-HDBK-1797 form: lengths L_u = 2 L_v = 2 L_w' (half lateral and
-    vertical lengths; the same spectra as MIL-F-8785C below 1000 ft), valid at all altitudes
-    (1750 ft lengths above 2000 ft, linear in between). Arguments as `dryden`."""
+    """Dryden turbulence, MIL-HDBK-1797 form: half lateral and vertical lengths (2 L_v = L_u,
+    2 L_w = h at low altitude; the same spectra as MIL-F-8785C below 1000 ft), valid at all
+    altitudes (L_u = 2 L_v = 2 L_w = 1750 ft above 2000 ft, linear in between). Arguments as
+    `dryden`."""
     return _build(
         "dryden_1797",
         dt,

@@ -42,6 +42,13 @@ def gust_figure(
     ax_t.grid(alpha=0.3)
 
     keep = freqs > 0
+    if not np.any(psd[:, keep] > 0):  # e.g. the "none" model: nothing to draw on log axes
+        ax_f.text(0.5, 0.5, "zero PSD (no gust)", ha="center", va="center")
+        ax_f.set_xlabel("f [Hz]")
+        if title:
+            fig.suptitle(title, fontsize=10)
+        fig.tight_layout()
+        return fig
     for i in range(3):
         ax_f.loglog(
             freqs[keep], psd[i, keep], lw=0.7, alpha=0.6, color=COLORS[i], label=f"{AXES[i]} Welch"
