@@ -12,6 +12,7 @@ still see non-finite states.
 from __future__ import annotations
 
 import math
+
 import numba
 import numpy as np
 
@@ -94,6 +95,16 @@ def _spow(x, p):
 @numba.njit(**JIT)
 def _clip(x, lo, hi):
     return min(max(x, lo), hi)
+
+
+@numba.njit(**JIT)
+def _matvec(A, x, out):
+    """out = A x for a small dense matrix (explicit loops: no BLAS call, no allocation)."""
+    for i in range(A.shape[0]):
+        acc = 0.0
+        for j in range(A.shape[1]):
+            acc += A[i, j] * x[j]
+        out[i] = acc
 
 
 @numba.njit(**JIT)
@@ -216,9 +227,16 @@ def law(ci, c, g, cs, a, ang, rate, ref_a, ref_r, ref_acc, dt):
     return tau
 
 
-@numba.njit(**JIT)
-def realisation(i, ci, c, g, path, wind, Ad, Lq, Cg, P0, mean, acc):
-    """One realisation i of the closed loop; writes its accumulators acc[i] (common.ACC)."""
+# parallel=True here too: a callee of a prange loop whose flags differ from the caller's is
+# compiled a second time for the parallel region (doubles the compile time).
+@numba.njit(parallel=True, **JIT)
+def realisation(i, ci, c, g, path, wind, Ad, Lq, Cg, P0, mean, jitter, acc):
+    """One realisation i of the closed loop; writes its accumulators acc[i] (common.ACC).
+
+    jitter > 0 multiplies the plant and controller states by (1 + jitter U), U ~ U(-1, 1),
+    after every control step: a Monte Carlo arithmetic model of rounding at relative
+    precision `jitter` (Parker 1997), used to measure how sensitive the metrics are to it.
+    """
     n_steps, dt = ci[NSTEPS], c[DT]
     nsub = ci[NSUB_PLANT]
     h = dt / nsub
@@ -229,7 +247,8 @@ def realisation(i, ci, c, g, path, wind, Ad, Lq, Cg, P0, mean, acc):
     k2 = np.empty(12)
     k3 = np.empty(12)
     k4 = np.empty(12)
-    x[0:6] = c[X0 : X0 + 6]  # on the path with its velocity, level, at rest in rotation
+    for j in range(6):  # on the path with its velocity, level, at rest in rotation
+        x[j] = c[X0 + j]
     cs = np.zeros((2, NSTATE))
     fa = np.zeros(2)  # command filter angle, rate (at rest on 0)
     fr = np.zeros(2)
@@ -242,10 +261,11 @@ def realisation(i, ci, c, g, path, wind, Ad, Lq, Cg, P0, mean, acc):
     ng = Ad.shape[0]
     gx = np.zeros(ng)
     gn = np.empty(ng)
-    if in_loop:
+    gy = np.empty(ng)
+    if in_loop:  # stationary start x_0 = P0 n_0
         for j in range(ng):
-            gn[j] = np.random.standard_normal()
-        gx[:] = P0 @ gn
+            gn[j] = np.random.standard_normal()  # noqa: NPY002 (Numba: legacy API)
+        _matvec(P0, gn, gx)
     z_int = 0.0
     a_ = acc[i]
     a_[15] = np.nan
@@ -271,16 +291,21 @@ def realisation(i, ci, c, g, path, wind, Ad, Lq, Cg, P0, mean, acc):
         u_z = c[NMASS] * (c[NG] + path[k, 8] + c[KPZ] * ez + c[KIZ] * z_int + c[KDZ] * evz)
         thrust = _clip(u_z / max(tilt_cos, TILT_COS_FLOOR), 0.0, c[TMAX])
         z_int = _clip(z_int + ez * dt, -Z_INT_LIMIT, Z_INT_LIMIT)
-        if in_loop:
-            w0 = mean[0] + Cg[0] @ gx
-            w1 = mean[1] + Cg[1] @ gx
-            w2 = mean[2] + Cg[2] @ gx
+        if in_loop:  # wind_k = C x_k + mean, x_{k+1} = Ad x_k + Lq n_k (exact discretisation)
+            w0, w1, w2 = mean[0], mean[1], mean[2]
             for j in range(ng):
-                gn[j] = np.random.standard_normal()
-            gx = Ad @ gx + Lq @ gn
+                w0 += Cg[0, j] * gx[j]
+                w1 += Cg[1, j] * gx[j]
+                w2 += Cg[2, j] * gx[j]
+                gn[j] = np.random.standard_normal()  # noqa: NPY002 (Numba: legacy API)
+            _matvec(Ad, gx, gy)
+            _matvec(Lq, gn, gx)
+            for j in range(ng):
+                gx[j] += gy[j]
         else:
             w0, w1, w2 = wind[i, k, 0], wind[i, k, 1], wind[i, k, 2]
-        xn[:] = x
+        for j in range(12):
+            xn[j] = x[j]
         for _ in range(nsub):  # RK4 with thrust, torque and gust held
             derivative(c, xn, thrust, tau[0], tau[1], tau_psi, w0, w1, w2, k1)
             for j in range(12):
@@ -325,18 +350,25 @@ def realisation(i, ci, c, g, path, wind, Ad, Lq, Cg, P0, mean, acc):
         failed = failed or failed_now
         a_[14] = 1.0 if failed else 0.0
         if not failed:  # a failed realisation keeps its last state
-            x[:] = xn
+            for j in range(12):
+                x[j] = xn[j]
+        if jitter > 0.0:
+            for j in range(12):
+                x[j] *= 1.0 + jitter * (2.0 * np.random.random() - 1.0)  # noqa: NPY002
+            for a in range(2):
+                for j in range(NSTATE - 1):
+                    cs[a, j] *= 1.0 + jitter * (2.0 * np.random.random() - 1.0)  # noqa: NPY002
 
 
 @numba.njit(parallel=True, **JIT)
-def _run(ci, c, g, path, wind, Ad, Lq, Cg, P0, mean, acc):
+def _run(ci, c, g, path, wind, Ad, Lq, Cg, P0, mean, jitter, acc):
     for i in numba.prange(acc.shape[0]):
-        realisation(i, ci, c, g, path, wind, Ad, Lq, Cg, P0, mean, acc)
+        realisation(i, ci, c, g, path, wind, Ad, Lq, Cg, P0, mean, jitter, acc)
 
 
 @numba.njit(cache=True)
 def _seed(seed):
-    np.random.seed(seed)
+    np.random.seed(seed)  # noqa: NPY002 (seeds the calling thread only)
 
 
 def simulate(
@@ -346,11 +378,13 @@ def simulate(
     n: int | None = None,
     gust: GustFilter | None = None,
     seed: int = 0,
+    jitter: float = 0.0,
 ) -> dict[str, np.ndarray]:
     """Run N realisations (in parallel); returns the metric dict (arrays (N,)).
 
     wind: (N, n_steps, 3) gust sequence [m/s], or None to draw the gust in the loop from
     `gust` (common.GustFilter) with Numba's per-thread generators (then `n` gives N).
+    jitter: relative state perturbation per step (see `realisation`; 0 = exact reference).
     """
     c, ci = pack(p)
     if wind is not None:
@@ -363,8 +397,7 @@ def simulate(
             raise ValueError("give wind=(N, n_steps, 3) or both n and gust")
         wind = np.zeros((0, 0, 3))
         gust_arrays = tuple(np.ascontiguousarray(a, np.float64) for a in gust)
-        _seed(seed)
+    _seed(seed)
     acc = np.zeros((n, N_ACC))
-    _run(ci, c, p.gains, np.ascontiguousarray(p.path), wind, *gust_arrays, acc)
+    _run(ci, c, p.gains, np.ascontiguousarray(p.path), wind, *gust_arrays, float(jitter), acc)
     return finalize(acc, p)
-

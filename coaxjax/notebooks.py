@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import re
 import sys
 import time
 from collections.abc import Mapping, Sequence
@@ -39,7 +40,7 @@ CELL_TIMEOUT_S = 3600  # per cell: a --full run tunes and sweeps for a long time
 SMALL: dict[str, dict[str, Any]] = {
     "statistical_comparison": {
         "FULL": False,
-        "CONTROLLERS": ["pd", "pid", "smc", "adaptive_backstepping"],
+        "CONTROLLERS": ["pd", "smc", "adaptive_backstepping"],
         "REALISATIONS": 8,
         "DURATION": 2.0,
         "GAIN_SAMPLES": 1,
@@ -51,8 +52,10 @@ SMALL: dict[str, dict[str, Any]] = {
         "CONTROLLERS": ["pd", "smc"],
         "ITERATIONS": 2,
         "REALISATIONS": 2,
-        "HELDOUT_REALISATIONS": 8,
+        "HELDOUT_REALISATIONS": 2,  # = REALISATIONS: one compiled evaluation, not two
         "DURATION": 2.0,
+        "EPS": [0.3],  # one boundary-layer stage: one compiled gradient step
+        "EVAL_REALISATIONS": 8,
     },
 }
 FULL_OVERRIDES: dict[str, Any] = {"FULL": True}
@@ -103,7 +106,7 @@ def venv_kernel_manager(kernel_name: str = KERNEL_NAME) -> Any:
     """A KernelManager whose "python3" kernel runs this interpreter (sys.executable), so the
     notebooks import the coaxjax of this environment whatever kernelspecs the user has."""
     from jupyter_client.kernelspec import KernelSpec, KernelSpecManager
-    from jupyter_client.manager import KernelManager
+    from jupyter_client.manager import AsyncKernelManager
 
     class _SpecManager(KernelSpecManager):
         def get_kernel_spec(self, name: str) -> KernelSpec:
@@ -113,7 +116,7 @@ def venv_kernel_manager(kernel_name: str = KERNEL_NAME) -> Any:
                 return KernelSpec(resource_dir="", **get_kernel_dict())
             return super().get_kernel_spec(name)
 
-    return KernelManager(kernel_name=kernel_name, kernel_spec_manager=_SpecManager())
+    return AsyncKernelManager(kernel_name=kernel_name, kernel_spec_manager=_SpecManager())
 
 
 def execute_notebook(
@@ -149,12 +152,12 @@ def execute_notebook(
         resources={"metadata": {"path": str(REPO_ROOT)}},
     )
     try:
-        client.execute()
+        client.execute(cleanup_kc=True)  # shut the kernel down: we own its manager
     except CellExecutionError as e:
         failed = next((i for i, c in enumerate(run.cells) if c.cell_type == "code"
                        and any(o.get("output_type") == "error" for o in c.get("outputs", []))),
                       None)  # fmt: skip
-        lines = str(e).strip().splitlines()
+        lines = re.sub(r"\x1b\[[0-9;]*m", "", str(e)).strip().splitlines()  # no ANSI colours
         last = lines[-1] if lines else type(e).__name__
         raise NotebookError(f"{path.name}: cell {failed} failed: {last}") from e
     return run

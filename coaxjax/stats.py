@@ -56,8 +56,8 @@ def bootstrap_ci(
     """Bootstrap interval of `statistic` (called as ``statistic(samples, axis=1)`` on an
     (n_boot, n) array of resamples) over the 1-D sample `x`.
 
-    method "percentile" (Efron and Tibshirani 1993, 13.3) or "bca" (bias-corrected and
-    accelerated, ibid. 14.3, via scipy.stats.bootstrap). Deterministic for a given seed.
+    method "percentile" (Efron and Tibshirani 1993, ch. 13) or "bca" (bias-corrected and
+    accelerated, ibid. ch. 14, via scipy.stats.bootstrap). Deterministic for a given seed.
     Returns (nan, nan) for fewer than 2 values and (v, v) when all values equal v.
     """
     if method not in BOOTSTRAP_METHODS:
@@ -244,7 +244,7 @@ def paired_superiority(
     failed_b: np.ndarray | None = None,
 ) -> float:
     """Share of the valid pairs on which a did better (lower) than b, ties counting 1/2: the
-    probability of superiority for paired data (Grissom and Kim 2012, 5.3). NaN if no pair."""
+    probability of superiority for paired data (Grissom and Kim 2012). NaN if no pair."""
     x, y, _ = _pairs(a, b, failed_a, failed_b)
     if x.size == 0:
         return float("nan")
@@ -318,7 +318,7 @@ def paired_difference(
 
     d = a - b over the pairs where neither failed (`n_dropped` pairs removed). Returns
     {n_pairs, n_dropped, mean_a, mean_b, mean_diff, median_diff, ci_low, ci_high (bootstrap
-    CI of the mean difference, resampling pairs), d_z (mean / sd of d, Cohen 1988 2.3.5),
+    CI of the mean difference, resampling pairs), d_z (mean / sd of d, Cohen 1988),
     superiority (share of pairs where a < b), rank_biserial, pvalue (Wilcoxon)}.
     """
     x, y, dropped = _pairs(a, b, failed_a, failed_b)
@@ -391,8 +391,8 @@ def block_ranks(
 
 
 def _friedman_statistic(ranks: np.ndarray) -> float:
-    """Tie-corrected Friedman chi-square from within-block ranks (k, n) (Conover 1999, 5.8,
-    eq. 5.8.4 in its chi-square form): 12 n sum_j (Rbar_j - (k+1)/2)^2 / (k(k+1) - C),
+    """Tie-corrected Friedman chi-square from within-block ranks (k, n) (Conover 1999, section 5.8,
+    in its chi-square form): 12 n sum_j (Rbar_j - (k+1)/2)^2 / (k(k+1) - C),
     C = sum_blocks sum_ties (t^3 - t) / (n (k - 1))."""
     k, n = ranks.shape
     rbar = ranks.mean(axis=1)
@@ -443,7 +443,7 @@ def friedman(
 
 
 def critical_difference(k: int, n_blocks: int, *, level: float = 0.95) -> float:
-    """Nemenyi critical difference of mean ranks (Demsar 2006, section 3.2.2):
+    """Nemenyi critical difference of mean ranks (Demsar 2006):
     CD = q_alpha sqrt(k (k + 1) / (6 n)), q_alpha = studentized range quantile(level; k, inf)
     / sqrt(2). Two mean ranks further apart than CD differ at family-wise level 1 - level."""
     q = sps.studentized_range.ppf(level, k, np.inf) / np.sqrt(2.0)
@@ -454,7 +454,7 @@ def nemenyi(mean_ranks: np.ndarray, n_blocks: int, *, level: float = 0.95) -> di
     """Nemenyi post-hoc test after Friedman: all pairs of k mean ranks over n blocks.
 
     p_ij = P(Q_{k, inf} > sqrt(2) |R_i - R_j| / sqrt(k (k + 1) / (6 n))), Q the studentized
-    range (Demsar 2006, 3.2.2). Already corrected for the k(k-1)/2 comparisons.
+    range (Demsar 2006). Already corrected for the k(k-1)/2 comparisons.
     Returns {cd, pvalues (k, k), different (k, k) bool (|R_i - R_j| > cd)}.
     """
     r = np.asarray(mean_ranks, dtype=float)

@@ -65,6 +65,7 @@ RISKS = ("mean", "cvar")
 SCHEDULES = ("constant", "cosine", "exponential")
 AD_MODES = ("reverse", "forward")
 DEFAULT_CONFIG = "default"  # configs/tuning/default.toml
+MAX_INTENSITY = 30.0  # m/s, as sweep.MAX_INTENSITY
 
 TUNE_KEYS = {
     "tuning": (
@@ -83,7 +84,7 @@ TUNE_KEYS = {
     "methods": None,  # controller -> method override
     "objective": ("lambda_effort", "position_weight", "risk", "cvar_level", "failure_penalty"),
     "optimizer": ("learning_rate", "schedule", "final_fraction", "warmup", "clip", "b1", "b2"),
-    "smoothing": ("eps", "ad_mode"),
+    "smoothing": ("eps", "ad_mode", "controllers"),
     "es": ("sigma", "pairs"),
     "heldout": ("seed", "realisations", "eval_every"),
 }
@@ -127,7 +128,7 @@ class TuneConfig:
     scenario: Scenario
     intensities: tuple[float, ...]
     intensity_labels: tuple[str, ...]
-    iterations: int = 30
+    iterations: int = 20
     realisations: int = 8
     seed: int = 1
     method: str = "gradient"
@@ -143,8 +144,9 @@ class TuneConfig:
     clip: float = 1.0
     b1: float = 0.9
     b2: float = 0.999
-    eps: tuple[float, ...] = (0.3, 0.1, 0.03)
-    ad_mode: str = "reverse"
+    eps: tuple[float, ...] = (0.03, 0.01)
+    eps_by_controller: tuple[tuple[str, tuple[float, ...]], ...] = ()
+    ad_mode: str = "forward"
     es_sigma: float = 0.05
     es_pairs: int = 4
     heldout_seed: int = 1001
@@ -155,10 +157,15 @@ class TuneConfig:
     def method_for(self, controller: str) -> str:
         return dict(self.methods).get(controller, self.method)
 
+    def eps_for(self, controller: str) -> tuple[float, ...]:
+        """Boundary-layer stages of `controller` (in the units of its sign arguments)."""
+        return dict(self.eps_by_controller).get(controller, self.eps)
+
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["scenario"] = self.scenario.to_dict()
         d["methods"] = dict(self.methods)
+        d["eps_by_controller"] = {k: list(v) for k, v in self.eps_by_controller}
         return d
 
     def fingerprint(self, controller: str, start: Mapping[str, Any]) -> str:
@@ -173,20 +180,15 @@ class TuneConfig:
         return hashlib.sha256(blob).hexdigest()[:16]
 
 
-def _number_list(value: Any, source: Any, key: str, **kw: Any) -> tuple[float, ...]:
-    if not isinstance(value, list) or not value:
-        raise ConfigError(source, key, "must be a non-empty list of numbers")
-    return tuple(as_float(v, source, f"{key}[{i}]", **kw) for i, v in enumerate(value))
-
-
 def load_tune_config(
     config: str | Path | None = None,
     iterations: int | None = None,
     realisations: int | None = None,
 ) -> TuneConfig:
-    """Validate a tuning TOML (configs/tuning/<name>.toml or a path); CLI overrides applied.
+    """Validate a tuning TOML (configs/tuning/<name>.toml or a path), apply the CLI overrides
+    (--iterations, --realisations) and resolve it. Absent keys take the TuneConfig defaults.
 
-    Every problem raises ConfigError naming the file and key.
+    Every problem raises ConfigError naming the file and the key.
     """
     from coaxjax import controllers as ctl
     from coaxjax.gusts import GUSTS, resolve_intensity
@@ -194,86 +196,98 @@ def load_tune_config(
     path = resolve_path(config or DEFAULT_CONFIG, "tuning")
     data = load_toml(path)
     check_keys(data, TUNE_KEYS, path)
-    tables = {}
+    t = {}
     for name, allowed in TUNE_KEYS.items():
-        tables[name] = get_table(data, name, path)
+        t[name] = get_table(data, name, path)
         if allowed is not None:
-            check_keys(tables[name], allowed, path, f"{name}.")
-    tu, ob, op, sm, es, ho = (tables[k] for k in
-                              ("tuning", "objective", "optimizer", "smoothing", "es", "heldout"))  # fmt: skip
-    d = TuneConfig.__dataclass_fields__
-    default = lambda k: d[k].default  # noqa: E731
+            check_keys(t[name], allowed, path, f"{name}.")
+    dflt = TuneConfig.__dataclass_fields__
+    odflt = ObjectiveSpec()
 
+    def num(table: str, key: str, field: str | None = None, **kw: Any) -> float:
+        default = dflt[field or key].default if table != "objective" else getattr(odflt, key)
+        return as_float(t[table].get(key, default), path, f"{table}.{key}", **kw)
+
+    def integer(table: str, key: str, field: str | None = None, minimum: int = 1) -> int:
+        value = t[table].get(key, dflt[field or key].default)
+        return as_int(value, path, f"{table}.{key}", minimum=minimum)
+
+    def choice(table: str, key: str, choices: Sequence[str], field: str | None = None) -> str:
+        default = dflt[field or key].default if table != "objective" else getattr(odflt, key)
+        return as_str(t[table].get(key, default), path, f"{table}.{key}", choices)
+
+    tu = t["tuning"]
     scenario = load_scenario(as_str(tu.get("scenario", "paper"), path, "tuning.scenario"))
     if "gust" in tu:
         scenario = scenario.replace(gust=as_str(tu["gust"], path, "tuning.gust", list(GUSTS)))
     if "duration" in tu:
         duration = as_float(tu["duration"], path, "tuning.duration", positive=True)
         if duration <= scenario.t0:
-            raise ConfigError(path, "tuning.duration", f"must exceed the scenario's t0 "
-                              f"{scenario.t0} s")  # fmt: skip
+            raise ConfigError(
+                path, "tuning.duration", f"must exceed the scenario's t0 {scenario.t0} s"
+            )
         scenario = scenario.replace(duration=duration)
     raw = tu.get("intensities", [scenario.intensity])
     if not isinstance(raw, list) or not raw:
-        raise ConfigError(path, "tuning.intensities", "must be a non-empty list of numbers "
-                          "[m/s] or preset names")  # fmt: skip
+        raise ConfigError(
+            path, "tuning.intensities", "must be a non-empty list of numbers [m/s] or preset names"
+        )
     intensities, labels = [], []
     for i, v in enumerate(raw):
         key = f"tuning.intensities[{i}]"
         if isinstance(v, str):
             value = float(resolve_intensity(scenario.gust, v, path, key))
         else:
-            value = as_float(v, path, key, nonnegative=True, high=30.0)
+            value = as_float(v, path, key, nonnegative=True, high=MAX_INTENSITY)
         intensities.append(value)
         labels.append(v if isinstance(v, str) else f"{value:g}")
 
-    iters = as_int(tu.get("iterations", default("iterations")), path, "tuning.iterations",
-                   minimum=1)  # fmt: skip
-    n = as_int(tu.get("realisations", default("realisations")), path, "tuning.realisations",
-               minimum=1)  # fmt: skip
+    iters = integer("tuning", "iterations")
     if iterations is not None:
         iters = as_int(iterations, "--iterations", "", minimum=1)
+    n = integer("tuning", "realisations")
     if realisations is not None:
         n = as_int(realisations, "--realisations", "", minimum=1)
-    method = as_str(tu.get("method", "gradient"), path, "tuning.method", METHODS)
     methods = []
-    for name, value in tables["methods"].items():
-        as_str(name, path, "methods", list(ctl.CONTROLLERS))
+    for name, value in t["methods"].items():
         if name not in ctl.CONTROLLERS:
-            raise ConfigError(path, f"methods.{name}", "unknown controller (allowed: "
-                              + ", ".join(ctl.CONTROLLERS) + ")")  # fmt: skip
+            raise ConfigError(
+                path,
+                f"methods.{name}",
+                "unknown controller (allowed: " + ", ".join(ctl.CONTROLLERS) + ")",
+            )
         methods.append((name, as_str(value, path, f"methods.{name}", METHODS)))
-    gains = tu.get("gains") or scenario.gains
+    gains = scenario.gains
     if tu.get("gains"):
         gpath = Path(as_str(tu["gains"], path, "tuning.gains"))
         if not gpath.is_absolute() and not gpath.exists():
             gpath = path.parent / gpath
         if not gpath.is_file():
             raise ConfigError(path, "tuning.gains", f"no gains file {tu['gains']}")
-        ctl.load_gains(gpath)  # validate now
+        ctl.load_gains(gpath)  # validated now, before anything is computed
         gains = str(gpath)
-    seed = as_int(tu.get("seed", default("seed")), path, "tuning.seed", minimum=0)
-    hseed = as_int(ho.get("seed", default("heldout_seed")), path, "heldout.seed", minimum=0)
-    if hseed == seed:
-        raise ConfigError(path, "heldout.seed", f"must differ from tuning.seed ({seed}): "
-                          "training and held-out gusts must be disjoint")  # fmt: skip
+    seed = integer("tuning", "seed", minimum=0)
+    heldout_seed = integer("heldout", "seed", "heldout_seed", minimum=0)
+    if heldout_seed == seed:
+        raise ConfigError(
+            path,
+            "heldout.seed",
+            f"must differ from tuning.seed ({seed}): training and held-out gusts must be disjoint",
+        )
 
-    objective = ObjectiveSpec(
-        lambda_effort=as_float(ob.get("lambda_effort", 1.0), path, "objective.lambda_effort",
-                               nonnegative=True),
-        position_weight=as_float(ob.get("position_weight", 0.0), path,
-                                 "objective.position_weight", nonnegative=True),
-        risk=as_str(ob.get("risk", "mean"), path, "objective.risk", RISKS),
-        cvar_level=as_float(ob.get("cvar_level", 0.9), path, "objective.cvar_level", low=0.0,
-                            high=0.99),
-        failure_penalty=as_float(ob.get("failure_penalty", 1000.0), path,
-                                 "objective.failure_penalty", positive=True),
-    )  # fmt: skip
-    eps = _number_list(sm.get("eps", list(default("eps"))), path, "smoothing.eps", positive=True)
-    if any(b > a for a, b in zip(eps, eps[1:], strict=False)):
-        raise ConfigError(path, "smoothing.eps", f"stages must not increase, got {list(eps)}")
-    if len(eps) > iters:
-        raise ConfigError(path, "smoothing.eps", f"{len(eps)} stages for {iters} iterations")
+    def stages(value: Any, key: str) -> tuple[float, ...]:
+        if not isinstance(value, list) or not value:
+            raise ConfigError(path, key, "must be a non-empty list of numbers > 0")
+        eps = tuple(as_float(v, path, f"{key}[{i}]", positive=True) for i, v in enumerate(value))
+        if any(b > a for a, b in zip(eps, eps[1:], strict=False)):
+            raise ConfigError(path, key, f"stages must not increase, got {list(eps)}")
+        if len(eps) > iters:
+            raise ConfigError(path, key, f"{len(eps)} stages for {iters} iterations")
+        return eps
+
+    sm = t["smoothing"]
+    by_ctrl = get_table(sm, "controllers", path, "smoothing.")
+    check_keys(by_ctrl, ctl.CONTROLLERS, path, "smoothing.controllers.")
     return TuneConfig(
         scenario=scenario,
         intensities=tuple(intensities),
@@ -281,33 +295,37 @@ def load_tune_config(
         iterations=iters,
         realisations=n,
         seed=seed,
-        method=method,
+        method=choice("tuning", "method", METHODS),
         methods=tuple(methods),
         gains=gains,
-        max_log_ratio=as_float(tu.get("max_log_ratio", 2.3), path, "tuning.max_log_ratio",
-                               positive=True, high=10.0),
-        checkpoint_every=as_int(tu.get("checkpoint_every", 5), path, "tuning.checkpoint_every",
-                                minimum=1),
-        objective=objective,
-        learning_rate=as_float(op.get("learning_rate", 0.05), path, "optimizer.learning_rate",
-                               positive=True, high=10.0),
-        schedule=as_str(op.get("schedule", "cosine"), path, "optimizer.schedule", SCHEDULES),
-        final_fraction=as_float(op.get("final_fraction", 0.1), path, "optimizer.final_fraction",
-                                positive=True, high=1.0),
-        warmup=as_int(op.get("warmup", 0), path, "optimizer.warmup", minimum=0),
-        clip=as_float(op.get("clip", 1.0), path, "optimizer.clip", positive=True),
-        b1=as_float(op.get("b1", 0.9), path, "optimizer.b1", low=0.0, high=0.9999),
-        b2=as_float(op.get("b2", 0.999), path, "optimizer.b2", low=0.0, high=0.99999),
-        eps=eps,
-        ad_mode=as_str(sm.get("ad_mode", "reverse"), path, "smoothing.ad_mode", AD_MODES),
-        es_sigma=as_float(es.get("sigma", 0.05), path, "es.sigma", positive=True, high=1.0),
-        es_pairs=as_int(es.get("pairs", 4), path, "es.pairs", minimum=1),
-        heldout_seed=hseed,
-        heldout_realisations=as_int(ho.get("realisations", 32), path, "heldout.realisations",
-                                    minimum=1),
-        eval_every=as_int(ho.get("eval_every", 5), path, "heldout.eval_every", minimum=1),
+        max_log_ratio=num("tuning", "max_log_ratio", positive=True, high=10.0),
+        checkpoint_every=integer("tuning", "checkpoint_every"),
+        objective=ObjectiveSpec(
+            lambda_effort=num("objective", "lambda_effort", nonnegative=True),
+            position_weight=num("objective", "position_weight", nonnegative=True),
+            risk=choice("objective", "risk", RISKS),
+            cvar_level=num("objective", "cvar_level", low=0.0, high=0.99),
+            failure_penalty=num("objective", "failure_penalty", positive=True),
+        ),
+        learning_rate=num("optimizer", "learning_rate", positive=True, high=10.0),
+        schedule=choice("optimizer", "schedule", SCHEDULES),
+        final_fraction=num("optimizer", "final_fraction", positive=True, high=1.0),
+        warmup=integer("optimizer", "warmup", minimum=0),
+        clip=num("optimizer", "clip", positive=True),
+        b1=num("optimizer", "b1", low=0.0, high=0.9999),
+        b2=num("optimizer", "b2", low=0.0, high=0.99999),
+        eps=stages(sm.get("eps", list(dflt["eps"].default)), "smoothing.eps"),
+        eps_by_controller=tuple(
+            (c, stages(v, f"smoothing.controllers.{c}")) for c, v in by_ctrl.items()
+        ),
+        ad_mode=choice("smoothing", "ad_mode", AD_MODES),
+        es_sigma=num("es", "sigma", "es_sigma", positive=True, high=1.0),
+        es_pairs=integer("es", "pairs", "es_pairs"),
+        heldout_seed=heldout_seed,
+        heldout_realisations=integer("heldout", "realisations", "heldout_realisations"),
+        eval_every=integer("heldout", "eval_every"),
         source=str(path),
-    )  # fmt: skip
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -380,11 +398,14 @@ def training_keys(cfg: TuneConfig, iteration: Any) -> jnp.ndarray:
     return jnp.stack([realisation_keys(cfg.seed, j, idx) for j in range(len(cfg.intensities))])
 
 
-def heldout_keys(cfg: TuneConfig) -> jnp.ndarray:
-    """(J, M) held-out gust keys: realisation_keys(heldout_seed, j, i), i < M."""
+def evaluation_keys(seed: int, cfg: TuneConfig) -> jnp.ndarray:
+    """(J, M) keys realisation_keys(seed, j, i), i < M = cfg.heldout_realisations.
+
+    With the held-out seed: the held-out set (never trained on). With the training seed: the
+    first M training realisations (those of iterations 0 .. M/N - 1), the in-sample set.
+    """
     idx = np.arange(cfg.heldout_realisations)
-    return jnp.stack([realisation_keys(cfg.heldout_seed, j, idx)
-                      for j in range(len(cfg.intensities))])  # fmt: skip
+    return jnp.stack([realisation_keys(seed, j, idx) for j in range(len(cfg.intensities))])
 
 
 # --------------------------------------------------------------------------------------------
@@ -422,8 +443,12 @@ def make_parameterisation(
             raise ConfigError(source, f"{controller}.{f}", f"must be > 0 for tuning, got {b}")
     for f, (kind, refs) in rel.items():
         if kind == "margin" and not np.all(base[f] > base[refs[0]]):
-            raise ConfigError(source, f"{controller}.{f}", f"must exceed {refs[0]} for tuning "
-                              f"({base[f]} <= {base[refs[0]]}): reaching condition")  # fmt: skip
+            raise ConfigError(
+                source,
+                f"{controller}.{f}",
+                f"must exceed {refs[0]} for tuning "
+                f"({base[f]} <= {base[refs[0]]}): reaching condition",
+            )
     free = [f for f in cls._fields if f not in rel]
     names = tuple(f if f not in rel else f"{f}_{rel[f][0]}" for f in cls._fields)
     key = dict(zip(cls._fields, names, strict=True))
@@ -435,8 +460,9 @@ def make_parameterisation(
         return value - ref if kind == "margin" else value / ref
 
     # start-gain constants of the relations: the margin, or the ratio to the reference sum
-    const = {f: excess(kind, base[f], reference(kind, refs, base))
-             for f, (kind, refs) in rel.items()}  # fmt: skip
+    const = {
+        f: excess(kind, base[f], reference(kind, refs, base)) for f, (kind, refs) in rel.items()
+    }
 
     def init(gains: Any) -> dict[str, jnp.ndarray]:
         vals = {f: jnp.asarray(getattr(gains, f)) for f in cls._fields}
@@ -472,8 +498,9 @@ def uses_eps(scenario: Scenario, controller: str) -> bool:
     meas, ref = AxisMeasurement(z, z), AxisReference(z, z, z)
 
     def jaxpr(eps: float) -> str:
-        law = ctl.make_controller(controller, scenario.vehicle, eps=eps,
-                                  **scenario.settings_for(controller))  # fmt: skip
+        law = ctl.make_controller(
+            controller, scenario.vehicle, eps=eps, **scenario.settings_for(controller)
+        )
         step = lambda g: law.step(g, law.init(g), meas, ref, scenario.control_dt)
         return str(jax.make_jaxpr(step)(gains))
 
@@ -511,20 +538,45 @@ def make_optimizer(cfg: TuneConfig) -> optax.GradientTransformation:
     )
 
 
-def eps_stage(cfg: TuneConfig, iteration: int) -> float:
+def eps_stage(stages: Sequence[float], iterations: int, iteration: int) -> float:
     """Boundary layer of iteration k: the stages split the iterations in equal shares."""
-    s = len(cfg.eps)
-    return cfg.eps[min(iteration * s // cfg.iterations, s - 1)]
+    s = len(stages)
+    return stages[min(iteration * s // iterations, s - 1)]
 
 
 class StepInfo(NamedTuple):
-    """Per-iteration record: objective (of the smoothed law for 'gradient', the true law for
-    'es', before the update), gradient norm (before clipping), training failure fraction."""
+    """Per-iteration record, at theta before the update: objective J (of the smoothed law for
+    'gradient', of the true law for 'es'), gradient norm (before clipping, of J / J_start),
+    the failed fraction of the training batch, and whether the gradient was not finite."""
 
     objective: jnp.ndarray
     grad_norm: jnp.ndarray
     failed: jnp.ndarray
     nonfinite: jnp.ndarray
+
+
+def es_gradient(
+    f: Callable[[Any], tuple[jnp.ndarray, Any]],
+    theta: Any,
+    key: jax.Array,
+    sigma: float,
+    pairs: int,
+) -> tuple[Any, jnp.ndarray, Any]:
+    """Antithetic evolution-strategy gradient estimate of f at theta (Salimans et al. 2017):
+
+      g = sum_p (f(theta + sigma n_p) - f(theta - sigma n_p)) n_p / (2 sigma P), n_p ~ N(0, I),
+
+    an unbiased estimate of the gradient of the Gaussian-smoothed f (= grad f + O(sigma^2)).
+    f: theta -> (scalar, aux), evaluated with one vmap over the 2 P + 1 points (theta itself
+    too). Returns (g shaped like theta, f(theta), aux(theta)).
+    """
+    flat, unravel = jax.flatten_util.ravel_pytree(theta)
+    n = jax.random.normal(key, (pairs, flat.size), flat.dtype)
+    points = jnp.concatenate([flat[None], flat + sigma * n, flat - sigma * n])
+    values, aux = jax.vmap(lambda x: f(unravel(x)))(points)
+    diff = values[1 : 1 + pairs] - values[1 + pairs :]
+    g = jnp.sum(diff[:, None] * n, axis=0) / (2.0 * sigma * pairs)
+    return unravel(g), values[0], jax.tree.map(lambda a: a[0], aux)
 
 
 def make_gradient_step(
@@ -535,10 +587,12 @@ def make_gradient_step(
     eps: float,
     j_ref: float,
 ) -> Callable:
-    """jit-able step(theta, opt_state, k) -> (theta, opt_state, StepInfo) by autodiff.
+    """step(theta, opt_state, k) -> (theta, opt_state, StepInfo) by autodiff of J / j_ref on
+    the smoothed law (boundary layer eps), training batch k.
 
-    Reverse mode (jax.value_and_grad) or forward mode (jax.jacfwd: one pass carrying one
-    tangent per parameter, memory independent of the horizon), per cfg.ad_mode.
+    cfg.ad_mode "forward": jax.jacfwd, one pass carrying one tangent per parameter (4 to 8),
+    memory independent of the horizon; "reverse": jax.value_and_grad, whose scan stores the
+    residuals of every step (memory ~ horizon x realisations). docs/tuning.md compares them.
     """
     cost = make_cost(cfg.scenario, controller, cfg.objective, eps=eps)
     intens = jnp.asarray(cfg.intensities, jnp.float32)
@@ -558,6 +612,11 @@ def make_gradient_step(
     return step
 
 
+def es_key(cfg: TuneConfig, iteration: Any) -> jax.Array:
+    """Key of the ES perturbations of iteration k, from (seed, k) alone (resume-safe)."""
+    return jax.random.fold_in(jax.random.fold_in(jax.random.key(cfg.seed), ES_STREAM), iteration)
+
+
 def make_es_step(
     cfg: TuneConfig,
     controller: str,
@@ -565,39 +624,31 @@ def make_es_step(
     optimizer: optax.GradientTransformation,
     j_ref: float,
 ) -> Callable:
-    """jit-able step(theta, opt_state, k) -> (theta, opt_state, StepInfo) by antithetic ES.
-
-    g = sum_p (J(theta + sigma n_p) - J(theta - sigma n_p)) n_p / (2 sigma P), n_p ~ N(0, I),
-    the Gaussian-smoothing gradient estimate (Salimans et al. 2017) of the TRUE law, every
-    perturbation on the same gust batch (common random numbers). Also evaluates theta itself.
-    """
+    """step(theta, opt_state, k) -> (theta, opt_state, StepInfo) with the `es_gradient`
+    estimate of J / j_ref of the TRUE law (eps = 0); every perturbation sees the same gust
+    batch k (common random numbers), so the differences measure the gains, not the gusts."""
     cost = make_cost(cfg.scenario, controller, cfg.objective, eps=0.0)
     intens = jnp.asarray(cfg.intensities, jnp.float32)
-    sigma, pairs = cfg.es_sigma, cfg.es_pairs
 
     def step(theta, opt_state, k):
         keys = training_keys(cfg, k)
-        flat, unravel = jax.flatten_util.ravel_pytree(theta)
-        noise_key = jax.random.fold_in(jax.random.fold_in(jax.random.key(cfg.seed), ES_STREAM), k)
-        n = jax.random.normal(noise_key, (pairs, flat.size), flat.dtype)
-        cands = jnp.concatenate([flat[None], flat + sigma * n, flat - sigma * n])
-        evs = jax.vmap(lambda th: cost(param.gains(unravel(th)), keys, intens))(cands)
-        j = evs.objective / j_ref
-        g = jnp.sum((j[1 : 1 + pairs] - j[1 + pairs :])[:, None] * n, 0) / (2 * sigma * pairs)
-        ev = jax.tree.map(lambda x: x[0], evs)
-        return _apply(optimizer, param, theta, opt_state, unravel(g), ev)
+
+        def f(th):
+            ev = cost(param.gains(th), keys, intens)
+            return ev.objective / j_ref, ev
+
+        g, _, ev = es_gradient(f, theta, es_key(cfg, k), cfg.es_sigma, cfg.es_pairs)
+        return _apply(optimizer, param, theta, opt_state, g, ev)
 
     return step
 
 
 def _apply(optimizer, param, theta, opt_state, g, ev: Evaluation):
     gnorm = optax.global_norm(g)
-    nonfinite = ~jnp.isfinite(gnorm)
     updates, opt_state = optimizer.update(g, opt_state, theta)
     theta = param.project(optax.apply_updates(theta, updates))
-    info = StepInfo(ev.objective, gnorm, jnp.mean(ev.metrics.failed.astype(jnp.float32)),
-                    nonfinite)  # fmt: skip
-    return theta, opt_state, info
+    failed = jnp.mean(ev.metrics.failed.astype(jnp.float32))
+    return theta, opt_state, StepInfo(ev.objective, gnorm, failed, ~jnp.isfinite(gnorm))
 
 
 # --------------------------------------------------------------------------------------------
@@ -612,14 +663,24 @@ def summarize_evaluation(ev: Evaluation, cfg: TuneConfig) -> dict[str, Any]:
     rows = []
     for j, (x, lab) in enumerate(zip(cfg.intensities, cfg.intensity_labels, strict=True)):
         ok = ~failed[j]
-        means = {k: (float(np.mean(np.asarray(getattr(ev.metrics, k))[j][ok])) if ok.any()
-                     else None) for k in REPORT_METRICS}  # fmt: skip
-        rows.append({"intensity": x, "label": lab,
-                     "objective": float(ev.per_intensity[j]),
-                     "failure_rate": float(failed[j].mean()),
-                     "metrics": means})  # fmt: skip
-    return {"objective": float(ev.objective), "realisations": int(failed.shape[1]),
-            "per_intensity": rows}  # fmt: skip
+        means = {
+            k: (float(np.mean(np.asarray(getattr(ev.metrics, k))[j][ok])) if ok.any() else None)
+            for k in REPORT_METRICS
+        }
+        rows.append(
+            {
+                "intensity": x,
+                "label": lab,
+                "objective": float(ev.per_intensity[j]),
+                "failure_rate": float(failed[j].mean()),
+                "metrics": means,
+            }
+        )
+    return {
+        "objective": float(ev.objective),
+        "realisations": int(failed.shape[1]),
+        "per_intensity": rows,
+    }
 
 
 def gains_numpy(gains: Any) -> Any:
@@ -631,8 +692,16 @@ def gains_numpy(gains: Any) -> Any:
 # Checkpoints
 # --------------------------------------------------------------------------------------------
 
-HISTORY_FIELDS = ("iteration", "eps", "learning_rate", "train_objective", "grad_norm",
-                  "train_failed", "nonfinite_grad", "heldout_objective")  # fmt: skip
+HISTORY_FIELDS = (
+    "iteration",
+    "eps",
+    "learning_rate",
+    "train_objective",
+    "grad_norm",
+    "train_failed",
+    "nonfinite_grad",
+    "heldout_objective",
+)
 
 
 def _gain_columns(gains: Any) -> list[str]:
@@ -647,9 +716,18 @@ def checkpoint_path(out: Path, controller: str) -> Path:
     return out / "checkpoints" / f"{controller}.npz"
 
 
-def save_checkpoint(path: Path, fingerprint: str, iteration: int, theta, opt_state, j_ref: float,
-                    history: list[list[float]], columns: list[str], wall: float,
-                    result: dict | None = None) -> None:  # fmt: skip
+def save_checkpoint(
+    path: Path,
+    fingerprint: str,
+    iteration: int,
+    theta,
+    opt_state,
+    j_ref: float,
+    history: list[list[float]],
+    columns: list[str],
+    wall: float,
+    result: dict | None = None,
+) -> None:
     """Atomic npz of the full tuning state: theta, the optax state leaves, the iteration, the
     objective scale, the history rows and (when finished) the result."""
     from coaxjax import results
@@ -674,8 +752,9 @@ def load_checkpoint(path: Path, theta0, opt_state0) -> dict[str, Any]:
     with np.load(path) as z:
         theta = {k: jnp.asarray(z[f"theta/{k}"], jnp.asarray(v).dtype) for k, v in theta0.items()}
         leaves0, tree = jax.tree.flatten(opt_state0)
-        leaves = [jnp.asarray(z[f"opt/{i:03d}"], jnp.asarray(l0).dtype)
-                  for i, l0 in enumerate(leaves0)]  # fmt: skip
+        leaves = [
+            jnp.asarray(z[f"opt/{i:03d}"], jnp.asarray(l0).dtype) for i, l0 in enumerate(leaves0)
+        ]
         result = str(z["result"])
         return {
             "theta": theta,
@@ -701,6 +780,7 @@ def checkpoint_fingerprint(path: Path) -> str | None:
 
 
 def _start(cfg: TuneConfig, controller: str) -> tuple[Any, str]:
+    """Start gains of `controller` (cfg.gains file or defaults) and its run fingerprint."""
     from coaxjax import controllers as ctl
     from coaxjax.simulate import resolve_gains
 
@@ -721,8 +801,10 @@ def tune_controller(
     """Tune one controller; returns its result dict (also stored in its checkpoint).
 
     With resume, continues from DIR/checkpoints/<controller>.npz (a finished one is returned
-    as is). max_iterations stops this call after that many iterations (an interruption: the
-    checkpoint is written and result['complete'] is False).
+    as stored). max_iterations stops this call after that many iterations, as an interruption
+    would: the checkpoint is written and the result has complete = False.
+    Iteration k uses training batch k and (ES) perturbation key k, both from (seed, k) alone,
+    so a resumed run repeats the uninterrupted one exactly.
     """
     from tqdm import tqdm
 
@@ -732,37 +814,42 @@ def tune_controller(
     t_start = time.perf_counter()
     start, fp = _start(cfg, controller)
     param = make_parameterisation(controller, start, cfg.max_log_ratio, cfg.gains or "defaults")
-    theta0 = jax.tree.map(lambda x: jnp.zeros_like(x, jnp.float32), param.init(start))
+    theta0 = {k: jnp.zeros(np.shape(v), jnp.float32) for k, v in param.init(start).items()}
     optimizer = make_optimizer(cfg)
     opt0 = optimizer.init(theta0)
     method = cfg.method_for(controller)
     smooth = method == "gradient" and uses_eps(cfg.scenario, controller)
-    stages = cfg.eps if smooth else (0.0,)
-    stage_of = (lambda k: eps_stage(cfg, k)) if smooth else (lambda k: 0.0)
+    stages = cfg.eps_for(controller) if smooth else (0.0,)
     columns = [*HISTORY_FIELDS, *_gain_columns(start)]
 
+    ck = checkpoint_path(out, controller)
+    state = load_checkpoint(ck, theta0, opt0) if resume and ck.is_file() else None
+    if state is not None and state["result"] is not None:
+        return state["result"]
+
+    # One compiled evaluator (true law) serves the training and the held-out sets (same shape).
     evaluate = jax.jit(make_cost(cfg.scenario, controller, cfg.objective, eps=0.0))
     intens = jnp.asarray(cfg.intensities, jnp.float32)
-    hkeys = heldout_keys(cfg)
-    tkeys0 = training_keys(cfg, 0)
-
-    ck = checkpoint_path(out, controller)
-    state = None
-    if resume and ck.is_file():
-        state = load_checkpoint(ck, theta0, opt0)
-        if state["result"] is not None:
-            return state["result"]
+    sets = {
+        "train": evaluation_keys(cfg.seed, cfg),
+        "heldout": evaluation_keys(cfg.heldout_seed, cfg),
+    }
     if state is None:
-        train_before = evaluate(start, tkeys0, intens)
-        j_ref = max(float(train_before.objective), 1e-6)
-        state = {"theta": theta0, "opt_state": opt0, "iteration": 0, "j_ref": j_ref,
-                 "history": [], "wall": 0.0}  # fmt: skip
+        j_ref = max(float(evaluate(start, sets["train"], intens).objective), 1e-6)
+        state = {
+            "theta": theta0,
+            "opt_state": opt0,
+            "iteration": 0,
+            "j_ref": j_ref,
+            "history": [],
+            "wall": 0.0,
+        }
     theta, opt_state, k0, j_ref = (state[k] for k in ("theta", "opt_state", "iteration", "j_ref"))
     history, wall0 = state["history"], state["wall"]
     schedule = make_schedule(cfg)
     steps: dict[float, Callable] = {}
 
-    def step_fn(eps: float) -> Callable:
+    def step_fn(eps: float) -> Callable:  # one compilation per boundary-layer stage
         if eps not in steps:
             if method == "gradient":
                 f = make_gradient_step(cfg, controller, param, optimizer, eps, j_ref)
@@ -771,26 +858,41 @@ def tune_controller(
             steps[eps] = jax.jit(f)
         return steps[eps]
 
-    def heldout(theta) -> float:
-        return float(evaluate(param.gains(theta), hkeys, intens).objective)
-
     def save(k: int, result: dict | None = None) -> None:
         wall = wall0 + time.perf_counter() - t_start
         save_checkpoint(ck, fp, k, theta, opt_state, j_ref, history, columns, wall, result)
 
     K = cfg.iterations
     stop = K if max_iterations is None else min(K, k0 + max_iterations)
-    bar = tqdm(total=K, initial=k0, desc=f"tune {controller}", disable=not progress,
-               dynamic_ncols=True, leave=True)  # fmt: skip
+    bar = tqdm(
+        total=K,
+        initial=k0,
+        desc=f"tune {controller}",
+        disable=not progress,
+        dynamic_ncols=True,
+        leave=True,
+    )
     try:
         for k in range(k0, stop):
-            h = heldout(theta) if k % cfg.eval_every == 0 else math.nan
-            gains_k = gains_numpy(param.gains(theta))
-            eps = stage_of(k)
+            gains_k = param.gains(theta)
+            held = math.nan
+            if k % cfg.eval_every == 0:  # learning curve on held-out seeds, true law
+                held = float(evaluate(gains_k, sets["heldout"], intens).objective)
+            eps = eps_stage(stages, K, k)
             theta, opt_state, info = step_fn(eps)(theta, opt_state, jnp.asarray(k, jnp.int32))
-            history.append([k, eps, float(schedule(k)), float(info.objective),
-                            float(info.grad_norm), float(info.failed), float(info.nonfinite),
-                            h, *_gain_values(gains_k)])  # fmt: skip
+            history.append(
+                [
+                    k,
+                    eps,
+                    float(schedule(k)),
+                    float(info.objective),
+                    float(info.grad_norm),
+                    float(info.failed),
+                    float(info.nonfinite),
+                    held,
+                    *_gain_values(gains_k),
+                ]
+            )
             bar.update(1)
             bar.set_postfix(J=f"{float(info.objective):.4g}", eps=f"{eps:g}")
             if (k + 1) % cfg.checkpoint_every == 0 or k + 1 == stop:
@@ -801,17 +903,18 @@ def tune_controller(
         return {"controller": controller, "complete": False, "iteration": stop}
 
     tuned = gains_numpy(param.gains(theta))
-    ev = {
-        "train": (evaluate(start, tkeys0, intens), evaluate(tuned, tkeys0, intens)),
-        "heldout": (evaluate(start, hkeys, intens), evaluate(tuned, hkeys, intens)),
+    summ = {
+        name: {
+            "before": summarize_evaluation(evaluate(start, keys, intens), cfg),
+            "after": summarize_evaluation(evaluate(tuned, keys, intens), cfg),
+        }
+        for name, keys in sets.items()
     }
-    summ = {s: {"before": summarize_evaluation(a, cfg), "after": summarize_evaluation(b, cfg)}
-            for s, (a, b) in ev.items()}  # fmt: skip
-    history.append([K, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan,
-                    summ["heldout"]["after"]["objective"], *_gain_values(tuned)])  # fmt: skip
     hb, ha = summ["heldout"]["before"]["objective"], summ["heldout"]["after"]["objective"]
-    n_int = len(cfg.intensities)
-    per_iter = n_int * cfg.realisations * (1 + 2 * cfg.es_pairs if method == "es" else 1)
+    history.append(
+        [K, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan, ha, *_gain_values(tuned)]
+    )
+    per_iter = len(cfg.intensities) * cfg.realisations
     result = {
         "controller": controller,
         "complete": True,
@@ -821,13 +924,14 @@ def tune_controller(
         "eps_stages": list(stages),
         "iterations": K,
         "realisations_per_intensity": cfg.realisations,
-        "training_rollouts": K * per_iter,
+        "training_realisations": K * per_iter,
+        "rollouts_per_iteration": per_iter * (1 + 2 * cfg.es_pairs if method == "es" else 1),
         "objective_scale_j_ref": j_ref,
         "start_gains": ctl.gains_to_dict(controller, gains_numpy(start)),
         "tuned_gains": ctl.gains_to_dict(controller, tuned),
         "train": summ["train"],
         "heldout": summ["heldout"],
-        "heldout_improvement": hb / ha if ha > 0 else None,
+        "heldout_ratio": hb / ha if ha > 0 else None,
         "wall_time_s": wall0 + time.perf_counter() - t_start,
         "history_columns": columns,
         "history": history,
@@ -848,110 +952,103 @@ def run_tune(
     progress: bool = True,
     max_iterations: int | None = None,
 ) -> dict[str, Any]:
-    """`coaxjax tune`: tune one controller or 'all' with the same budget each; write
-    DIR/gains.toml, DIR/history.csv, DIR/summary.json, DIR/learning_curves.png and the
-    checkpoints DIR/checkpoints/<controller>.npz. Input is validated before anything is written.
+    """`coaxjax tune`: tune one controller or 'all', each with the same budget; writes
+    DIR/gains.toml (multi-controller format, loadable by controllers.load_gains), history.csv,
+    summary.json, learning_curves.png, heldout_objective.png and the checkpoints
+    DIR/checkpoints/<controller>.npz. Every input is validated before anything is written.
+    max_iterations (API only) stops after that many iterations in this call (--resume goes on).
     """
-    from coaxjax import controllers as ctl
-    from coaxjax import results
     from coaxjax.simulate import resolve_controllers
 
     cfg = load_tune_config(config, iterations, realisations)
     names = resolve_controllers(controller)
     out = Path(out)
-    starts = {}
-    for name in names:  # validate the start gains and the checkpoints before writing
+    for name in names:  # start gains and checkpoints are checked before anything is written
         start, fp = _start(cfg, name)
         make_parameterisation(name, start, cfg.max_log_ratio, cfg.gains or "defaults")
-        starts[name] = start
         ck = checkpoint_path(out, name)
         old = checkpoint_fingerprint(ck) if resume else None
         if old is not None and old != fp:
-            raise ConfigError(ck, "", "checkpoint was made with a different tuning config or "
-                              "budget; rerun without --resume (or with the same options)")  # fmt: skip
+            raise ConfigError(
+                ck,
+                "",
+                "checkpoint made with another tuning config, budget or "
+                "start gains; rerun without --resume or with the same options",
+            )
     t0 = time.perf_counter()
     per: dict[str, dict] = {}
+    budget = max_iterations
     for name in names:
-        per[name] = tune_controller(cfg, name, out, resume=resume, progress=progress,
-                                    max_iterations=max_iterations)  # fmt: skip
+        per[name] = tune_controller(
+            cfg, name, out, resume=resume, progress=progress, max_iterations=budget
+        )
         if not per[name]["complete"]:
-            return {"command": "tune", "complete": False, "controllers": per,
-                    "message": f"coaxjax tune: stopped at iteration {per[name]['iteration']}"
-                               f" of {name}; continue with --resume"}  # fmt: skip
+            return {
+                "command": "tune",
+                "complete": False,
+                "stopped_at": per[name],
+                "message": f"coaxjax tune: stopped at iteration {per[name]['iteration']} "
+                f"of {name}; continue with --resume",
+            }
     return write_outputs(cfg, per, out, time.perf_counter() - t0)
 
 
 def write_outputs(cfg: TuneConfig, per: Mapping[str, dict], out: Path, wall: float) -> dict:
-    """gains.toml, history.csv, summary.json and the figures of finished controllers."""
-    from coaxjax import controllers as ctl
+    """gains.toml, history.csv, the figures and summary.json; returns the summary."""
     from coaxjax import results
     from coaxjax.plots.tuning import tuning_figures
 
     tables = {k: v for r in per.values() for k, v in r["tuned_gains"].items()}
-    results.write_toml(out / "gains.toml", tables)  # multi-controller [name.roll] format
-    gain_cols = list(dict.fromkeys(c for r in per.values()
-                                   for c in r["history_columns"][len(HISTORY_FIELDS):]))  # fmt: skip
+    results.write_toml(out / "gains.toml", tables)  # [<controller>.roll] / [<controller>.pitch]
+    gain_cols = list(
+        dict.fromkeys(c for r in per.values() for c in r["history_columns"][len(HISTORY_FIELDS) :])
+    )
     header = ["controller", *HISTORY_FIELDS, *gain_cols]
     rows = []
-    for n, r in per.items():
+    for name, r in per.items():
         idx = {c: i for i, c in enumerate(r["history_columns"])}
         for h in r["history"]:
-            row = [n] + [_csv(h[idx[c]]) for c in HISTORY_FIELDS]
-            row += [_csv(h[idx[c]]) if c in idx else "" for c in gain_cols]
-            rows.append(row)
+            cells = {c: h[i] for c, i in idx.items()}
+            rows.append([name, int(cells["iteration"]), *[_cell(cells.get(c)) for c in header[2:]]])
     results.write_csv(out / "history.csv", header, rows)
     figures = tuning_figures(per, out)
-    table = [[n, r["heldout"]["before"]["objective"], r["heldout"]["after"]["objective"],
-              r["heldout_improvement"], r["method"], r["wall_time_s"]]
-             for n, r in per.items()]  # fmt: skip
+    table = [
+        [
+            n,
+            r["method"],
+            r["heldout"]["before"]["objective"],
+            r["heldout"]["after"]["objective"],
+            r["heldout_ratio"],
+            r["wall_time_s"],
+        ]
+        for n, r in per.items()
+    ]
     summary = {
         "command": "tune",
         "complete": True,
         "config": cfg.to_dict(),
-        "units": {"objective": "deg^2 (docs/tuning.md)", "gains": "as in the gain NamedTuples"},
-        "controllers": {n: {k: v for k, v in r.items() if k not in ("history",)}
-                        for n, r in per.items()},  # fmt: skip
+        "units": {"objective": "deg^2 (docs/tuning.md)", "gains": "as in configs/gains"},
+        "controllers": {n: {k: v for k, v in r.items() if k != "history"} for n, r in per.items()},
         "table_markdown": results.markdown_table(
-            ["controller", "held-out J (start gains)", "held-out J (tuned)", "ratio", "method",
-             "wall s"], table),  # fmt: skip
+            [
+                "controller",
+                "method",
+                "held-out J, start gains",
+                "held-out J, tuned",
+                "ratio",
+                "wall s",
+            ],
+            table,
+        ),
         "wall_time_s": wall,
         "files": ["gains.toml", "history.csv", *[f.name for f in figures]],
-        "message": f"coaxjax tune: {len(per)} controller(s) tuned in {wall:.1f} s; gains in "
+        "message": f"coaxjax tune: {len(per)} controller(s) in {wall:.1f} s; tuned gains in "
         f"{out / 'gains.toml'}",
     }
-    del ctl
     results.write_summary(out, summary)
     return summary
 
 
-def _csv(v: float) -> Any:
-    if isinstance(v, float) and math.isnan(v):
-        return ""
-    if isinstance(v, float) and v.is_integer() and abs(v) < 2**53:
-        return int(v) if v == int(v) and not isinstance(v, bool) else v
-    return v
-
-
-__all__ = [
-    "Evaluation",
-    "ObjectiveSpec",
-    "Parameterisation",
-    "TuneConfig",
-    "heldout_keys",
-    "load_tune_config",
-    "make_cost",
-    "make_es_step",
-    "make_gradient_step",
-    "make_optimizer",
-    "make_parameterisation",
-    "realisation_cost",
-    "risk_measure",
-    "run_tune",
-    "training_keys",
-    "tune_controller",
-    "uses_eps",
-]
-
-
-def _unused(_: Sequence[Any]) -> None:  # pragma: no cover
-    pass
+def _cell(v: float | None) -> Any:
+    """A history value for the CSV: blank for missing or NaN."""
+    return "" if v is None or math.isnan(v) else v

@@ -259,7 +259,7 @@ def test_critical_difference_matches_demsar_table(k):
 
 
 def test_nemenyi_demsar_example_and_two_treatments():
-    # Demsar (2006), 3.2.4: four algorithms on 14 data sets, mean ranks as below; at 0.05
+    # Demsar (2006), worked example: four algorithms on 14 data sets, mean ranks as below; at 0.05
     # CD = 1.25 and no pair differs (largest gap 1.179), at 0.10 CD = 1.12 (printed to 2
     # decimals) and the 1.179 gap does.
     ranks = np.array([3.143, 2.000, 2.893, 1.964])

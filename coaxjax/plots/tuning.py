@@ -39,10 +39,18 @@ def learning_curves(per: Mapping[str, Mapping[str, Any]], path: Path) -> Path:
         change = np.nonzero(np.diff(eps[ok]) != 0)[0]
         for c in change:
             a.axvline(it[ok][c + 1], color=line.get_color(), ls=":", lw=0.7)
-    a.set(xlabel="iteration", ylabel="J / J_held-out(start)", yscale="log",
-          title="Training objective (tuning law, training batch)")  # fmt: skip
-    b.set(xlabel="iteration", ylabel="J / J_held-out(start)", yscale="log",
-          title="Held-out objective (true law, held-out seeds)")  # fmt: skip
+    a.set(
+        xlabel="iteration",
+        ylabel="J / J_held-out(start)",
+        yscale="log",
+        title="Training objective (tuning law, training batch)",
+    )
+    b.set(
+        xlabel="iteration",
+        ylabel="J / J_held-out(start)",
+        yscale="log",
+        title="Held-out objective (true law, held-out seeds)",
+    )
     for ax in (a, b):
         ax.grid(alpha=0.3, which="both")
     b.legend(fontsize=7, ncol=2)
@@ -59,8 +67,9 @@ def heldout_comparison(per: Mapping[str, Mapping[str, Any]], path: Path) -> Path
     ax.bar(x - 0.2, before, 0.4, label="start (hand) gains")
     ax.bar(x + 0.2, after, 0.4, label="tuned gains")
     ax.set_xticks(x, [label(n) for n in names], rotation=30, ha="right", fontsize=8)
-    ax.set(ylabel="held-out objective J [deg^2]", yscale="log",
-           title="Held-out objective, true law")  # fmt: skip
+    ax.set(
+        ylabel="held-out objective J [deg^2]", yscale="log", title="Held-out objective, true law"
+    )
     ax.grid(alpha=0.3, axis="y", which="both")
     ax.legend(fontsize=8)
     return save_figure(fig, path)
