@@ -173,7 +173,7 @@ def make_rollout(
             filt=filt_init(jnp.zeros(2)),
             gust=gust_model.init(key, intensity),
             z_int=jnp.zeros(()),
-            metrics=init_metrics(),
+            metrics=init_metrics(x0.dtype),
             k=jnp.zeros((), jnp.int32),
         )
         s, traj = jax.lax.scan(outer_step, s0, None, length=n_outer)

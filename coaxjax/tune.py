@@ -12,20 +12,21 @@ the mean, or CVaR_alpha = mean of the worst ceil((1 - alpha) N) costs (Rockafell
 2000, empirical distribution).
 
 Parameterisation (`make_parameterisation`): theta = log(gain / start gain), so every gain stays
-positive and every parameter is O(1) whatever its unit; constraints are built in: nested
-saturation tunes a2_margin > 0 of a2 = 2 a1 + a2_margin (its GAS condition a2 > 2 a1), smc2
-tunes beta1 - beta2 > 0 (its reaching condition), and Levant's differentiators keep their
-coefficients lambda_i L^(i/(n+1)) tied to one L (Levant 2003). Each update is projected onto
-|theta| <= max_log_ratio (gains within a factor exp(max_log_ratio) of the start).
+positive and every parameter is O(1) whatever its unit. Constraints are built in: nested
+saturation tunes a2_margin > 0 of a2 = 2 a1 + a2_margin (its GAS condition a2 > 2 a1, eq. 25);
+smc2 tunes beta1 - beta2 > 0 (its reaching condition) and its differentiator's L as a ratio to
+beta1 + beta2; hosm tunes L as a ratio to alpha (L bounds |s'''| = alpha |psi|); Levant's
+differentiator coefficients lambda_i L^(i/(n+1)) stay tied to the one L (Levant 2003). Each
+update is projected onto |theta| <= max_log_ratio (gains within exp(max_log_ratio) of start).
 
-Optimizer: optax.chain(zero_nans, clip_by_global_norm, adam(schedule)) over theta, the
-objective normalised by its start value. Method "gradient": autodiff (reverse mode by default,
-forward mode selectable) through the closed loop with the sign functions smoothed by a
-boundary layer eps (`make_rollout(..., eps=eps)`); eps is a static Python float closed over
-by the controller factory, so the shrinking boundary layer is a few discrete stages, each a
-separate compilation. Method "es": antithetic evolution-strategy gradient estimate of the
-true law (eps = 0) fed to the same chain. Every evaluation uses the true law, on held-out gust
-seeds disjoint from the training seeds.
+Optimizer: optax.chain(zero_nans, clip_by_global_norm, adam(schedule)) over theta, on J / J_start.
+Method "gradient": autodiff through the closed loop (forward mode by default: 4 to 8 parameters,
+memory independent of the horizon; reverse mode selectable) with the sign functions smoothed by
+a boundary layer eps (`make_rollout(..., eps=eps)`); eps is a static Python float closed over by
+the controller factory, so the shrinking boundary layer is a few discrete stages, each its own
+compilation. Method "es": antithetic evolution-strategy estimate of the gradient of the true
+law (eps = 0), fed to the same chain. Every evaluation uses the true law; results are reported
+on held-out gust seeds disjoint from the training seeds.
 """
 
 from __future__ import annotations
@@ -644,7 +645,7 @@ def make_es_step(
 
 
 def _apply(optimizer, param, theta, opt_state, g, ev: Evaluation):
-    gnorm = optax.global_norm(g)
+    gnorm = optax.tree.norm(g)
     updates, opt_state = optimizer.update(g, opt_state, theta)
     theta = param.project(optax.apply_updates(theta, updates))
     failed = jnp.mean(ev.metrics.failed.astype(jnp.float32))

@@ -29,7 +29,7 @@ def learning_curves(per: Mapping[str, Mapping[str, Any]], path: Path) -> Path:
     for name, r in per.items():
         ref = r["heldout"]["before"]["objective"]
         it = _column(r, "iteration")
-        train = _column(r, "train_objective") * r["objective_scale_j_ref"]
+        train = _column(r, "train_objective")
         held = _column(r, "heldout_objective")
         ok = np.isfinite(train)
         (line,) = a.plot(it[ok], train[ok] / ref, lw=1.0, label=label(name))

@@ -1,0 +1,353 @@
+"""Gain tuning (`coaxjax tune`, docs/tuning.md): autodiff gradients against central finite
+differences for every law (float64, boundary layer on), the ES estimate against the gradient,
+a small tuning run that lowers the held-out objective, resume = uninterrupted (bitwise), the
+objective's risk measures and failure penalty, the built-in gain constraints, disjoint
+training and held-out gusts, and bad input (exit 2, one line, nothing written)."""
+
+import json
+import math
+
+import jax
+import jax.flatten_util
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from coaxjax import controllers as ctl
+from coaxjax.cli import main
+from coaxjax.config import ConfigError, load_scenario
+from coaxjax.gusts import resolve_intensity
+from coaxjax.metrics import Metrics
+from coaxjax.rollout import realisation_keys
+from coaxjax.tune import (
+    ObjectiveSpec,
+    es_gradient,
+    evaluation_keys,
+    load_tune_config,
+    make_cost,
+    make_parameterisation,
+    realisation_cost,
+    risk_measure,
+    run_tune,
+    training_keys,
+)
+
+NAMES = list(ctl.CONTROLLERS)
+
+TINY = """
+[tuning]
+scenario = "paper"
+duration = 1.0
+intensities = ["moderate"]
+iterations = 4
+realisations = 8
+seed = 5
+checkpoint_every = 1
+[objective]
+lambda_effort = 1.0
+[optimizer]
+learning_rate = 0.1
+[heldout]
+seed = 6
+realisations = 16
+eval_every = 2
+"""
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    path = tmp_path_factory.mktemp("cfg") / "tiny.toml"
+    path.write_text(TINY)
+    return path
+
+
+@pytest.fixture(scope="module")
+def tuned(tiny, tmp_path_factory):
+    out = tmp_path_factory.mktemp("tuned")
+    return out, run_tune("pd", str(tiny), None, None, out, False, progress=False)
+
+
+# ------------------------------------------------------------------------------ gradients
+
+
+def _x64_problem(name):
+    """J(x) of the flattened log-gain parameters x (theta = 0: default gains), 1 s, two
+    moderate-Dryden realisations, boundary layer eps = 0.03 (the default first stage)."""
+    sc = load_scenario("paper").replace(duration=1.0)
+    spec = ObjectiveSpec(lambda_effort=1.0)
+    param = make_parameterisation(name, ctl.default_gains(name))
+    cost = make_cost(sc, name, spec, eps=0.03)
+    theta0 = {k: jnp.zeros(np.shape(v), jnp.float64) for k, v in param.init(
+        ctl.default_gains(name)).items()}  # fmt: skip
+    flat, unravel = jax.flatten_util.ravel_pytree(theta0)
+    keys = realisation_keys(3, 0, np.arange(2))[None]
+    intens = jnp.asarray([resolve_intensity(sc.gust, "moderate")], jnp.float64)
+    return flat, lambda x: cost(param.gains(unravel(x)), keys, intens).objective
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_gradient_matches_central_differences(name):
+    with jax.enable_x64(True):
+        _check_gradient(name)
+
+
+_PROBLEMS = {}  # name -> (x0, J, jitted vmap of jvp(J)): one compilation per law, shared
+
+
+def _jvp_problem(name):
+    if name not in _PROBLEMS:
+        flat, J = _x64_problem(name)
+        _PROBLEMS[name] = (flat, J, jax.jit(jax.vmap(lambda x, v: jax.jvp(J, (x,), (v,)))))
+    return _PROBLEMS[name]
+
+
+def _values_and_derivatives(name, h):
+    """J(x0), J(x0 + h e_i), J(x0 - h e_i) and the forward-mode derivatives dJ/dx_i at x0 (the AD
+    gradient as tuning computes it), all from one compiled program."""
+    flat, _, jvp = _jvp_problem(name)
+    n = flat.size
+    eye = jnp.eye(n, dtype=flat.dtype)
+    points = jnp.concatenate([jnp.tile(flat, (n, 1)), flat + h * eye, flat - h * eye])
+    tangents = jnp.concatenate([eye, jnp.zeros((2 * n, n), flat.dtype)])
+    values, derivs = jvp(points, tangents)
+    assert values.dtype == jnp.float64
+    v = np.asarray(values)
+    return v[0], v[n : 2 * n], v[2 * n :], np.asarray(derivs[:n])
+
+
+def _check_gradient(name):
+    h = 1e-5
+    _, plus, minus, ad = _values_and_derivatives(name, h)
+    fd = (plus - minus) / (2 * h)
+    scale = np.max(np.abs(ad))
+    assert np.all(np.isfinite(ad)) and scale > 0
+    # Central differences: truncation h^2 |J'''| / 6 ~ 1e-10 relative for O(1)-O(100) log-gain
+    # curvatures, roundoff 1e-16 |J| / h ~ 1e-11; each non-smooth point of the loop (torque and
+    # nested saturations, the safe power's subgradient at 0) crossed within +-h adds O(h) =
+    # 1e-5 relative. 1e-4 passes a correct gradient and fails any wrong chain-rule factor (O(1)).
+    err = np.max(np.abs(fd - ad)) / scale
+    assert err < 1e-4, (name, err, ad, fd)
+
+
+def test_es_estimate_agrees_with_the_gradient():
+    with jax.enable_x64(True):
+        _check_es()
+
+
+def _check_es():
+    flat, J, _ = _jvp_problem("pd")
+    j0, _, _, grad = _values_and_derivatives("pd", 1e-5)
+    pairs = 128
+    g, value, _ = jax.jit(
+        lambda x: es_gradient(lambda y: (J(y), ()), x, jax.random.key(0), 1e-3, pairs)
+    )(flat)
+    assert float(value) == pytest.approx(float(j0), rel=1e-12)
+    g = np.asarray(g)
+    # For a locally linear J the antithetic estimate has mean grad J and covariance
+    # (|g|^2 I + g g^T) / P, so its relative error is about sqrt((d + 1) / P) = 0.2 for d = 4,
+    # P = 128 (sigma = 1e-3 keeps the O(sigma^2) smoothing bias negligible). cos > 0.9 allows
+    # twice that error; a sign or scale error in the estimator fails it.
+    cos = g @ grad / (np.linalg.norm(g) * np.linalg.norm(grad))
+    assert cos > 0.9, (cos, g, grad)
+    assert 0.5 < np.linalg.norm(g) / np.linalg.norm(grad) < 1.5
+
+
+# ------------------------------------------------------------------------------ tuning runs
+
+
+def test_tuning_lowers_the_heldout_objective(tuned):
+    out, summary = tuned
+    r = summary["controllers"]["pd"]
+    before, after = r["heldout"]["before"]["objective"], r["heldout"]["after"]["objective"]
+    assert after < before, (before, after)
+    assert r["heldout"]["before"]["realisations"] == 16
+    assert r["train"]["after"]["objective"] < r["train"]["before"]["objective"]
+
+
+def test_outputs_are_written_and_loadable(tuned, tmp_path):
+    out, summary = tuned
+    for name in ("gains.toml", "history.csv", "summary.json", "learning_curves.png",
+                 "heldout_objective.png", "checkpoints/pd.npz"):  # fmt: skip
+        assert (out / name).is_file(), name
+    loaded = ctl.load_gains(out / "gains.toml")
+    assert set(loaded) == {"pd"}
+    tuned_gains = summary["controllers"]["pd"]["tuned_gains"]["pd"]
+    kp = [tuned_gains["roll"]["kp"], tuned_gains["pitch"]["kp"]]
+    np.testing.assert_allclose(loaded["pd"].kp, kp, rtol=1e-6)
+    lines = (out / "history.csv").read_text().splitlines()
+    assert lines[0].startswith("controller,iteration,eps,learning_rate,train_objective")
+    assert len(lines) == 1 + 4 + 1  # header, 4 iterations, the final gains
+    s = json.loads((out / "summary.json").read_text())
+    assert s["complete"] and s["controllers"]["pd"]["iterations"] == 4
+    # a sweep compares hand and tuned gains side by side through [gains] sets
+    from coaxjax.sweep import gains_for, load_sweep
+
+    sweep = tmp_path / "hvt.toml"
+    sweep.write_text(
+        '[sweep]\ncontrollers = ["pd"]\ngust = "dryden"\nintensities = ["moderate"]\n'
+        'realisations = 2\nduration = 0.5\n[gains]\nsets = [{name = "hand"}, '
+        f'{{name = "tuned", file = "{out / "gains.toml"}"}}]\n'
+    )
+    spec = load_sweep(sweep)
+    hand, tuned_set = spec.gain_sets
+    np.testing.assert_array_equal(gains_for(spec, hand, "pd").kp, ctl.default_gains("pd").kp)
+    np.testing.assert_array_equal(gains_for(spec, tuned_set, "pd").kp, loaded["pd"].kp)
+
+
+def test_resume_equals_uninterrupted(tuned, tiny, tmp_path):
+    out, _ = tuned
+    part = run_tune("pd", str(tiny), None, None, tmp_path, False, progress=False,
+                    max_iterations=2)  # fmt: skip
+    assert not part["complete"] and not (tmp_path / "gains.toml").exists()
+    done = run_tune("pd", str(tiny), None, None, tmp_path, True, progress=False)
+    assert done["complete"]
+    assert (tmp_path / "gains.toml").read_text() == (out / "gains.toml").read_text()
+    assert (tmp_path / "history.csv").read_text() == (out / "history.csv").read_text()
+    with np.load(out / "checkpoints/pd.npz") as a, np.load(tmp_path / "checkpoints/pd.npz") as b:
+        for k in a.files:
+            if k.startswith(("theta/", "opt/")):
+                np.testing.assert_array_equal(a[k], b[k], err_msg=k)
+
+
+def test_resume_with_another_budget_is_refused(tuned, tiny, capsys):
+    out, _ = tuned
+    rc = main(["tune", "--controller", "pd", "--config", str(tiny), "--iterations", "5",
+               "--out", str(out), "--resume"])  # fmt: skip
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "\n" not in err and "checkpoints/pd.npz" in err
+
+
+# ------------------------------------------------------------------------------ objective
+
+
+def _metrics(e_roll, e_pitch, u_roll, u_pitch, failed, t_fail):
+    z = np.zeros_like(np.asarray(e_roll, np.float64))
+    return Metrics(*[jnp.asarray(x) for x in (e_roll, e_pitch, u_roll, u_pitch, z + 0.5, z, z,
+                                              z, z, z, z, z, failed, t_fail)])  # fmt: skip
+
+
+def test_cost_units_and_failure_penalty():
+    spec = ObjectiveSpec(lambda_effort=2.0, position_weight=4.0, failure_penalty=1000.0)
+    limit = jnp.asarray([0.1, 0.2])
+    m = _metrics([1.0, 3.0, 3.0], [2.0, 0.0, 0.0], [0.05, 0.0, 0.0], [0.1, 0.0, 0.0],
+                 [False, True, True], [np.nan, 2.0, 8.0])  # fmt: skip
+    c = np.asarray(realisation_cost(m, limit, spec, duration=10.0, t0=0.0))
+    # 1 + 4 deg^2 + 2 ((0.05/0.1)^2 + (0.1/0.2)^2) + 4 * 0.5^2 = 7
+    assert c[0] == pytest.approx(7.0, rel=1e-6)
+    # failed: P (1 + lost fraction), whatever the partial metrics were; earlier costs more
+    assert c[1] == pytest.approx(1000.0 * (1 + 0.8)) and c[2] == pytest.approx(1000.0 * 1.2)
+    assert float(risk_measure(jnp.asarray(c), spec)) == pytest.approx(np.mean(c))
+
+
+@pytest.mark.parametrize("alpha", [0.5, 0.75, 0.9])
+def test_cvar_is_the_mean_of_the_worst_tail(alpha):
+    rng = np.random.default_rng(0)
+    costs = rng.lognormal(size=(3, 20))
+    spec = ObjectiveSpec(risk="cvar", cvar_level=alpha)
+    k = math.ceil((1 - alpha) * 20 - 1e-9)
+    expected = np.sort(costs, axis=1)[:, -k:].mean(axis=1)
+    np.testing.assert_allclose(risk_measure(jnp.asarray(costs), spec), expected, rtol=1e-6)
+    # Rockafellar-Uryasev: CVaR = min_z z + E[(c - z)+] / (1 - alpha), at z = VaR
+    z = np.sort(costs, axis=1)[:, -k][:, None]
+    ru = z[:, 0] + np.mean(np.maximum(costs - z, 0), axis=1) / (1 - alpha)
+    np.testing.assert_allclose(expected, ru, rtol=1e-6)
+
+
+# ------------------------------------------------------------------------------ parameterisation
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_parameterisation_keeps_gains_positive_and_constrained(name):
+    start = ctl.default_gains(name)
+    p = make_parameterisation(name, start, max_log_ratio=2.0)
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        theta = {k: jnp.asarray(rng.normal(0, 3, 2), jnp.float32) for k in p.names}
+        g = p.gains(theta)
+        assert all(np.all(np.asarray(x) > 0) for x in g)
+        back = p.init(g)
+        for k in p.names:
+            np.testing.assert_allclose(back[k], theta[k], atol=2e-5)
+        proj = p.project(theta)
+        assert all(np.all(np.abs(np.asarray(v)) <= 2.0) for v in proj.values())
+        if name == "smc2":  # reaching condition beta1 > beta2 for every theta
+            assert np.all(np.asarray(g.beta1) > np.asarray(g.beta2))
+            ratio = np.asarray(g.L) / (np.asarray(g.beta1) + np.asarray(g.beta2))
+            r0 = np.asarray(start.L) / (np.asarray(start.beta1) + np.asarray(start.beta2))
+            np.testing.assert_allclose(ratio, r0 * np.exp(theta["L_ratio"]), rtol=1e-5)
+        if name == "hosm":  # the differentiator's L scales with alpha
+            ratio = np.asarray(g.L) / np.asarray(g.alpha)
+            r0 = np.asarray(start.L) / np.asarray(start.alpha)
+            np.testing.assert_allclose(ratio, r0 * np.exp(theta["L_ratio"]), rtol=1e-5)
+    zero = p.gains({k: jnp.zeros(2, jnp.float32) for k in p.names})
+    for a, b in zip(zero, start, strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-6)
+
+
+def test_start_gains_violating_a_constraint_are_refused():
+    g = ctl.default_gains("smc2")._replace(beta1=jnp.asarray([4.0, 4.0]))
+    with pytest.raises(ConfigError, match="smc2.beta1"):
+        make_parameterisation("smc2", g)
+
+
+# ------------------------------------------------------------------------------ keys and config
+
+
+def test_training_and_heldout_keys_are_disjoint(tiny):
+    cfg = load_tune_config(str(tiny))
+    data = lambda keys: np.asarray(jax.random.key_data(keys)).reshape(-1, 2)  # noqa: E731
+    train = np.concatenate([data(training_keys(cfg, k)) for k in range(cfg.iterations)])
+    held = data(evaluation_keys(cfg.heldout_seed, cfg))
+    assert len({tuple(r) for r in train}) == len(train)  # fresh gusts every iteration
+    assert not {tuple(r) for r in train} & {tuple(r) for r in held}
+    # the in-sample evaluation set is the first M training realisations
+    insample = data(evaluation_keys(cfg.seed, cfg))
+    np.testing.assert_array_equal(insample, train[: len(insample)])
+
+
+BAD = [
+    ("[tuning]\nbogus = 1\n", "tuning.bogus"),
+    ("[tuning]\nmethod = 'newton'\n", "tuning.method"),
+    ("[tuning]\nintensities = ['stormy']\n", "tuning.intensities[0]"),
+    ("[tuning]\niterations = 0\n", "tuning.iterations"),
+    ("[objective]\nrisk = 'max'\n", "objective.risk"),
+    ("[objective]\ncvar_level = 1.5\n", "objective.cvar_level"),
+    ("[smoothing]\neps = [0.01, 0.1]\n", "smoothing.eps"),
+    ("[smoothing.controllers]\nfoo = [0.1]\n", "smoothing.controllers.foo"),
+    ("[methods]\nsmc = 'adam'\n", "methods.smc"),
+    ("[tuning]\nseed = 3\n[heldout]\nseed = 3\n", "heldout.seed"),
+    ("[tuning]\ngains = 'missing.toml'\n", "tuning.gains"),
+]
+
+
+@pytest.mark.parametrize("text,key", BAD)
+def test_bad_config_names_file_and_key(text, key, tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as err:
+        load_tune_config(str(path))
+    assert str(path) in str(err.value) and key in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+@pytest.mark.parametrize(
+    "args",
+    [["--controller", "nope"], ["--controller", "pd", "--config", "no_such_tuning_config"]],
+)
+def test_cli_bad_input_exits_2_with_one_line(args, tmp_path, capsys):
+    out = tmp_path / "out"
+    rc = main(["tune", *args, "--out", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert len(err.strip().splitlines()) == 1 and err.startswith("coaxjax tune: ")
+    assert not out.exists()  # nothing written
+
+
+def test_cli_bad_config_key_exits_2(tmp_path, capsys):
+    path = tmp_path / "bad.toml"
+    path.write_text("[optimizer]\nschedule = 'sawtooth'\n")
+    rc = main(["tune", "--controller", "all", "--config", str(path), "--out",
+               str(tmp_path / "o")])  # fmt: skip
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and "\n" not in err and "optimizer.schedule" in err and str(path) in err
+    assert not (tmp_path / "o").exists()
