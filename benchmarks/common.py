@@ -11,6 +11,9 @@ normalisation (54)-(55).
 Only factory-time information is read from coaxjax: the scenario record, the gain NamedTuples
 (as numbers) and the controller factories' keyword defaults (by `inspect`, so a changed default
 shows up as a mismatch instead of being copied here and drifting).
+
+Scope: the paper path, the RK4 plant, the nominal vehicle and the evaluation laws (exact signs,
+eps = 0); anything else raises NotImplementedError rather than being silently approximated.
 """
 
 from __future__ import annotations
@@ -43,6 +46,16 @@ GAIN_FIELDS = {
     "adaptive_backstepping": ("k1", "k2", "gamma"),
 }
 MAX_GAINS = 4
+# Law settings the references implement (keyword options of the JAX factories).
+KNOWN_SETTINGS = {
+    "pd": (),
+    "pid": ("anti_windup", "tracking_time"),
+    "nested_saturation": ("feedforward",),
+    "smc": (),
+    "smc2": ("n_sub",),
+    "hosm": ("form", "realization", "n_sub"),
+    "adaptive_backstepping": ("kw_max",),
+}
 ANTI_WINDUP_IDS = {"back_calculation": 0, "clamping": 1, "none": 2}
 HOSM_FORM_IDS = {"paper": 0, "levant": 1}
 HOSM_REALIZATION_IDS = {"integrated": 0, "direct": 1}
@@ -99,16 +112,43 @@ class LoopParams(NamedTuple):
     n_steps: int
     t0: float
     substeps: int
+    gust_every: int  # control periods per gust sample
     max_att: float
     max_pos: float
     start: np.ndarray  # (6,) initial position and velocity p_d(0), p_d'(0) [m, m/s]
 
 
 def _vehicle_dict(v: Any, drag: bool) -> dict[str, float]:
-    f = {k: float(np.asarray(getattr(v, k))) for k in (
-        "mass", "g", "Ixx", "Iyy", "Izz", "Ir1", "Ir2", "omega_r1", "omega_r2", "rho", "V", "S",
-        "b", "c_bar", "C_l", "C_m", "N_bar", "k_star", "tau_phi_max", "tau_theta_max",
-        "tau_psi_max", "thrust_max", "tilt_max", "drag_xy", "drag_z")}  # fmt: skip
+    f = {
+        k: float(np.asarray(getattr(v, k)))
+        for k in (
+            "mass",
+            "g",
+            "Ixx",
+            "Iyy",
+            "Izz",
+            "Ir1",
+            "Ir2",
+            "omega_r1",
+            "omega_r2",
+            "rho",
+            "V",
+            "S",
+            "b",
+            "c_bar",
+            "C_l",
+            "C_m",
+            "N_bar",
+            "k_star",
+            "tau_phi_max",
+            "tau_theta_max",
+            "tau_psi_max",
+            "thrust_max",
+            "tilt_max",
+            "drag_xy",
+            "drag_z",
+        )
+    }
     f["L_bar"] = 0.5 * f["rho"] * f["V"] ** 2 * f["S"] * f["b"] * f["C_l"]  # under eq. (15)
     f["M_bar"] = 0.5 * f["rho"] * f["V"] ** 2 * f["S"] * f["c_bar"] * f["C_m"]  # under (17)
     f["h"] = f["Ir1"] * f["omega_r1"] - f["Ir2"] * f["omega_r2"]  # rotor momentum of (11)-(12)
@@ -167,6 +207,9 @@ def controller_settings(scenario: Any, controller: str) -> dict[str, Any]:
         if p.default is not inspect.Parameter.empty and k != "eps"
     }
     settings.update(scenario.settings_for(controller))
+    unknown = sorted(set(settings) - set(KNOWN_SETTINGS[controller]))
+    if unknown:
+        raise NotImplementedError(f"reference {controller} does not implement settings {unknown}")
     return settings
 
 
@@ -205,6 +248,7 @@ def extract(scenario: Any, controller: str, gains: Any) -> LoopParams:
         n_steps=n,
         t0=float(scenario.t0),
         substeps=int(scenario.plant_substeps),
+        gust_every=int(scenario.gust_every),
         max_att=math.radians(scenario.max_attitude_deg),
         max_pos=float(scenario.max_position_error),
         start=path[0, :6].copy(),  # on the path with its velocity, level, not rotating
@@ -260,8 +304,9 @@ def dryden_filter(scenario: Any, intensity: float) -> GustFilter:
     the same state size (5) and the same work per step as the JAX Dryden model.
     """
     if scenario.gust not in ("dryden", "dryden_1797"):
-        raise NotImplementedError(f"in-loop reference gusts implement Dryden only, not "
-                                  f"{scenario.gust}")  # fmt: skip
+        raise NotImplementedError(
+            f"in-loop reference gusts implement Dryden only, not {scenario.gust}"
+        )
     opts = dict(scenario.gust_options)
     mean = np.asarray(opts.get("mean_wind", (0.0, 0.0, 0.0)), np.float64)
     V = max(float(np.hypot.reduce(mean)), float(opts.get("airspeed_floor", 2.0)))
@@ -270,8 +315,13 @@ def dryden_filter(scenario: Any, intensity: float) -> GustFilter:
     blocks = []
     T = L / V
     # u: first order, x' = -x/T + n/T, y = sigma sqrt(2 L/(pi V)) x
-    blocks.append((np.array([[-1.0 / T[0]]]), np.array([[1.0 / T[0]]]),
-                   np.array([[sigma[0] * math.sqrt(2.0 * L[0] / (math.pi * V))]])))  # fmt: skip
+    blocks.append(
+        (
+            np.array([[-1.0 / T[0]]]),
+            np.array([[1.0 / T[0]]]),
+            np.array([[sigma[0] * math.sqrt(2.0 * L[0] / (math.pi * V))]]),
+        )
+    )
     for i in (1, 2):
         # (1 + sqrt3 T s)/(1 + T s)^2 in controllable form: x1' = x2, x2' = (n - x1 - 2T x2)/T^2
         Ti = T[i]
@@ -282,7 +332,7 @@ def dryden_filter(scenario: Any, intensity: float) -> GustFilter:
     A = scipy.linalg.block_diag(*(b[0] for b in blocks))
     B = scipy.linalg.block_diag(*(b[1] for b in blocks))
     C = scipy.linalg.block_diag(*(b[2] for b in blocks))
-    Ad, Qd = _van_loan(A, B, scenario.control_dt, DRYDEN_NOISE_INTENSITY)
+    Ad, Qd = _van_loan(A, B, scenario.gust_dt, DRYDEN_NOISE_INTENSITY)  # sampled every gust_dt
     P = scipy.linalg.solve_continuous_lyapunov(A, -DRYDEN_NOISE_INTENSITY * B @ B.T)
     return GustFilter(Ad, _psd_sqrt(Qd), C, _psd_sqrt(P), mean)
 
@@ -293,9 +343,17 @@ def dryden_filter(scenario: Any, intensity: float) -> GustFilter:
 
 # Column layout of the (N, 16) accumulator array of the references.
 ACC = {
-    "err2": (0, 1), "eff2": (2, 3), "pos2": (4,), "max_err": (5, 6), "max_pos": (7,),
-    "tv": (8, 9), "prev_u": (10, 11), "sat": (12, 13), "failed": (14,), "fail_t": (15,),
-}  # fmt: skip
+    "err2": (0, 1),
+    "eff2": (2, 3),
+    "pos2": (4,),
+    "max_err": (5, 6),
+    "max_pos": (7,),
+    "tv": (8, 9),
+    "prev_u": (10, 11),
+    "sat": (12, 13),
+    "failed": (14,),
+    "fail_t": (15,),
+}
 N_ACC = 16
 
 

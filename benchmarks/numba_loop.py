@@ -35,14 +35,70 @@ FASTMATH = {"contract", "arcp", "reassoc", "nsz"}
 JIT = dict(cache=True, fastmath=FASTMATH, error_model="numpy")
 
 # Layout of the float parameter vector `c` (plant, design model, loops, filter, limits).
-(MASS, G, IXX, IYY, IZZ, H, LBAR, MBAR, NBAR, KSTAR, DXY, DZ,  # plant
- NIXX, NIYY, NLBAR, NMBAR, LIM0, LIM1, NIZZ, TPSI, NMASS, NG, TILT, TMAX,  # nominal
- KPO, KDO, KPZ, KIZ, KDZ, KPY, KDY,  # outer, altitude and yaw loops
- A00, A01, A10, A11, B0, B1, OM, ZE,  # command filter
- DT, T0, MAXATT, MAXPOS, TRACK, KWMAX, X0) = range(46)  # fmt: skip
+(
+    MASS,
+    G,
+    IXX,
+    IYY,
+    IZZ,
+    H,
+    LBAR,
+    MBAR,
+    NBAR,
+    KSTAR,
+    DXY,
+    DZ,  # plant
+    NIXX,
+    NIYY,
+    NLBAR,
+    NMBAR,
+    LIM0,
+    LIM1,
+    NIZZ,
+    TPSI,
+    NMASS,
+    NG,
+    TILT,
+    TMAX,  # nominal
+    KPO,
+    KDO,
+    KPZ,
+    KIZ,
+    KDZ,
+    KPY,
+    KDY,  # outer, altitude and yaw loops
+    A00,
+    A01,
+    A10,
+    A11,
+    B0,
+    B1,
+    OM,
+    ZE,  # command filter
+    DT,
+    T0,
+    MAXATT,
+    MAXPOS,
+    TRACK,
+    KWMAX,
+    X0,
+) = range(46)
 NC = X0 + 6  # X0 .. X0 + 5: initial position and velocity
 # Layout of the int parameter vector `ci`.
-CID, NSTEPS, NSUB_PLANT, AW, HAS_TRACK, HAS_KWMAX, FF, FORM, REALIZATION, NSUB_DIFF, NCI = range(11)
+(
+    CID,
+    NSTEPS,
+    NSUB_PLANT,
+    AW,
+    HAS_TRACK,
+    HAS_KWMAX,
+    FF,
+    FORM,
+    REALIZATION,
+    NSUB_DIFF,
+    GUST_EVERY,
+    NCI,
+) = range(12)
 # Controller state per axis: integral, differentiator z0..z2, HOSM u, u', gust estimate, started.
 XI, DZ0, DZ1, DZ2, HU, HUD, KW, STARTED, NSTATE = range(9)
 
@@ -52,11 +108,39 @@ def pack(p: LoopParams) -> tuple[np.ndarray, np.ndarray]:
     P, N, st = p.plant, p.nominal, p.settings
     c = np.zeros(NC)
     c[[MASS, G, IXX, IYY, IZZ, H, LBAR, MBAR, NBAR, KSTAR, DXY, DZ]] = [
-        P[k] for k in ("mass", "g", "Ixx", "Iyy", "Izz", "h", "L_bar", "M_bar", "N_bar",
-                       "k_star", "drag_xy", "drag_z")]  # fmt: skip
+        P[k]
+        for k in (
+            "mass",
+            "g",
+            "Ixx",
+            "Iyy",
+            "Izz",
+            "h",
+            "L_bar",
+            "M_bar",
+            "N_bar",
+            "k_star",
+            "drag_xy",
+            "drag_z",
+        )
+    ]
     c[[NIXX, NIYY, NLBAR, NMBAR, LIM0, LIM1, NIZZ, TPSI, NMASS, NG, TILT, TMAX]] = [
-        N[k] for k in ("Ixx", "Iyy", "L_bar", "M_bar", "tau_phi_max", "tau_theta_max", "Izz",
-                       "tau_psi_max", "mass", "g", "tilt_max", "thrust_max")]  # fmt: skip
+        N[k]
+        for k in (
+            "Ixx",
+            "Iyy",
+            "L_bar",
+            "M_bar",
+            "tau_phi_max",
+            "tau_theta_max",
+            "Izz",
+            "tau_psi_max",
+            "mass",
+            "g",
+            "tilt_max",
+            "thrust_max",
+        )
+    ]
     c[[KPO, KDO]] = p.outer
     c[[KPZ, KIZ, KDZ]] = p.altitude
     c[[KPY, KDY]] = p.yaw
@@ -65,6 +149,7 @@ def pack(p: LoopParams) -> tuple[np.ndarray, np.ndarray]:
     c[X0 : X0 + 6] = p.start
     ci = np.zeros(NCI, np.int64)
     ci[CID], ci[NSTEPS], ci[NSUB_PLANT] = p.controller_id, p.n_steps, p.substeps
+    ci[GUST_EVERY] = p.gust_every
     if p.controller == "pid":
         ci[AW] = ANTI_WINDUP_IDS[st["anti_windup"]]
         ci[HAS_TRACK] = st["tracking_time"] is not None
@@ -267,6 +352,7 @@ def realisation(i, ci, c, g, path, wind, Ad, Lq, Cg, P0, mean, jitter, acc):
             gn[j] = np.random.standard_normal()  # noqa: NPY002 (Numba: legacy API)
         _matvec(P0, gn, gx)
     z_int = 0.0
+    w0 = w1 = w2 = 0.0
     a_ = acc[i]
     a_[15] = np.nan
     failed = False
@@ -274,11 +360,12 @@ def realisation(i, ci, c, g, path, wind, Ad, Lq, Cg, P0, mean, jitter, acc):
         t = k * dt
         ex, ey, ez = path[k, 0] - x[0], path[k, 1] - x[1], path[k, 2] - x[2]
         evx, evy, evz = path[k, 3] - x[3], path[k, 4] - x[4], path[k, 5] - x[5]
-        # outer position loop: theta_d = atan(a_x / g), phi_d = atan(-a_y cos theta_d / g)
+        # outer loop: theta_d = atan(a_x / g), phi_d = atan(-a_y cos theta_d / g) at psi = 0
         axc = path[k, 6] + c[KPO] * ex + c[KDO] * evx
         ayc = path[k, 7] + c[KPO] * ey + c[KDO] * evy
-        r[1] = _clip(math.atan(axc / c[NG]), -c[TILT], c[TILT])
-        r[0] = _clip(math.atan(-ayc * math.cos(r[1]) / c[NG]), -c[TILT], c[TILT])
+        cps, sps = math.cos(x[8]), math.sin(x[8])  # rotated by the measured yaw
+        r[1] = _clip(math.atan((cps * axc + sps * ayc) / c[NG]), -c[TILT], c[TILT])
+        r[0] = _clip(math.atan((sps * axc - cps * ayc) * math.cos(r[1]) / c[NG]), -c[TILT], c[TILT])
         for a in range(2):  # command filter: outputs at the start of the step, ZOH update
             ref_a[a], ref_r[a] = fa[a], fr[a]
             ref_acc[a] = c[OM] ** 2 * (r[a] - fa[a]) - 2.0 * c[ZE] * c[OM] * fr[a]
@@ -291,7 +378,8 @@ def realisation(i, ci, c, g, path, wind, Ad, Lq, Cg, P0, mean, jitter, acc):
         u_z = c[NMASS] * (c[NG] + path[k, 8] + c[KPZ] * ez + c[KIZ] * z_int + c[KDZ] * evz)
         thrust = _clip(u_z / max(tilt_cos, TILT_COS_FLOOR), 0.0, c[TMAX])
         z_int = _clip(z_int + ez * dt, -Z_INT_LIMIT, Z_INT_LIMIT)
-        if in_loop:  # wind_k = C x_k + mean, x_{k+1} = Ad x_k + Lq n_k (exact discretisation)
+        if in_loop and k % ci[GUST_EVERY] == 0:
+            # every gust_dt: wind = C x + mean, x <- Ad x + Lq n (exact discretisation), held
             w0, w1, w2 = mean[0], mean[1], mean[2]
             for j in range(ng):
                 w0 += Cg[0, j] * gx[j]
@@ -302,7 +390,7 @@ def realisation(i, ci, c, g, path, wind, Ad, Lq, Cg, P0, mean, jitter, acc):
             _matvec(Lq, gn, gx)
             for j in range(ng):
                 gx[j] += gy[j]
-        else:
+        elif not in_loop:
             w0, w1, w2 = wind[i, k, 0], wind[i, k, 1], wind[i, k, 2]
         for j in range(12):
             xn[j] = x[j]
@@ -390,8 +478,13 @@ def simulate(
     if wind is not None:
         n = wind.shape[0]
         wind = np.ascontiguousarray(wind, np.float64)
-        gust_arrays = (np.zeros((0, 0)), np.zeros((0, 0)), np.zeros((3, 0)), np.zeros((0, 0)),
-                       np.zeros(3))  # fmt: skip
+        gust_arrays = (
+            np.zeros((0, 0)),
+            np.zeros((0, 0)),
+            np.zeros((3, 0)),
+            np.zeros((0, 0)),
+            np.zeros(3),
+        )
     else:
         if gust is None or n is None:
             raise ValueError("give wind=(N, n_steps, 3) or both n and gust")

@@ -43,8 +43,9 @@ def state_derivative(P: dict[str, Any], s: tuple, thrust, tau, wind) -> tuple:
     ay = a * (cf * st * sp - sf * cp) + P["drag_xy"] * (wind[1] - vy) / m
     az = a * (cf * ct) - P["g"] + P["drag_z"] * (wind[2] - vz) / m
     # (3): eta' = W_eta^-1 Omega, cos(theta) floored away from 0
-    ct = np.where(np.abs(ct) < COS_THETA_FLOOR, np.where(ct < 0, -COS_THETA_FLOOR,
-                                                         COS_THETA_FLOOR), ct)  # fmt: skip
+    ct = np.where(
+        np.abs(ct) < COS_THETA_FLOOR, np.where(ct < 0, -COS_THETA_FLOOR, COS_THETA_FLOOR), ct
+    )
     sq_cr = sf * q + cf * r
     dphi = p + st / ct * sq_cr
     dth = cf * q - sf * r
@@ -81,12 +82,21 @@ def _spow(x, p):
 
 def law_init(p: LoopParams, n: int, dtype: Any) -> dict[str, np.ndarray]:
     z = np.zeros((n, 2), dtype)
-    return {"xi": z, "z0": z, "z1": z, "z2": z, "u": z, "u_dot": z, "kw": z,
-            "started": np.zeros((n, 2), bool)}  # fmt: skip
+    return {
+        "xi": z,
+        "z0": z,
+        "z1": z,
+        "z2": z,
+        "u": z,
+        "u_dot": z,
+        "kw": z,
+        "started": np.zeros((n, 2), bool),
+    }
 
 
-def law_step(p: LoopParams, g: list, dm: DesignModel, st: dict, ang, rate, ref_a, ref_r,
-             ref_acc, dt):  # fmt: skip
+def law_step(
+    p: LoopParams, g: list, dm: DesignModel, st: dict, ang, rate, ref_a, ref_r, ref_acc, dt
+):
     """One sample of the attitude law p.controller: returns (tau (N, 2) [N m], new state).
 
     g: gain columns, g[j] (2,) = GAIN_FIELDS[controller][j] for (roll, pitch)."""
@@ -266,11 +276,13 @@ def simulate(
         ex, ey, ez = pd_[0] - s[0], pd_[1] - s[1], pd_[2] - s[2]
         evx, evy, evz = vd[0] - s[3], vd[1] - s[4], vd[2] - s[5]
         # outer position loop (docs/closed_loop.md 2): theta_d = atan(a_x/g),
-        # phi_d = atan(-a_y cos(theta_d)/g), clipped to the tilt limit
+        # phi_d = atan(-a_y cos(theta_d)/g) at psi = 0, clipped to the tilt limit
         axc = ad[0] + kpo * ex + kdo * evx
         ayc = ad[1] + kpo * ey + kdo * evy
-        th_c = np.clip(np.arctan(axc / grav), -tilt, tilt)
-        ph_c = np.clip(np.arctan(-ayc * np.cos(th_c) / grav), -tilt, tilt)
+        # rotated by the measured yaw: (u, v) = M(psi) (a_x, a_y) / g, M = M^-1
+        cps, sps = np.cos(s[8]), np.sin(s[8])
+        th_c = np.clip(np.arctan((cps * axc + sps * ayc) / grav), -tilt, tilt)
+        ph_c = np.clip(np.arctan((sps * axc - cps * ayc) * np.cos(th_c) / grav), -tilt, tilt)
         r = np.stack([ph_c, th_c], axis=1)
         # command filter: outputs at the start of the step, then the exact ZOH update
         ref_a, ref_r = f_ang, f_rate
@@ -286,8 +298,9 @@ def simulate(
         thrust = np.clip(u_z / np.maximum(tilt_cos, cast(TILT_COS_FLOOR)), cast(0.0), thr_max)
         z_int = np.clip(z_int + ez * dt, -cast(Z_INT_LIMIT), cast(Z_INT_LIMIT))
         if wind is None:
-            wk = gx @ Cg + mean
-            gx = gx @ Ad + rng.standard_normal(gx.shape, dtype) @ Lq
+            if k % p.gust_every == 0:  # gust sampled every gust_dt, held in between
+                wk = gx @ Cg + mean
+                gx = gx @ Ad + rng.standard_normal(gx.shape, dtype) @ Lq
             w = (wk[:, 0], wk[:, 1], wk[:, 2])
         else:
             w = (wind[:, k, 0], wind[:, k, 1], wind[:, k, 2])

@@ -1,11 +1,63 @@
-"""`coaxjax bench` (WIP)."""
+"""`coaxjax bench`: throughput of the JAX closed loop against the NumPy and Numba references.
+
+For every controller and every requested number of realisations N, on the paper scenario
+(configs/scenarios/paper.toml: full 6-DOF, RK4, Dryden gust, 1 ms control period) and a short
+horizon `duration`, it measures in the same run:
+  * JAX: `jax.jit(make_batch_rollout(...))`, the path the sweeps use, float32;
+  * NumPy: benchmarks/numpy_loop.py, vectorised over realisations, float32, gust in the loop,
+    one thread (BLAS threads off);
+  * Numba: benchmarks/numba_loop.py, `prange` over realisations, float64, gust in the loop,
+    NUMBA_NUM_THREADS threads (all cores).
+JAX uses what XLA chooses (its intra-op thread pool). The process CPU time over the wall time
+(`cpu_per_wall`) is reported next to every rate: on a shared machine it shows how many cores
+each implementation actually got.
+Throughput is realisation-steps per second, a realisation-step being one millisecond of
+simulated flight of one realisation: N * duration / 1 ms, divided by the median wall time of
+`repeats` runs after a warm-up run (JAX: `block_until_ready`). The baselines are slow, so they
+run fewer steps (chosen so that one run takes about BASELINE_RUN_S seconds, never more than
+`duration`); what is reported is what was measured, with its N and step count, never
+extrapolated.
+
+Each implementation runs in its own fresh subprocess (`python -m coaxjax.bench --worker ...`),
+so peak memory is the subprocess's peak resident set (`resource.getrusage`, maxrss) and the
+JAX compile times are honest: "cold" compiles into an empty persistent compilation cache
+(DIR/jax_cache, `jax_persistent_cache_min_compile_time_secs = 0`), "cached" is a second fresh
+process compiling the same function from that cache. Compile time is lowering + XLA
+compilation of `jit(make_batch_rollout)` for one N.
+"""
 
 from __future__ import annotations
 
+import json
+import math
+import os
+import platform
+import resource
+import shutil
+import subprocess
 import sys
+import time
+from pathlib import Path
 from types import ModuleType
+from typing import Any
 
-from coaxjax.config import REPO_ROOT
+from coaxjax.config import REPO_ROOT, ConfigError
+
+DEFAULT_REALISATIONS = (1000, 10000)
+DEFAULT_DURATION = 0.25  # s of simulated flight per JAX run (250 control steps)
+REPEATS = 3  # timed runs after the warm-up; the median is reported
+BASELINE_RUN_S = 1.0  # target wall time of one baseline run [s]
+MIN_BASELINE_STEPS = 20
+MAX_REALISATIONS = 10_000_000
+MAX_DURATION = 3600.0
+WORKER_TIMEOUT_S = 3600.0
+BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+# Targets of issue 9 (reported against, never assumed)
+TARGET_JAX_STEPS_PER_S = 2e7
+TARGET_OVER_NUMPY = 10.0
+TARGET_OVER_NUMBA = 2.0
+TARGET_COMPILE_COLD_S = 10.0
+TARGET_COMPILE_CACHED_S = 2.0
 
 
 def import_benchmarks() -> tuple[ModuleType, ModuleType, ModuleType]:
@@ -17,3 +69,438 @@ def import_benchmarks() -> tuple[ModuleType, ModuleType, ModuleType]:
     from benchmarks import common, numba_loop, numpy_loop
 
     return common, numpy_loop, numba_loop
+
+
+# --------------------------------------------------------------------------------------------
+# Workers (run in a fresh subprocess each)
+# --------------------------------------------------------------------------------------------
+
+
+def _peak_rss_mb() -> float:
+    """Peak resident set size of this process so far [MiB] (Linux reports KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def _scenario(duration: float):
+    from coaxjax.config import load_scenario
+
+    return load_scenario("paper").replace(duration=duration)
+
+
+def _realisation_steps(scenario: Any, n: int, steps: int) -> float:
+    """N * steps control periods in units of 1 ms of simulated flight."""
+    return n * steps * scenario.control_dt / 1e-3
+
+
+def _jax_worker(spec: dict[str, Any]) -> dict[str, Any]:
+    import jax
+
+    if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+        jax.config.update("jax_num_cpu_devices", os.cpu_count() or 1)  # as the CLI (sweeps)
+    jax.config.update("jax_compilation_cache_dir", spec["cache_dir"])
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    import jax.numpy as jnp
+    import numpy as np
+
+    from coaxjax import controllers as ctl
+    from coaxjax.rollout import make_batch_rollout, realisation_keys
+
+    sc = _scenario(spec["duration"])
+    gains = ctl.default_gains(spec["controller"])
+    from jax.sharding import NamedSharding
+    from jax.sharding import PartitionSpec as P
+
+    from coaxjax.sweep import local_mesh
+
+    mesh = local_mesh()  # realisations sharded over one device per core, as in the sweeps
+    shard = NamedSharding(mesh, P("r"))
+    fn = jax.jit(make_batch_rollout(sc, spec["controller"]))
+    intensity = jnp.float32(sc.intensity)
+    rows = []
+    rss0 = _peak_rss_mb()
+    for n in spec["realisations"]:
+        n_pad = -(-n // mesh.size) * mesh.size
+        keys = jax.device_put(realisation_keys(0, 0, np.arange(n_pad)), shard)
+        t = time.perf_counter()
+        lowered = fn.lower(gains, keys, intensity)
+        t_lower = time.perf_counter() - t
+        compiled = lowered.compile()
+        t_compile = time.perf_counter() - t
+        row: dict[str, Any] = {
+            "n": n,
+            "devices": mesh.size,
+            "steps": sc.n_steps,
+            "lower_s": t_lower,
+            "compile_s": t_compile,
+        }
+        try:
+            mem = compiled.memory_analysis()
+            row["xla_temp_bytes"] = int(mem.temp_size_in_bytes)
+            row["xla_argument_bytes"] = int(mem.argument_size_in_bytes)
+        except Exception:  # noqa: BLE001 - memory analysis is optional on some backends
+            pass
+        if spec["time"]:
+            t = time.perf_counter()
+            jax.block_until_ready(compiled(gains, keys, intensity))  # warm-up
+            row["first_run_s"] = time.perf_counter() - t
+            walls, cpus = [], []
+            for _ in range(spec["repeats"]):
+                w, c = time.perf_counter(), time.process_time()
+                jax.block_until_ready(compiled(gains, keys, intensity))
+                walls.append(time.perf_counter() - w)
+                cpus.append(time.process_time() - c)
+            row |= _rates(sc, n, sc.n_steps, walls, cpus)
+        row["peak_rss_mb"] = _peak_rss_mb()
+        rows.append(row)
+    cache_files = sum(1 for p in Path(spec["cache_dir"]).rglob("*") if p.is_file())
+    return {
+        "rows": rows,
+        "rss_after_import_mb": rss0,
+        "cache_entries": cache_files,
+        "devices": [str(d) for d in jax.devices()],
+    }
+
+
+def _rates(sc: Any, n: int, steps: int, walls: list[float], cpus: list[float]) -> dict:
+    import numpy as np
+
+    med = float(np.median(walls))
+    rs = _realisation_steps(sc, n, steps)
+    return {
+        "wall_s": walls,
+        "wall_s_median": med,
+        "cpu_s_median": float(np.median(cpus)),
+        "steps_per_s": rs / med,
+        "cpu_per_wall": float(np.median(cpus)) / med,
+    }
+
+
+def _baseline_worker(spec: dict[str, Any]) -> dict[str, Any]:
+    import numpy as np
+
+    from coaxjax import controllers as ctl
+
+    common, numpy_loop, numba_loop = import_benchmarks()
+    impl = spec["impl"]
+    full = _scenario(spec["duration"])
+    gains = ctl.default_gains(spec["controller"])
+    gust = common.dryden_filter(full, full.intensity)
+    rss0 = _peak_rss_mb()
+
+    def params(steps: int):
+        return common.extract(
+            full.replace(duration=steps * full.control_dt), spec["controller"], gains
+        )
+
+    if impl == "numpy":
+        run = lambda p, n: numpy_loop.simulate(p, n=n, gust=gust, dtype=np.float32)
+        first = None
+    else:
+        run = lambda p, n: numba_loop.simulate(p, n=n, gust=gust)
+        t = time.perf_counter()
+        run(params(2), 2)  # compiles, or loads benchmarks/__pycache__ (cache=True)
+        first = time.perf_counter() - t
+    rows = []
+    for n in spec["realisations"]:
+        probe = min(MIN_BASELINE_STEPS, full.n_steps)
+        t = time.perf_counter()
+        run(params(probe), n)
+        per_step = (time.perf_counter() - t) / probe
+        steps = int(min(full.n_steps, max(probe, BASELINE_RUN_S / max(per_step, 1e-12))))
+        p = params(steps)
+        walls, cpus = [], []
+        for _ in range(spec["repeats"]):
+            w, c = time.perf_counter(), time.process_time()
+            run(p, n)
+            walls.append(time.perf_counter() - w)
+            cpus.append(time.process_time() - c)
+        rows.append(
+            {
+                "n": n,
+                "steps": steps,
+                **_rates(full, n, steps, walls, cpus),
+                "peak_rss_mb": _peak_rss_mb(),
+            }
+        )
+    out: dict[str, Any] = {"rows": rows, "rss_after_import_mb": rss0}
+    if first is not None:
+        out["first_call_s"] = first
+        import numba
+
+        out["threads"] = numba.config.NUMBA_NUM_THREADS
+    return out
+
+
+def _worker_main(arg: str) -> None:
+    spec = json.loads(arg)
+    result = _jax_worker(spec) if spec["impl"] == "jax" else _baseline_worker(spec)
+    print("BENCH-RESULT " + json.dumps(result), flush=True)
+
+
+def _spawn(spec: dict[str, Any]) -> dict[str, Any]:
+    """Run one worker in a fresh interpreter; returns its result dict."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join([str(REPO_ROOT), env.get("PYTHONPATH", "")]).rstrip(
+        os.pathsep
+    )
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)  # the worker sets its own cache directory
+    if spec["impl"] == "numpy":  # the NumPy baseline is single-threaded: no BLAS threads for
+        for var in BLAS_THREAD_VARS:  # its (N, 5) x (5, 5) gust products
+            env[var] = "1"
+    proc = subprocess.run(
+        [sys.executable, "-m", "coaxjax.bench", "--worker", json.dumps(spec)],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=WORKER_TIMEOUT_S,
+        cwd=str(REPO_ROOT),
+    )
+    for line in reversed(proc.stdout.splitlines()):
+        if line.startswith("BENCH-RESULT "):
+            return json.loads(line[len("BENCH-RESULT ") :])
+    tail = (proc.stderr or proc.stdout).strip().splitlines()[-1:] or ["no output"]
+    raise RuntimeError(
+        f"bench worker {spec['impl']}/{spec['controller']} failed "
+        f"(exit {proc.returncode}): {tail[0]}"
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# The command
+# --------------------------------------------------------------------------------------------
+
+
+def machine_info() -> dict[str, Any]:
+    """CPU model, core count, load average and library versions (for docs/performance.md)."""
+    import jax
+    import numpy as np
+
+    model = platform.processor() or "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    info = {
+        "cpu_model": model,
+        "cores": os.cpu_count(),
+        "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+        "numpy": np.__version__,
+    }
+    try:
+        import numba
+
+        info["numba"] = numba.__version__
+    except ImportError:
+        info["numba"] = None
+    return info
+
+
+def _validate(realisations: list[int] | None, duration: float | None, controllers: str):
+    from coaxjax.simulate import resolve_controllers
+
+    names = resolve_controllers(controllers)
+    ns = list(DEFAULT_REALISATIONS if realisations is None else realisations)
+    for n in ns:
+        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_REALISATIONS:
+            raise ConfigError(
+                "--realisations", "", f"must be integers in [1, {MAX_REALISATIONS}], got {n!r}"
+            )
+    d = DEFAULT_DURATION if duration is None else float(duration)
+    dt = _scenario(DEFAULT_DURATION).control_dt
+    if not (math.isfinite(d) and dt <= d <= MAX_DURATION):
+        raise ConfigError(
+            "--duration",
+            "",
+            f"must be in [{dt:g}, {MAX_DURATION:g}] s (at least "
+            f"one control period), got {duration!r}",
+        )
+    return names, sorted(set(ns)), d
+
+
+def _best(rows: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The row of the largest N (the headline number)."""
+    timed = [r for r in rows if "steps_per_s" in r]
+    return max(timed, key=lambda r: r["n"]) if timed else None
+
+
+def run_bench(
+    realisations: list[int] | None = None,
+    duration: float | None = None,
+    controllers: str = "all",
+    baselines: bool = True,
+    out: str | Path = "out/bench",
+    as_json: bool = False,
+    repeats: int = REPEATS,
+) -> dict[str, Any]:
+    """Measure and write DIR/summary.json; returns the summary (summary["message"]: the table
+    or, with as_json, the JSON text)."""
+    from coaxjax import results
+
+    names, ns, d = _validate(realisations, duration, controllers)
+    out = Path(out)
+    cache_dir = out / "jax_cache"
+    before = machine_info()
+    t_start = time.perf_counter()
+    per: dict[str, Any] = {}
+    for name in names:
+        shutil.rmtree(cache_dir, ignore_errors=True)  # cold: an empty persistent cache
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        base = {
+            "controller": name,
+            "realisations": ns,
+            "duration": d,
+            "repeats": repeats,
+            "cache_dir": str(cache_dir.resolve()),
+        }
+        cold = _spawn(base | {"impl": "jax", "time": True})
+        cached = _spawn(base | {"impl": "jax", "time": False})
+        entry: dict[str, Any] = {"jax": cold, "jax_cached": cached}
+        if baselines:
+            entry["numpy"] = _spawn(base | {"impl": "numpy"})
+            entry["numba"] = _spawn(base | {"impl": "numba"})
+        per[name] = _headline(entry)
+    shutil.rmtree(cache_dir, ignore_errors=True)
+    summary: dict[str, Any] = {
+        "command": "bench",
+        "scenario": "paper",
+        "duration_s": d,
+        "realisations": ns,
+        "repeats": repeats,
+        "baselines": baselines,
+        "unit": "realisation-steps per second (1 step = 1 ms of simulated flight)",
+        "machine": before,
+        "load_average_after": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+        "wall_time_s": time.perf_counter() - t_start,
+        "controllers": per,
+        "targets": _targets(per),
+    }
+    text = _table(summary)
+    summary["table"] = text
+    path = results.write_summary(out, summary)
+    results.write_text(out / "summary.md", text)
+    summary["message"] = path.read_text().rstrip() if as_json else text
+    return summary
+
+
+def _headline(entry: dict[str, Any]) -> dict[str, Any]:
+    """Per-controller summary: the three headline rates (largest N), compile, memory, details."""
+    jax_rows = entry["jax"]["rows"]
+    best = _best(jax_rows)
+    h: dict[str, Any] = {
+        "jax_steps_per_s": best["steps_per_s"] if best else None,
+        "numpy_steps_per_s": None,
+        "numba_steps_per_s": None,
+        "n": best["n"] if best else None,
+        "compile_cold_s": jax_rows[0]["compile_s"],
+        "compile_cached_s": entry["jax_cached"]["rows"][0]["compile_s"],
+        "jax_peak_rss_mb": max(r["peak_rss_mb"] for r in jax_rows),
+        "jax_cpu_per_wall": best["cpu_per_wall"] if best else None,
+    }
+    for impl in ("numpy", "numba"):
+        if impl in entry:
+            b = _best(entry[impl]["rows"])
+            h[f"{impl}_steps_per_s"] = b["steps_per_s"]
+            h[f"{impl}_n"], h[f"{impl}_steps"] = b["n"], b["steps"]
+            h[f"{impl}_peak_rss_mb"] = max(r["peak_rss_mb"] for r in entry[impl]["rows"])
+            h[f"{impl}_cpu_per_wall"] = b["cpu_per_wall"]
+            h[f"jax_over_{impl}"] = h["jax_steps_per_s"] / b["steps_per_s"]
+    h["details"] = entry
+    return h
+
+
+def _targets(per: dict[str, Any]) -> dict[str, Any]:
+    """Issue-9 targets evaluated on the measurements (JAX rate at N >= 1e4 only)."""
+    out: dict[str, Any] = {}
+    for name, h in per.items():
+        big = (h["n"] or 0) >= 10_000
+        t = {
+            "jax_steps_per_s_ge_2e7": (h["jax_steps_per_s"] >= TARGET_JAX_STEPS_PER_S)
+            if big
+            else None,
+            "compile_cold_lt_10s": h["compile_cold_s"] < TARGET_COMPILE_COLD_S,
+            "compile_cached_lt_2s": h["compile_cached_s"] < TARGET_COMPILE_CACHED_S,
+        }
+        if h.get("jax_over_numpy") is not None:
+            t["jax_ge_10x_numpy"] = h["jax_over_numpy"] >= TARGET_OVER_NUMPY
+            t["jax_ge_2x_numba"] = h["jax_over_numba"] >= TARGET_OVER_NUMBA
+        out[name] = t
+    return out
+
+
+def _fmt(v: float | None, fmt: str = "{:.3g}") -> str:
+    return "-" if v is None else fmt.format(v)
+
+
+def _table(s: dict[str, Any]) -> str:
+    from coaxjax.results import markdown_table
+
+    m = s["machine"]
+    lines = [
+        f"coaxjax bench: paper scenario, {s['duration_s']:g} s per JAX run, N = "
+        f"{', '.join(str(n) for n in s['realisations'])}; {m['cpu_model']}, {m['cores']} cores, "
+        f"load average {m['load_average'][0]:.2f} before, {s['load_average_after'][0]:.2f} after",
+        "realisation-steps/s (1 step = 1 ms of flight of one realisation); baselines at the "
+        "N and step count shown, measured, not extrapolated; cores used = CPU time / wall time",
+        "",
+    ]
+    head = [
+        "controller",
+        "JAX",
+        "NumPy (N, steps)",
+        "Numba (N, steps)",
+        "JAX/NumPy",
+        "JAX/Numba",
+        "compile cold [s]",
+        "compile cached [s]",
+        "peak RSS JAX [MiB]",
+        "cores used J/Np/Nb",
+    ]
+    rows = []
+    for name, h in s["controllers"].items():
+
+        def base(impl: str, h: dict = h) -> str:
+            if h[f"{impl}_steps_per_s"] is None:
+                return "-"
+            return f"{h[f'{impl}_steps_per_s']:.3g} ({h[f'{impl}_n']}, {h[f'{impl}_steps']})"
+
+        rows.append(
+            [
+                name,
+                f"{_fmt(h['jax_steps_per_s'])} (N={h['n']})",
+                base("numpy"),
+                base("numba"),
+                _fmt(h.get("jax_over_numpy")),
+                _fmt(h.get("jax_over_numba")),
+                f"{h['compile_cold_s']:.2f}",
+                f"{h['compile_cached_s']:.2f}",
+                f"{h['jax_peak_rss_mb']:.0f}",
+                "/".join(
+                    _fmt(h.get(f"{i}_cpu_per_wall"), "{:.1f}") for i in ("jax", "numpy", "numba")
+                ),
+            ]
+        )
+    lines.append(markdown_table(head, rows))
+    per_n = ["controller", *[f"JAX N={n}" for n in s["realisations"]]]
+    rows = []
+    for name, h in s["controllers"].items():
+        by_n = {r["n"]: r for r in h["details"]["jax"]["rows"]}
+        rows.append([name, *[_fmt(by_n[n].get("steps_per_s")) for n in s["realisations"]]])
+    lines.append(markdown_table(per_n, rows))
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 3 and sys.argv[1] == "--worker":
+        _worker_main(sys.argv[2])
+    else:
+        print(
+            "usage: coaxjax bench ... (this module's __main__ is the internal worker)",
+            file=sys.stderr,
+        )
+        sys.exit(2)

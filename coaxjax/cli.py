@@ -199,6 +199,30 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def configure_jax() -> None:
+    """Runtime defaults of the CLI (not of the library):
+
+    * one CPU device per core, unless XLA_FLAGS already sets a host device count: the sweep
+      shards realisations over devices, and XLA runs one device's loop on one core (measured
+      x1.7 on two cores, docs/performance.md); results do not depend on the device count;
+    * the persistent compilation cache, in $JAX_COMPILATION_CACHE_DIR or ~/.cache/coaxjax.
+    """
+    import os
+
+    import jax
+
+    if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+        try:
+            jax.config.update("jax_num_cpu_devices", os.cpu_count() or 1)
+        except RuntimeError:  # backend already initialised (library use, tests): keep it
+            pass
+    cache = os.environ.get("JAX_COMPILATION_CACHE_DIR") or os.path.join(
+        os.path.expanduser("~"), ".cache", "coaxjax", "jax"
+    )
+    jax.config.update("jax_compilation_cache_dir", cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the `coaxjax` console script; returns the exit status."""
     try:
@@ -208,6 +232,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except SystemExit as err:  # --help
         return int(err.code or 0)
+    configure_jax()
     try:
         summary = args.handler(args)
     except (ConfigError, UsageError) as err:

@@ -159,6 +159,7 @@ SCENARIO_KEYS = {
         "duration",
         "t0",
         "control_dt",
+        "gust_dt",
         "plant_substeps",
         "integrator",
         "vehicle",
@@ -199,6 +200,7 @@ class Scenario:
     duration: float = 30.0
     t0: float = 0.0
     control_dt: float = 1e-3
+    gust_dt: float = 1e-2
     plant_substeps: int = 1
     integrator: str = "rk4"
     vehicle: VehicleParams = dataclasses.field(default_factory=VehicleParams.default)
@@ -221,6 +223,11 @@ class Scenario:
     @property
     def n_steps(self) -> int:
         return int(round(self.duration / self.control_dt))
+
+    @property
+    def gust_every(self) -> int:
+        """Control periods per gust sample."""
+        return max(1, int(round(self.gust_dt / self.control_dt)))
 
     def settings_for(self, controller: str) -> dict[str, Any]:
         return dict(dict(self.controller_settings).get(controller, ()))
@@ -298,6 +305,24 @@ def scenario_from_dict(data: Mapping[str, Any], source: Any) -> Scenario:
         raise ConfigError(source, "scenario.t0", f"must be < duration ({duration} s)")
     if dt > 0.01:
         raise ConfigError(source, "scenario.control_dt", f"must be <= 0.01 s, got {dt}")
+    if "gust_dt" in sc:
+        gdt = as_float(sc["gust_dt"], source, "scenario.gust_dt", positive=True, high=0.1)
+        ratio = gdt / dt
+        if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+            raise ConfigError(
+                source,
+                "scenario.gust_dt",
+                f"must be a whole multiple of control_dt ({dt} s), got {gdt}",
+            )
+        fields["gust_dt"] = gdt
+    gdt = fields.get("gust_dt", Scenario.gust_dt)
+    steps = duration / gdt
+    if abs(steps - round(steps)) > 1e-6:
+        raise ConfigError(
+            source,
+            "scenario.duration",
+            f"must be a whole multiple of gust_dt ({gdt} s), got {duration}",
+        )
     if duration / dt > 1e7:
         raise ConfigError(source, "scenario.duration", "more than 1e7 control steps")
 

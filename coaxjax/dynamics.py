@@ -85,12 +85,27 @@ def state_derivative(
     vel = state[3:6]
     eta = state[6:9]
     omega = state[9:12]
-    thrust_body = jnp.stack([jnp.zeros_like(thrust), jnp.zeros_like(thrust), thrust])
-    drag = jnp.stack([vehicle.drag_xy, vehicle.drag_xy, vehicle.drag_z]) * (wind - vel)
-    gravity = jnp.stack([0.0, 0.0, -vehicle.g])
-    # (2) with z up: m V' = Phi (0, 0, T) + (0, 0, -m g) (+ air-relative drag)
-    acc = rotation_matrix(eta) @ thrust_body / vehicle.mass + gravity + drag / vehicle.mass
+    drag_coeff = jnp.stack([vehicle.drag_xy, vehicle.drag_xy, vehicle.drag_z])
+    drag = drag_coeff.reshape(drag_coeff.shape + (1,) * (vel.ndim - 1)) * (wind - vel)
+    # (2) with z up: m V' = Phi (0, 0, T) + (0, 0, -m g) (+ air-relative drag); Phi (0, 0, T)
+    # is T times the third column of Phi (written out: no matrix product, so the same code
+    # runs on one state (12,) or a batch-last block (12, N))
+    phi, theta, psi = eta[0], eta[1], eta[2]
+    cf, sf, ct, st = jnp.cos(phi), jnp.sin(phi), jnp.cos(theta), jnp.sin(theta)
+    cp, sp = jnp.cos(psi), jnp.sin(psi)
+    tm = thrust / vehicle.mass
+    acc = (
+        jnp.stack(
+            [
+                tm * (cf * st * cp + sf * sp),
+                tm * (cf * st * sp - sf * cp),
+                tm * (cf * ct) - vehicle.g,
+            ]
+        )
+        + drag / vehicle.mass
+    )
     inertia = jnp.stack([vehicle.Ixx, vehicle.Iyy, vehicle.Izz])
+    inertia = inertia.reshape(inertia.shape + (1,) * (omega.ndim - 1))
     # (4) with Gamma from (11)-(13): I Omega' = Gamma + k_* w_*
     omega_dot = (body_torques(vehicle, omega, torque) + vehicle.k_star * wind) / inertia
     return jnp.concatenate([vel, acc, euler_rates(eta, omega), omega_dot])  # (1), (2), (3), (4)

@@ -113,17 +113,22 @@ def attitude_command(
     g: jnp.ndarray,
     gains: OuterLoopGains,
     tilt_max: jnp.ndarray,
+    psi: jnp.ndarray = 0.0,
 ) -> jnp.ndarray:
     """Desired (phi_d, theta_d) [rad], (2,), from the horizontal position and velocity errors.
 
-    a = acc_ff + kp e_p + kd e_v; with psi = 0 the rows of Phi (matrix under eq. 4) give
-    x'' = (T/m) cos phi sin theta and y'' = -(T/m) sin phi, so theta_d = atan(a_x / g) and
-    phi_d = atan(-a_y cos theta_d / g) (vertical balance by the altitude loop), each clipped
-    to the tilt limit.
+    a = acc_ff + kp e_p + kd e_v. The first two rows of Phi (matrix under eq. 4) give, with
+    u = cos(phi) sin(theta) and v = sin(phi), (x'', y'') = g M(psi) (u, v) with
+    M = [[cos psi, sin psi], [sin psi, -cos psi]] = M^-1 (vertical balance by the altitude loop),
+    so theta_d = atan(u), phi_d = atan(v cos theta_d), each clipped to the tilt limit. Using the
+    measured yaw keeps the loop correct when a gust torque turns the vehicle away from psi = 0.
     """
     a = acc_ff[:2] + gains.kp * pos_err[:2] + gains.kd * vel_err[:2]
-    theta_d = jnp.clip(jnp.arctan(a[0] / g), -tilt_max, tilt_max)
-    phi_d = jnp.clip(jnp.arctan(-a[1] * jnp.cos(theta_d) / g), -tilt_max, tilt_max)
+    c, s = jnp.cos(psi), jnp.sin(psi)
+    u = (c * a[0] + s * a[1]) / g
+    v = (s * a[0] - c * a[1]) / g
+    theta_d = jnp.clip(jnp.arctan(u), -tilt_max, tilt_max)
+    phi_d = jnp.clip(jnp.arctan(v * jnp.cos(theta_d)), -tilt_max, tilt_max)
     return jnp.stack([phi_d, theta_d])
 
 
@@ -191,5 +196,5 @@ def altitude_thrust(
 class YawGains(NamedTuple):
     """Yaw-hold PD: kp [1/s^2], kd [1/s] (torque = Izz (-kp psi - kd r))."""
 
-    kp: float = 16.0
-    kd: float = 8.0
+    kp: float = 400.0
+    kd: float = 28.0

@@ -10,7 +10,9 @@ function `rollout(gains, key, intensity, vehicle) -> RolloutOutput` for ONE real
 Batch it with `jax.vmap` (see `make_batch_rollout`). Control is sample-and-hold at
 `control_dt`; the plant integrates `plant_substeps` RK4 (or semi-implicit Euler) sub-steps per
 control period with the torque, thrust and gust held. Metrics accumulate inside the scan; the
-trajectory is stored only when `record_every > 0`, decimated by that many control steps.
+trajectory is stored only when `record_every > 0`, decimated by that many control steps. The
+gust is sampled every `scenario.gust_dt` (a multiple of the control period; the gust filters
+are discretised exactly at that step) and held in between.
 """
 
 from __future__ import annotations
@@ -78,21 +80,23 @@ def make_rollout(
     """Build the one-realisation closed loop (see module docstring).
 
     eps > 0 smooths the sliding-mode sign functions (tuning only); record_every > 0 stores the
-    trajectory every that many control steps (it must divide the number of control steps).
+    trajectory every that many control steps.
     """
     dt = scenario.control_dt
     n_steps = scenario.n_steps
     duration = n_steps * dt
     t0 = scenario.t0
-    if record_every < 0 or (record_every and n_steps % record_every):
-        raise ValueError(f"record_every={record_every} must divide the {n_steps} control steps")
-    inner = record_every or n_steps
-    n_outer = n_steps // inner
+    gust_every = scenario.gust_every
+    if record_every < 0:
+        raise ValueError(f"record_every={record_every} must be >= 0")
+    if n_steps % gust_every:
+        raise ValueError(f"gust_dt must divide the duration ({n_steps} control steps)")
+    n_blocks = n_steps // gust_every
 
     nominal = scenario.vehicle
     law = make_controller(controller, nominal, eps=eps, **scenario.settings_for(controller))
     gust_options = {"altitude": scenario.path.altitude, **dict(scenario.gust_options)}
-    gust_model = make_gust(scenario.gust, dt=dt, **gust_options)
+    gust_model = make_gust(scenario.gust, dt=gust_every * dt, **gust_options)
     path = guidance.make_path(scenario.path)
     filt_init, filt_step = guidance.make_command_filter(
         scenario.filter_omega, scenario.filter_zeta, dt
@@ -111,7 +115,7 @@ def make_rollout(
         u_limit = jnp.stack([nominal.tau_phi_max, nominal.tau_theta_max])
         field = lambda x, u: dynamics.state_derivative(plant, x, u[0], u[1], u[2])
 
-        def control_step(s: LoopState, _):
+        def control_step(s: LoopState, wind):
             x = s.x
             t = s.k * dt
             pos_d, vel_d, acc_d = guidance.path_derivatives(path, t)
@@ -119,7 +123,7 @@ def make_rollout(
             vel_err = vel_d - x[3:6]
             # outer position loop -> desired roll/pitch, then the command filter (section 5)
             att_cmd = guidance.attitude_command(
-                pos_err, vel_err, acc_d, nominal.g, outer, nominal.tilt_max
+                pos_err, vel_err, acc_d, nominal.g, outer, nominal.tilt_max, x[8]
             )
             (ang_d, rate_d, accel_d), filt = filt_step(s.filt, att_cmd)
             meas = AxisMeasurement(angle=x[6:8], rate=x[9:11])
@@ -138,7 +142,6 @@ def make_rollout(
                 tilt_cos, alt, nominal.thrust_max,
             )  # fmt: skip
             z_int = jnp.clip(s.z_int + pos_err[2] * dt, -2.0, 2.0)  # anti-windup clamp
-            wind, gust = gust_model.step(s.gust)
             x_new = integrators.hold_and_substep(
                 stepper, field, x, (thrust, torque, wind), dt, substeps
             )
@@ -156,13 +159,14 @@ def make_rollout(
             # a failed realisation keeps its last finite state: it cannot poison anything
             x_new = jnp.where(metrics.failed, x, x_new)
             rec = Trajectory(t, x, pos_d, ang_d, torque, thrust, wind)
-            return LoopState(x_new, ctrl, filt, gust, z_int, metrics, s.k + 1), rec
+            s = LoopState(x_new, ctrl, filt, s.gust, z_int, metrics, s.k + 1)
+            return s, (rec if record_every else None)
 
-        def outer_step(s: LoopState, _):
-            s, recs = jax.lax.scan(control_step, s, None, length=inner)
-            if record_every:
-                return s, jax.tree.map(lambda r: r[0], recs)
-            return s, None
+        def gust_block(s: LoopState, _):
+            # one gust sample, held over gust_every control periods (sample-and-hold)
+            wind, gust = gust_model.step(s.gust)
+            s = s._replace(gust=gust)
+            return jax.lax.scan(lambda c, _: control_step(c, wind), s, None, length=gust_every)
 
         # start on the path with its velocity, level, at rest in rotation
         pos0, vel0, _ = guidance.path_derivatives(path, jnp.zeros(()))
@@ -176,8 +180,10 @@ def make_rollout(
             metrics=init_metrics(x0.dtype),
             k=jnp.zeros((), jnp.int32),
         )
-        s, traj = jax.lax.scan(outer_step, s0, None, length=n_outer)
+        s, traj = jax.lax.scan(gust_block, s0, None, length=n_blocks)
         metrics = finalize_metrics(s.metrics, duration, t0, dt)
+        if record_every:  # (n_blocks, gust_every, ...) -> every record_every-th control step
+            traj = jax.tree.map(lambda r: r.reshape((n_steps, *r.shape[2:]))[::record_every], traj)
         return RolloutOutput(metrics, s.x, traj if record_every else None)
 
     return rollout

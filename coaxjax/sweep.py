@@ -110,9 +110,9 @@ class SweepSpec:
     def fingerprint(self) -> str:
         """Hash of everything that determines the numbers (not the chunking)."""
         d = self.to_dict()
-        d.pop("chunk_size")
-        d.pop("source")
-        d.pop("description")
+        for key in ("chunk_size", "source", "description", "envelope_metric",
+                    "envelope_threshold", "envelope_probability"):  # fmt: skip
+            d.pop(key)  # presentation only: they do not change a single number
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -167,6 +167,13 @@ def load_sweep(path: str | Path, realisations: int | None = None) -> SweepSpec:
         if scenario.t0 >= duration:
             raise ConfigError(
                 path, "sweep.duration", f"must exceed the scenario's t0 {scenario.t0}"
+            )
+        blocks = duration / scenario.gust_dt
+        if abs(blocks - round(blocks)) > 1e-6:
+            raise ConfigError(
+                path,
+                "sweep.duration",
+                f"must be a whole multiple of the gust step {scenario.gust_dt} s",
             )
         scenario = scenario.replace(duration=duration)
     seed = as_int(sw.get("seed", 0), path, "sweep.seed", minimum=0)
@@ -367,7 +374,8 @@ def run_sweep(
     steps_per_real = spec.scenario.n_steps
     t_start = time.perf_counter()
     computed = 0
-    bar = tqdm(total=len(todo) * C, unit="real", desc=f"sweep {spec.name}", disable=not progress,
+    n_todo = sum(min(s + C, N) - s for (_, _, _, s) in todo)
+    bar = tqdm(total=n_todo, unit="real", desc=f"sweep {spec.name}", disable=not progress,
                smoothing=0.1)  # fmt: skip
     fns: dict[str, Any] = {}
     gains_cache: dict[tuple[str, str], Any] = {}

@@ -58,17 +58,23 @@ def keys():
 def wind(scenario, keys):
     """(N, n_steps, 3) gust sequence of the JAX gust model, exactly as the rollout draws it."""
     sc = scenario
-    gust = make_gust(sc.gust, dt=sc.control_dt, altitude=sc.path.altitude, **dict(sc.gust_options))
+    gust = make_gust(sc.gust, dt=sc.gust_dt, altitude=sc.path.altitude, **dict(sc.gust_options))
 
     def one(key):
         def body(state, _):
             w, state = gust.step(state)
             return state, w
 
-        return jax.lax.scan(body, gust.init(key, jnp.float32(sc.intensity)), None,
-                            length=sc.n_steps)[1]  # fmt: skip
+        return jax.lax.scan(
+            body,
+            gust.init(key, jnp.float32(sc.intensity)),
+            None,
+            length=sc.n_steps // sc.gust_every,
+        )[1]
 
-    return np.asarray(jax.jit(jax.vmap(one))(keys), np.float64)
+    # one sample every gust_dt, held for gust_every control periods (as in the rollout)
+    w = np.asarray(jax.jit(jax.vmap(one))(keys), np.float64)
+    return np.repeat(w, sc.gust_every, axis=1)
 
 
 def _tolerance(ref: dict, ens: dict, n_steps: int) -> dict:
@@ -131,9 +137,13 @@ CHAOTIC = {"smc2"}
 
 @pytest.mark.parametrize(
     "name",
-    [pytest.param(n, marks=pytest.mark.xfail(strict=True, reason="float32-chaotic law"))
-     if n in CHAOTIC else n for n in NAMES],
-)  # fmt: skip
+    [
+        pytest.param(n, marks=pytest.mark.xfail(strict=True, reason="float32-chaotic law"))
+        if n in CHAOTIC
+        else n
+        for n in NAMES
+    ],
+)
 def test_tolerance_detects_a_gain_error(name, runs, wind):
     """A 5 % change of every gain must be visible through the tolerance of the JAX check."""
     p, _, _, ref_nb, tol = runs[name]
