@@ -1,121 +1,52 @@
-"""TOML configuration: loading, validation and resolved-config records.
+"""Scenario assembly: a scenario TOML validated and resolved into a `Scenario` record.
 
-Every validation failure raises `ConfigError(source, key, message)`, whose one-line string names
-the file, the key, what is wrong and what is allowed; `coaxjax.cli` turns it into exit status 2.
+This module sits above the registries it draws on (controllers, gusts, guidance); none of them
+imports it back. The validation primitives live in the leaf `coaxjax.validation` and built-in file
+lookup in `coaxjax.resources`; both are re-exported here for existing callers
+(`from coaxjax.config import ConfigError, load_toml, resolve_path` keeps working).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
-import tomllib
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from coaxjax import guidance
+from coaxjax.controllers import CONTROLLERS, check_settings
+from coaxjax.gusts import gust_from_dict
+from coaxjax.resources import REPO_ROOT, resolve_path
+from coaxjax.validation import (
+    ConfigError,
+    as_bool,
+    as_float,
+    as_int,
+    as_str,
+    check_keys,
+    get_table,
+    load_toml,
+)
 from coaxjax.vehicle import FIELD_NAMES, NONNEGATIVE_FIELDS, POSITIVE_FIELDS, VehicleParams
 
-REPO_ROOT = Path(__file__).resolve().parent.parent
-CONFIG_DIR = REPO_ROOT / "configs"
-
-
-class ConfigError(ValueError):
-    """Bad user input. `str(err)` is one line: `<source>: <key>: <message>`."""
-
-    def __init__(self, source: str | Path, key: str, message: str):
-        self.source = str(source)
-        self.key = key
-        self.message = message
-        super().__init__(f"{self.source}: {key}: {message}" if key else f"{self.source}: {message}")
-
-
-def load_toml(path: str | Path) -> dict[str, Any]:
-    """Read a TOML file; a missing or malformed file raises ConfigError."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(path, "", "file not found")
-    try:
-        with path.open("rb") as fh:
-            return tomllib.load(fh)
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(path, "", f"invalid TOML ({err})") from None
-    except UnicodeDecodeError:
-        raise ConfigError(path, "", "not a UTF-8 text file") from None
-
-
-def check_keys(
-    table: Mapping[str, Any], allowed: Iterable[str], source: Any, prefix: str = ""
-) -> None:
-    """Reject keys of `table` not in `allowed`."""
-    allowed = list(allowed)
-    for key in table:
-        if key not in allowed:
-            raise ConfigError(
-                source, prefix + key, f"unknown key (allowed: {', '.join(sorted(allowed))})"
-            )
-
-
-def get_table(table: Mapping[str, Any], key: str, source: Any, prefix: str = "") -> dict:
-    """`table[key]` as a sub-table ({} when absent)."""
-    value = table.get(key, {})
-    if not isinstance(value, dict):
-        raise ConfigError(source, prefix + key, f"must be a table, got {type(value).__name__}")
-    return value
-
-
-def as_float(
-    value: Any,
-    source: Any,
-    key: str,
-    *,
-    positive: bool = False,
-    nonnegative: bool = False,
-    low: float | None = None,
-    high: float | None = None,
-) -> float:
-    """A finite float, with optional sign and range checks."""
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ConfigError(source, key, f"must be a number, got {type(value).__name__} {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise ConfigError(source, key, f"must be finite, got {value}")
-    if positive and value <= 0:
-        raise ConfigError(source, key, f"must be > 0, got {value}")
-    if nonnegative and value < 0:
-        raise ConfigError(source, key, f"must be >= 0, got {value}")
-    if low is not None and value < low:
-        raise ConfigError(source, key, f"must be >= {low}, got {value}")
-    if high is not None and value > high:
-        raise ConfigError(source, key, f"must be <= {high}, got {value}")
-    return value
-
-
-def as_int(value: Any, source: Any, key: str, *, minimum: int | None = None) -> int:
-    """An integer (not a bool, not a float), optionally >= minimum."""
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise ConfigError(source, key, f"must be an integer, got {type(value).__name__} {value!r}")
-    if minimum is not None and value < minimum:
-        raise ConfigError(source, key, f"must be >= {minimum}, got {value}")
-    return value
-
-
-def as_str(value: Any, source: Any, key: str, choices: Iterable[str] | None = None) -> str:
-    """A string, optionally one of `choices`."""
-    if not isinstance(value, str):
-        raise ConfigError(source, key, f"must be a string, got {type(value).__name__} {value!r}")
-    if choices is not None:
-        choices = list(choices)
-        if value not in choices:
-            raise ConfigError(
-                source, key, f"unknown value {value!r} (allowed: {', '.join(choices)})"
-            )
-    return value
-
-
-def as_bool(value: Any, source: Any, key: str) -> bool:
-    if not isinstance(value, bool):
-        raise ConfigError(source, key, f"must be true or false, got {value!r}")
-    return value
+__all__ = [
+    "REPO_ROOT",
+    "ConfigError",
+    "Scenario",
+    "as_bool",
+    "as_float",
+    "as_int",
+    "as_str",
+    "check_keys",
+    "default_scenario",
+    "get_table",
+    "load_scenario",
+    "load_toml",
+    "load_vehicle",
+    "resolve_path",
+    "scenario_from_dict",
+    "vehicle_from_dict",
+]
 
 
 def vehicle_from_dict(table: Mapping[str, Any], source: Any, prefix: str = "") -> VehicleParams:
@@ -138,14 +69,6 @@ def load_vehicle(path: str | Path) -> VehicleParams:
     data = load_toml(path)
     check_keys(data, ["vehicle"], path)
     return vehicle_from_dict(get_table(data, "vehicle", path), path, "vehicle.")
-
-
-def resolve_path(name_or_path: str | Path, kind: str) -> Path:
-    """A config file by path, or by bare name under configs/<kind>/ (e.g. 'coax' -> coax.toml)."""
-    path = Path(name_or_path)
-    if path.suffix == ".toml" or path.exists():
-        return path
-    return CONFIG_DIR / kind / f"{name_or_path}.toml"
 
 
 # --------------------------------------------------------------------------------------------
@@ -261,10 +184,6 @@ def _floats(table, keys, source, prefix, positive=False):
 
 def scenario_from_dict(data: Mapping[str, Any], source: Any) -> Scenario:
     """Validate a scenario TOML document and resolve it into a `Scenario`."""
-    from coaxjax import guidance
-    from coaxjax.controllers import CONTROLLERS
-    from coaxjax.gusts import gust_from_dict
-
     check_keys(data, [*SCENARIO_KEYS, "gust", "controllers"], source)
     sc = get_table(data, "scenario", source)
     check_keys(sc, SCENARIO_KEYS["scenario"], source, "scenario.")
@@ -293,9 +212,7 @@ def scenario_from_dict(data: Mapping[str, Any], source: Any) -> Scenario:
             raise ConfigError(source, "scenario.vehicle", f"no vehicle file {vpath}")
         fields["vehicle"] = load_vehicle(vpath)
     if sc.get("gains"):
-        gpath = Path(as_str(sc["gains"], source, "scenario.gains"))
-        if not gpath.is_absolute() and not gpath.exists():
-            gpath = REPO_ROOT / gpath
+        gpath = Path(as_str(sc["gains"], source, "scenario.gains"))  # against the current dir
         if not gpath.is_file():
             raise ConfigError(source, "scenario.gains", f"no gains file {gpath}")
         fields["gains"] = str(gpath)
@@ -382,8 +299,6 @@ def scenario_from_dict(data: Mapping[str, Any], source: Any) -> Scenario:
     for name, table in ctrl.items():
         if not isinstance(table, dict):
             raise ConfigError(source, f"controllers.{name}", "must be a table of law settings")
-        from coaxjax.controllers import check_settings
-
         check_settings(name, table, source)
         settings.append((name, tuple(sorted(table.items()))))
     fields["controller_settings"] = tuple(settings)
@@ -392,8 +307,6 @@ def scenario_from_dict(data: Mapping[str, Any], source: Any) -> Scenario:
 
 def default_scenario() -> Scenario:
     """Built-in defaults (overridden by every key a scenario file sets)."""
-    from coaxjax import guidance
-
     return Scenario(
         path=guidance.PathSpec(),
         outer_loop=guidance.OuterLoopGains(),

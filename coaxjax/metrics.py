@@ -30,6 +30,18 @@ METRIC_KEYS = (
     "failure_time",
 )
 
+# The paper's table metrics (eqs. 54-55) and the position error: the sweep summary's sections
+# and figures (coaxjax.sweep, coaxjax.plots.sweep).
+SUMMARY_METRICS = (
+    "l2_error_roll",
+    "l2_error_pitch",
+    "l2_effort_roll",
+    "l2_effort_pitch",
+    "rms_position_error",
+)
+# Every per-realisation metric except the failure flag and time: tuning reports (coaxjax.tune).
+REPORT_METRICS = tuple(k for k in METRIC_KEYS if k not in ("failed", "failure_time"))
+
 UNITS = {
     "l2_error_roll": "deg",
     "l2_error_pitch": "deg",
@@ -46,6 +58,16 @@ UNITS = {
     "failed": "bool",
     "failure_time": "s",
 }
+
+
+# Units of the human-readable tables (summary.md, README, paper tables): efforts in mN m, every
+# other metric in its UNITS. Machine-readable files (results.nc, CSV, JSON) keep UNITS (SI).
+DISPLAY_UNITS = {"l2_effort_roll": (1e3, "mN m"), "l2_effort_pitch": (1e3, "mN m")}
+
+
+def display_unit(key: str) -> tuple[float, str]:
+    """(scale, unit) of metric `key` in reports: value_shown = scale * value in UNITS[key]."""
+    return DISPLAY_UNITS.get(key, (1.0, UNITS[key]))
 
 
 class MetricState(NamedTuple):

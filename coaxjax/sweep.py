@@ -28,20 +28,19 @@ import jax.numpy as jnp
 import numpy as np
 
 from coaxjax import controllers as ctl
-from coaxjax.config import (
-    REPO_ROOT,
+from coaxjax.config import Scenario, load_scenario
+from coaxjax.metrics import METRIC_KEYS, SUMMARY_METRICS, UNITS, display_unit
+from coaxjax.resources import resolve_sweep
+from coaxjax.rollout import LANE_BLOCK, make_batch_rollout, realisation_keys
+from coaxjax.validation import (
     ConfigError,
-    Scenario,
     as_float,
     as_int,
     as_str,
     check_keys,
     get_table,
-    load_scenario,
     load_toml,
 )
-from coaxjax.metrics import METRIC_KEYS
-from coaxjax.rollout import LANE_BLOCK, make_batch_rollout, realisation_keys
 
 SWEEP_KEYS = {
     "sweep": (
@@ -118,9 +117,7 @@ def load_sweep(path: str | Path, realisations: int | None = None) -> SweepSpec:
     from coaxjax.gusts import GUSTS, resolve_intensity
     from coaxjax.simulate import resolve_controllers
 
-    path = Path(path)
-    if not path.exists() and path.suffix != ".toml":
-        path = REPO_ROOT / "sweeps" / f"{path}.toml"
+    path = resolve_sweep(path)  # a user path against the current directory, or a built-in name
     data = load_toml(path)
     check_keys(data, SWEEP_KEYS, path)
     sw = get_table(data, "sweep", path)
@@ -349,7 +346,6 @@ def run_sweep(
     from tqdm.auto import tqdm
 
     from coaxjax import results
-    from coaxjax.metrics import UNITS
 
     spec = load_sweep(sweep, realisations)
     if chunk_size is not None:
@@ -477,7 +473,6 @@ def assemble(spec: SweepSpec, out: Path):
             "fingerprint": spec.fingerprint(),
         },
     )
-    from coaxjax.metrics import UNITS
 
     for k in METRIC_KEYS:
         ds[k].attrs["units"] = UNITS[k]
@@ -519,15 +514,6 @@ def tolerance_envelope(ds, metric: str, threshold: float, probability: float) ->
     return env
 
 
-SUMMARY_METRICS = (
-    "l2_error_roll",
-    "l2_error_pitch",
-    "l2_effort_roll",
-    "l2_effort_pitch",
-    "rms_position_error",
-)
-
-
 def write_outputs(spec: SweepSpec, ds, out: Path) -> dict[str, Any]:
     """results.nc, summary.csv, summary.md and the figures; returns the summary dict."""
     from coaxjax import results
@@ -545,7 +531,8 @@ def write_outputs(spec: SweepSpec, ds, out: Path) -> dict[str, Any]:
           f"{spec.realisations} realisations per cell, gust `{spec.gust}`, seed {spec.seed}, "
           f"scenario `{spec.scenario.name}` ({spec.scenario.duration:g} s).\n"]  # fmt: skip
     for m in SUMMARY_METRICS:
-        md.append(f"\n## {m} (mean [95% CI], failure rate)\n\n")
+        scale, unit = display_unit(m)  # efforts in mN m, as the README (CSV/JSON stay in N m)
+        md.append(f"\n## {m} [{unit}] (mean [95% CI], failure rate)\n\n")
         head = ["controller", "gain set", *spec.intensity_labels]
         body = []
         for c in spec.controllers:
@@ -557,16 +544,17 @@ def write_outputs(spec: SweepSpec, ds, out: Path) -> dict[str, Any]:
                         c,
                         g.name,
                         *[
-                            f"{r['mean']:.3g} [{r['ci_low']:.3g}, "
-                            f"{r['ci_high']:.3g}] {100 * r['failure_rate']:.0f}%"
+                            f"{scale * r['mean']:.3g} [{scale * r['ci_low']:.3g}, "
+                            f"{scale * r['ci_high']:.3g}] {100 * r['failure_rate']:.0f}%"
                             for r in cells
                         ],
                     ]
                 )
         md.append(results.markdown_table(head, body))
     md.append(
-        f"\n## Gust-tolerance envelope\n\nLargest intensity at which P({spec.envelope_metric}"
-        f" <= {spec.envelope_threshold:g}) >= {spec.envelope_probability:g}:\n\n"
+        f"\n## Gust-tolerance envelope [m/s]\n\nLargest intensity at which "
+        f"P({spec.envelope_metric} <= {spec.envelope_threshold:g} "
+        f"{UNITS[spec.envelope_metric]}) >= {spec.envelope_probability:g}:\n\n"
     )
     md.append(
         results.markdown_table(

@@ -24,7 +24,6 @@ from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 
-from coaxjax import config as _config
 from coaxjax.controllers.adaptive_backstepping import (
     AdaptiveBacksteppingGains,
     AdaptiveBacksteppingState,
@@ -62,6 +61,7 @@ from coaxjax.controllers.pd import PDGains, PDState, make_pd
 from coaxjax.controllers.pid import PIDGains, PIDState, make_pid
 from coaxjax.controllers.smc import SMCGains, SMCState, make_smc, sliding_variable
 from coaxjax.controllers.smc2 import SMC2Gains, SMC2State, make_smc2
+from coaxjax.validation import ConfigError
 from coaxjax.vehicle import VehicleParams
 
 CONTROLLERS: dict[str, Callable[..., Controller]] = {
@@ -87,7 +87,7 @@ GAINS: dict[str, type] = {
 
 def _check_name(name: str) -> None:
     if name not in CONTROLLERS:
-        raise _config.ConfigError(
+        raise ConfigError(
             "controllers", name, f"unknown controller (allowed: {', '.join(CONTROLLERS)})"
         )
 
@@ -136,11 +136,11 @@ def check_settings(name: str, settings: Mapping[str, Any], source: Any = "contro
         where = f"controllers.{name}.{key}"
         if key not in allowed:
             msg = f"unknown setting (allowed: {', '.join(allowed) or 'none'})"
-            raise _config.ConfigError(source, where, msg)
+            raise ConfigError(source, where, msg)
         try:
             factory(make_axis_model(VehicleParams.default()), **{key: value})
         except (TypeError, ValueError) as err:
-            raise _config.ConfigError(source, where, str(err)) from None
+            raise ConfigError(source, where, str(err)) from None
 
 
 def make_controller(

@@ -18,35 +18,32 @@ from typing import Any, NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-# Module import (not `from ... import`): stays cycle-safe if coaxjax.config imports the
-# controllers package; attributes are looked up at call time.
-from coaxjax import config as _config
+from coaxjax.resources import config_dir
+from coaxjax.validation import ConfigError, as_float, check_keys, get_table, load_toml
 
 AXES = ("roll", "pitch")
 
 
 def gains_dir() -> Path:
-    """configs/gains/ of the repository."""
-    return _config.CONFIG_DIR / "gains"
+    """configs/gains/ of the built-ins (package data once installed, see coaxjax.resources)."""
+    return config_dir("gains")
 
 
 def _parse_axes(table: Mapping[str, Any], gains_cls: type, source: Any, prefix: str) -> NamedTuple:
     """{roll: {...}, pitch: {...}} -> Gains with (2,) float32 leaves."""
-    _config.check_keys(table, AXES, source, prefix)
+    check_keys(table, AXES, source, prefix)
     fields = gains_cls._fields
     values = {f: [0.0, 0.0] for f in fields}
     for i, axis in enumerate(AXES):
         if axis not in table:
-            raise _config.ConfigError(
-                source, prefix + axis, "missing table (need [roll] and [pitch])"
-            )
-        sub = _config.get_table(table, axis, source, prefix)
-        _config.check_keys(sub, fields, source, f"{prefix}{axis}.")
+            raise ConfigError(source, prefix + axis, "missing table (need [roll] and [pitch])")
+        sub = get_table(table, axis, source, prefix)
+        check_keys(sub, fields, source, f"{prefix}{axis}.")
         for f in fields:
             key = f"{prefix}{axis}.{f}"
             if f not in sub:
-                raise _config.ConfigError(source, key, f"missing gain (need: {', '.join(fields)})")
-            values[f][i] = _config.as_float(sub[f], source, key, positive=True)
+                raise ConfigError(source, key, f"missing gain (need: {', '.join(fields)})")
+            values[f][i] = as_float(sub[f], source, key, positive=True)
     return gains_cls(**{f: jnp.asarray(values[f], jnp.float32) for f in fields})
 
 
@@ -65,14 +62,12 @@ def parse_gains(
     wanted = None if controllers is None else list(controllers)
     for name in wanted or []:
         if name not in registry:
-            raise _config.ConfigError(
-                source, name, f"unknown controller (allowed: {', '.join(registry)})"
-            )
+            raise ConfigError(source, name, f"unknown controller (allowed: {', '.join(registry)})")
     per_controller = any(axis in data for axis in AXES)
     if per_controller:
         name = wanted[0] if wanted and len(wanted) == 1 else default_name
         if name not in registry:
-            raise _config.ConfigError(
+            raise ConfigError(
                 source,
                 "",
                 "top-level [roll]/[pitch] tables need the file to be named <controller>.toml "
@@ -81,16 +76,16 @@ def parse_gains(
         table = {name: dict(data)}
     else:
         table = dict(data)
-    _config.check_keys(table, registry, source)
+    check_keys(table, registry, source)
     out = {}
     for name in table:
         if wanted is not None and name not in wanted:
             continue
-        sub = _config.get_table(table, name, source)
+        sub = get_table(table, name, source)
         out[name] = _parse_axes(sub, registry[name], source, "" if per_controller else f"{name}.")
     for name in wanted or []:
         if name not in out:
-            raise _config.ConfigError(source, name, "no gains for this controller in the file")
+            raise ConfigError(source, name, "no gains for this controller in the file")
     return out
 
 
@@ -99,7 +94,7 @@ def load_gains_file(
 ) -> dict[str, NamedTuple]:
     """Read a gains TOML (either format) -> {controller name: Gains}."""
     path = Path(path)
-    data = _config.load_toml(path)
+    data = load_toml(path)
     return parse_gains(data, registry, path, controllers, default_name=path.stem)
 
 

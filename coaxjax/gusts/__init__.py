@@ -17,11 +17,11 @@ from typing import Any
 
 import numpy as np
 
-from coaxjax.config import ConfigError, as_float, check_keys, get_table, load_toml
 from coaxjax.gusts import deterministic, discrete, turbulence
 from coaxjax.gusts.base import GustModel
 from coaxjax.gusts.presets import PRESETS
 from coaxjax.gusts.turbulence import DEFAULT_AIRSPEED_FLOOR, DEFAULT_ALTITUDE
+from coaxjax.validation import ConfigError, as_float, check_keys, get_table, load_toml
 
 __all__ = [
     "DEFAULT_AIRSPEED_FLOOR",

@@ -1,7 +1,7 @@
 """Validators for gust-model options (shared by the factories, `make_gust` and `gust_from_dict`).
 
 Each validator takes `(value, source, key)` and returns the normalised value or raises
-`coaxjax.config.ConfigError(source, key, message)` with a one-line message saying what is wrong
+`coaxjax.validation.ConfigError(source, key, message)` with a one-line message saying what is wrong
 and what is allowed. Numbers may be Python or NumPy scalars; sequences may be lists, tuples or
 1-D arrays.
 """
@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from coaxjax.config import ConfigError, as_float, as_str
+from coaxjax.validation import ConfigError, as_float, as_str
 
 Validator = Callable[[Any, Any, str], Any]
 

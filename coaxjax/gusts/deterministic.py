@@ -19,9 +19,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from coaxjax.config import ConfigError
 from coaxjax.gusts import _options as opt
 from coaxjax.gusts.base import GustModel
+from coaxjax.validation import ConfigError
 
 SAMPLES_PER_PERIOD = 10  # sinusoid: dt must be <= 1 / (10 f)
 

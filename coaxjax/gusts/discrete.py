@@ -20,7 +20,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from coaxjax.config import ConfigError
 from coaxjax.gusts import _options as opt
 from coaxjax.gusts.base import GustModel
 from coaxjax.gusts.turbulence import (
@@ -29,6 +28,7 @@ from coaxjax.gusts.turbulence import (
     DT_FRACTION,
     air_relative_speed,
 )
+from coaxjax.validation import ConfigError
 
 DEFAULTS = {
     "onset": (1.0, 20.0),  # s

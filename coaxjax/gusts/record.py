@@ -14,7 +14,6 @@ import jax
 import numpy as np
 import scipy.signal
 
-from coaxjax.config import ConfigError, as_float
 from coaxjax.gusts import (
     GUSTS,
     TURBULENCE,
@@ -25,6 +24,7 @@ from coaxjax.gusts import (
     resolve_intensity,
 )
 from coaxjax.gusts.presets import PRESETS
+from coaxjax.validation import ConfigError, as_float
 
 MIN_SAMPLES = 16  # a record shorter than this has no meaningful PSD
 MAX_SAMPLES = 20_000_000  # ~240 MB of float32 (t, u, v, w): beyond this, use a sweep

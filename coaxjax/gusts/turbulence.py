@@ -25,11 +25,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from coaxjax.config import ConfigError
 from coaxjax.gusts import _options as opt
 from coaxjax.gusts import filters, mil
 from coaxjax.gusts.base import GustModel
 from coaxjax.gusts.noise import normal_at
+from coaxjax.validation import ConfigError
 
 DEFAULT_ALTITUDE = 10.0  # m: a hovering MAV at low altitude (32.8 ft)
 DEFAULT_AIRSPEED_FLOOR = 2.0  # m/s: air-relative speed floor for hover (docs/gusts.md)

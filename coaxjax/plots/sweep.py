@@ -93,8 +93,7 @@ def envelope(env: dict[str, dict[str, Any]], spec: Any, path: Path):
 
 
 def sweep_figures(ds, rows, env, spec, out: Path) -> list[Path]:
-    from coaxjax.metrics import UNITS
-    from coaxjax.sweep import SUMMARY_METRICS
+    from coaxjax.metrics import SUMMARY_METRICS, UNITS
 
     out = Path(out)
     g0 = spec.gain_sets[0].name

@@ -1,0 +1,281 @@
+"""Tuning configuration: configs/tuning/*.toml validated into a `TuneConfig`.
+
+Part of the `coaxjax.tune` package (its docstring and docs/tuning.md describe the method).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from coaxjax.config import (
+    ConfigError,
+    Scenario,
+    as_float,
+    as_int,
+    as_str,
+    check_keys,
+    get_table,
+    load_scenario,
+    load_toml,
+    resolve_path,
+)
+
+METHODS = ("gradient", "es")
+RISKS = ("mean", "cvar")
+SCHEDULES = ("constant", "cosine", "exponential")
+AD_MODES = ("reverse", "forward")
+DEFAULT_CONFIG = "default"  # configs/tuning/default.toml
+MAX_INTENSITY = 30.0  # m/s, as sweep.MAX_INTENSITY
+
+TUNE_KEYS = {
+    "tuning": (
+        "scenario",
+        "duration",
+        "gust",
+        "intensities",
+        "iterations",
+        "realisations",
+        "seed",
+        "method",
+        "gains",
+        "max_log_ratio",
+        "checkpoint_every",
+    ),
+    "methods": None,  # controller -> method override
+    "objective": ("lambda_effort", "position_weight", "risk", "cvar_level", "failure_penalty"),
+    "optimizer": ("learning_rate", "schedule", "final_fraction", "warmup", "clip", "b1", "b2"),
+    "smoothing": ("eps", "ad_mode", "controllers"),
+    "es": ("sigma", "pairs"),
+    "heldout": ("seed", "realisations", "eval_every"),
+}
+ES_STREAM = 0x7E5E5  # fold_in tag of the ES noise stream (never an intensity index)
+
+
+# --------------------------------------------------------------------------------------------
+# Configuration
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True)
+class ObjectiveSpec:
+    """Weights of the per-realisation cost (module docstring): lambda_effort [deg^2],
+    position_weight [deg^2 / m^2], failure_penalty P [deg^2]; risk 'mean' or 'cvar' at
+    cvar_level alpha in (0, 1)."""
+
+    lambda_effort: float = 1.0
+    position_weight: float = 0.0
+    risk: str = "mean"
+    cvar_level: float = 0.9
+    failure_penalty: float = 1000.0
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneConfig:
+    """A resolved tuning configuration (configs/tuning/*.toml, docs/tuning.md)."""
+
+    scenario: Scenario
+    intensities: tuple[float, ...]
+    intensity_labels: tuple[str, ...]
+    iterations: int = 20
+    realisations: int = 8
+    seed: int = 1
+    method: str = "gradient"
+    methods: tuple[tuple[str, str], ...] = ()
+    gains: str | None = None
+    max_log_ratio: float = 2.3
+    checkpoint_every: int = 5
+    objective: ObjectiveSpec = ObjectiveSpec()
+    learning_rate: float = 0.05
+    schedule: str = "cosine"
+    final_fraction: float = 0.1
+    warmup: int = 0
+    clip: float = 1.0
+    b1: float = 0.9
+    b2: float = 0.999
+    eps: tuple[float, ...] = (0.03, 0.01)
+    eps_by_controller: tuple[tuple[str, tuple[float, ...]], ...] = ()
+    ad_mode: str = "forward"
+    es_sigma: float = 0.05
+    es_pairs: int = 4
+    heldout_seed: int = 1001
+    heldout_realisations: int = 32
+    eval_every: int = 5
+    source: str = "<defaults>"
+
+    def method_for(self, controller: str) -> str:
+        return dict(self.methods).get(controller, self.method)
+
+    def eps_for(self, controller: str) -> tuple[float, ...]:
+        """Boundary-layer stages of `controller` (in the units of its sign arguments)."""
+        return dict(self.eps_by_controller).get(controller, self.eps)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["scenario"] = self.scenario.to_dict()
+        d["methods"] = dict(self.methods)
+        d["eps_by_controller"] = {k: list(v) for k, v in self.eps_by_controller}
+        return d
+
+    def fingerprint(self, controller: str, start: Mapping[str, Any]) -> str:
+        """Hash of everything that determines the tuning path of `controller`."""
+        d = self.to_dict()
+        for k in ("source", "checkpoint_every", "eval_every"):
+            d.pop(k)
+        d["scenario"].pop("source", None)
+        d["controller"] = controller
+        d["start"] = start
+        blob = json.dumps(d, sort_keys=True, default=str).encode()
+        return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def load_tune_config(
+    config: str | Path | None = None,
+    iterations: int | None = None,
+    realisations: int | None = None,
+) -> TuneConfig:
+    """Validate a tuning TOML (configs/tuning/<name>.toml or a path), apply the CLI overrides
+    (--iterations, --realisations) and resolve it. Absent keys take the TuneConfig defaults.
+
+    Every problem raises ConfigError naming the file and the key.
+    """
+    from coaxjax import controllers as ctl
+    from coaxjax.gusts import GUSTS, resolve_intensity
+
+    path = resolve_path(config or DEFAULT_CONFIG, "tuning")
+    data = load_toml(path)
+    check_keys(data, TUNE_KEYS, path)
+    t = {}
+    for name, allowed in TUNE_KEYS.items():
+        t[name] = get_table(data, name, path)
+        if allowed is not None:
+            check_keys(t[name], allowed, path, f"{name}.")
+    dflt = TuneConfig.__dataclass_fields__
+    odflt = ObjectiveSpec()
+
+    def num(table: str, key: str, field: str | None = None, **kw: Any) -> float:
+        default = dflt[field or key].default if table != "objective" else getattr(odflt, key)
+        return as_float(t[table].get(key, default), path, f"{table}.{key}", **kw)
+
+    def integer(table: str, key: str, field: str | None = None, minimum: int = 1) -> int:
+        value = t[table].get(key, dflt[field or key].default)
+        return as_int(value, path, f"{table}.{key}", minimum=minimum)
+
+    def choice(table: str, key: str, choices: Sequence[str], field: str | None = None) -> str:
+        default = dflt[field or key].default if table != "objective" else getattr(odflt, key)
+        return as_str(t[table].get(key, default), path, f"{table}.{key}", choices)
+
+    tu = t["tuning"]
+    scenario = load_scenario(as_str(tu.get("scenario", "paper"), path, "tuning.scenario"))
+    if "gust" in tu:
+        scenario = scenario.replace(gust=as_str(tu["gust"], path, "tuning.gust", list(GUSTS)))
+    if "duration" in tu:
+        duration = as_float(tu["duration"], path, "tuning.duration", positive=True)
+        if duration <= scenario.t0:
+            raise ConfigError(
+                path, "tuning.duration", f"must exceed the scenario's t0 {scenario.t0} s"
+            )
+        scenario = scenario.replace(duration=duration)
+    raw = tu.get("intensities", [scenario.intensity])
+    if not isinstance(raw, list) or not raw:
+        raise ConfigError(
+            path, "tuning.intensities", "must be a non-empty list of numbers [m/s] or preset names"
+        )
+    intensities, labels = [], []
+    for i, v in enumerate(raw):
+        key = f"tuning.intensities[{i}]"
+        if isinstance(v, str):
+            value = float(resolve_intensity(scenario.gust, v, path, key))
+        else:
+            value = as_float(v, path, key, nonnegative=True, high=MAX_INTENSITY)
+        intensities.append(value)
+        labels.append(v if isinstance(v, str) else f"{value:g}")
+
+    iters = integer("tuning", "iterations")
+    if iterations is not None:
+        iters = as_int(iterations, "--iterations", "", minimum=1)
+    n = integer("tuning", "realisations")
+    if realisations is not None:
+        n = as_int(realisations, "--realisations", "", minimum=1)
+    methods = []
+    for name, value in t["methods"].items():
+        if name not in ctl.CONTROLLERS:
+            raise ConfigError(
+                path,
+                f"methods.{name}",
+                "unknown controller (allowed: " + ", ".join(ctl.CONTROLLERS) + ")",
+            )
+        methods.append((name, as_str(value, path, f"methods.{name}", METHODS)))
+    gains = scenario.gains
+    if tu.get("gains"):
+        gpath = Path(as_str(tu["gains"], path, "tuning.gains"))
+        if not gpath.is_absolute() and not gpath.exists():
+            gpath = path.parent / gpath
+        if not gpath.is_file():
+            raise ConfigError(path, "tuning.gains", f"no gains file {tu['gains']}")
+        ctl.load_gains(gpath)  # validated now, before anything is computed
+        gains = str(gpath)
+    seed = integer("tuning", "seed", minimum=0)
+    heldout_seed = integer("heldout", "seed", "heldout_seed", minimum=0)
+    if heldout_seed == seed:
+        raise ConfigError(
+            path,
+            "heldout.seed",
+            f"must differ from tuning.seed ({seed}): training and held-out gusts must be disjoint",
+        )
+
+    def stages(value: Any, key: str) -> tuple[float, ...]:
+        if not isinstance(value, list) or not value:
+            raise ConfigError(path, key, "must be a non-empty list of numbers > 0")
+        eps = tuple(as_float(v, path, f"{key}[{i}]", positive=True) for i, v in enumerate(value))
+        if any(b > a for a, b in zip(eps, eps[1:], strict=False)):
+            raise ConfigError(path, key, f"stages must not increase, got {list(eps)}")
+        if len(eps) > iters:
+            raise ConfigError(path, key, f"{len(eps)} stages for {iters} iterations")
+        return eps
+
+    sm = t["smoothing"]
+    by_ctrl = get_table(sm, "controllers", path, "smoothing.")
+    check_keys(by_ctrl, ctl.CONTROLLERS, path, "smoothing.controllers.")
+    return TuneConfig(
+        scenario=scenario,
+        intensities=tuple(intensities),
+        intensity_labels=tuple(labels),
+        iterations=iters,
+        realisations=n,
+        seed=seed,
+        method=choice("tuning", "method", METHODS),
+        methods=tuple(methods),
+        gains=gains,
+        max_log_ratio=num("tuning", "max_log_ratio", positive=True, high=10.0),
+        checkpoint_every=integer("tuning", "checkpoint_every"),
+        objective=ObjectiveSpec(
+            lambda_effort=num("objective", "lambda_effort", nonnegative=True),
+            position_weight=num("objective", "position_weight", nonnegative=True),
+            risk=choice("objective", "risk", RISKS),
+            cvar_level=num("objective", "cvar_level", low=0.0, high=0.99),
+            failure_penalty=num("objective", "failure_penalty", positive=True),
+        ),
+        learning_rate=num("optimizer", "learning_rate", positive=True, high=10.0),
+        schedule=choice("optimizer", "schedule", SCHEDULES),
+        final_fraction=num("optimizer", "final_fraction", positive=True, high=1.0),
+        warmup=integer("optimizer", "warmup", minimum=0),
+        clip=num("optimizer", "clip", positive=True),
+        b1=num("optimizer", "b1", low=0.0, high=0.9999),
+        b2=num("optimizer", "b2", low=0.0, high=0.99999),
+        eps=stages(sm.get("eps", list(dflt["eps"].default)), "smoothing.eps"),
+        eps_by_controller=tuple(
+            (c, stages(v, f"smoothing.controllers.{c}")) for c, v in by_ctrl.items()
+        ),
+        ad_mode=choice("smoothing", "ad_mode", AD_MODES),
+        es_sigma=num("es", "sigma", "es_sigma", positive=True, high=1.0),
+        es_pairs=integer("es", "pairs", "es_pairs"),
+        heldout_seed=heldout_seed,
+        heldout_realisations=integer("heldout", "realisations", "heldout_realisations"),
+        eval_every=integer("heldout", "eval_every"),
+        source=str(path),
+    )

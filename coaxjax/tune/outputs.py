@@ -1,0 +1,117 @@
+"""Evaluation summaries and the tuning result files (gains.toml, summary.*, figures).
+
+Part of the `coaxjax.tune` package (its docstring and docs/tuning.md describe the method).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.flatten_util
+import numpy as np
+
+from coaxjax.metrics import REPORT_METRICS
+from coaxjax.tune.checkpoint import HISTORY_FIELDS
+from coaxjax.tune.config import TuneConfig
+from coaxjax.tune.objective import Evaluation
+
+# --------------------------------------------------------------------------------------------
+# Evaluation summaries
+# --------------------------------------------------------------------------------------------
+
+
+def summarize_evaluation(ev: Evaluation, cfg: TuneConfig) -> dict[str, Any]:
+    """Evaluation -> JSON-able dict: objective, and per intensity the risk, the failure rate
+    and the mean of every metric over the realisations that did not fail."""
+    failed = np.asarray(ev.metrics.failed, bool)
+    rows = []
+    for j, (x, lab) in enumerate(zip(cfg.intensities, cfg.intensity_labels, strict=True)):
+        ok = ~failed[j]
+        means = {
+            k: (float(np.mean(np.asarray(getattr(ev.metrics, k))[j][ok])) if ok.any() else None)
+            for k in REPORT_METRICS
+        }
+        rows.append(
+            {
+                "intensity": x,
+                "label": lab,
+                "objective": float(ev.per_intensity[j]),
+                "failure_rate": float(failed[j].mean()),
+                "metrics": means,
+            }
+        )
+    return {
+        "objective": float(ev.objective),
+        "realisations": int(failed.shape[1]),
+        "per_intensity": rows,
+    }
+
+
+def gains_numpy(gains: Any) -> Any:
+    """Gain pytree with float32 numpy (2,) leaves, as written to gains TOML files."""
+    return jax.tree.map(lambda x: np.asarray(x, np.float32), gains)
+
+
+def write_outputs(cfg: TuneConfig, per: Mapping[str, dict], out: Path, wall: float) -> dict:
+    """gains.toml, history.csv, the figures and summary.json; returns the summary."""
+    from coaxjax import results
+    from coaxjax.plots.tuning import tuning_figures
+
+    tables = {k: v for r in per.values() for k, v in r["tuned_gains"].items()}
+    results.write_toml(out / "gains.toml", tables)  # [<controller>.roll] / [<controller>.pitch]
+    gain_cols = list(
+        dict.fromkeys(c for r in per.values() for c in r["history_columns"][len(HISTORY_FIELDS) :])
+    )
+    header = ["controller", *HISTORY_FIELDS, *gain_cols]
+    rows = []
+    for name, r in per.items():
+        idx = {c: i for i, c in enumerate(r["history_columns"])}
+        for h in r["history"]:
+            cells = {c: h[i] for c, i in idx.items()}
+            rows.append([name, int(cells["iteration"]), *[_cell(cells.get(c)) for c in header[2:]]])
+    results.write_csv(out / "history.csv", header, rows)
+    figures = tuning_figures(per, out)
+    table = [
+        [
+            n,
+            r["method"],
+            r["heldout"]["before"]["objective"],
+            r["heldout"]["after"]["objective"],
+            r["heldout_ratio"],
+            r["wall_time_s"],
+        ]
+        for n, r in per.items()
+    ]
+    summary = {
+        "command": "tune",
+        "complete": True,
+        "config": cfg.to_dict(),
+        "units": {"objective": "deg^2 (docs/tuning.md)", "gains": "as in configs/gains"},
+        "controllers": {n: {k: v for k, v in r.items() if k != "history"} for n, r in per.items()},
+        "table_markdown": results.markdown_table(
+            [
+                "controller",
+                "method",
+                "held-out J, start gains [deg^2]",
+                "held-out J, tuned [deg^2]",
+                "ratio",
+                "wall s",
+            ],
+            table,
+        ),
+        "wall_time_s": wall,
+        "files": ["gains.toml", "history.csv", *[f.name for f in figures]],
+        "message": f"coaxjax tune: {len(per)} controller(s) in {wall:.1f} s; tuned gains in "
+        f"{out / 'gains.toml'}",
+    }
+    results.write_summary(out, summary)
+    return summary
+
+
+def _cell(v: float | None) -> Any:
+    """A history value for the CSV: blank for missing or NaN."""
+    return "" if v is None or math.isnan(v) else v
