@@ -41,7 +41,8 @@ from pathlib import Path
 from types import ModuleType
 from typing import Any
 
-from coaxjax.config import REPO_ROOT, ConfigError
+from coaxjax.resources import reference_loops_root
+from coaxjax.validation import ConfigError
 
 DEFAULT_REALISATIONS = (1000, 10000, 100000)
 DEFAULT_DURATION = 0.25  # s of simulated flight per JAX run (250 control steps)
@@ -61,14 +62,40 @@ TARGET_COMPILE_CACHED_S = 2.0
 
 
 def import_benchmarks() -> tuple[ModuleType, ModuleType, ModuleType]:
-    """(benchmarks.common, benchmarks.numpy_loop, benchmarks.numba_loop), importable from the
-    repository root (benchmarks/ is not part of the installed package)."""
-    root = str(REPO_ROOT)
+    """(benchmarks.common, benchmarks.numpy_loop, benchmarks.numba_loop): the top-level
+    benchmarks/ of a source checkout, or the copy a wheel ships in coaxjax/_builtin (setup.py)."""
+    root = str(_reference_root())
     if root not in sys.path:
         sys.path.insert(0, root)
     from benchmarks import common, numba_loop, numpy_loop
 
     return common, numpy_loop, numba_loop
+
+
+def _reference_root() -> Path:
+    """Where the reference loops are, or ConfigError (exit 2) saying what to install."""
+    root = reference_loops_root()
+    if root is None:
+        raise ConfigError(
+            "baselines",
+            "",
+            "the NumPy/Numba reference loops (benchmarks/) are not installed: install coaxjax "
+            "from a source checkout or a wheel built from one, or pass --no-baselines",
+        )
+    return root
+
+
+def check_baselines() -> None:
+    """Before any timing: the reference loops and numba are importable (else exit 2)."""
+    import importlib.util
+
+    _reference_root()
+    if importlib.util.find_spec("numba") is None:
+        raise ConfigError(
+            "baselines",
+            "",
+            "the Numba baseline needs numba: pip install 'coaxjax[bench]', or pass --no-baselines",
+        )
 
 
 # --------------------------------------------------------------------------------------------
@@ -241,9 +268,9 @@ def _worker_main(arg: str) -> None:
 def _spawn(spec: dict[str, Any]) -> dict[str, Any]:
     """Run one worker in a fresh interpreter; returns its result dict."""
     env = dict(os.environ)
-    env["PYTHONPATH"] = os.pathsep.join([str(REPO_ROOT), env.get("PYTHONPATH", "")]).rstrip(
-        os.pathsep
-    )
+    root = reference_loops_root()  # the workers import `benchmarks` from there
+    paths = [str(root)] if root is not None else []
+    env["PYTHONPATH"] = os.pathsep.join([*paths, env.get("PYTHONPATH", "")]).rstrip(os.pathsep)
     env.pop("JAX_COMPILATION_CACHE_DIR", None)  # the worker sets its own cache directory
     if spec["impl"] == "numpy":  # the NumPy baseline is single-threaded: no BLAS threads for
         for var in BLAS_THREAD_VARS:  # its (N, 5) x (5, 5) gust products
@@ -254,7 +281,6 @@ def _spawn(spec: dict[str, Any]) -> dict[str, Any]:
         text=True,
         env=env,
         timeout=WORKER_TIMEOUT_S,
-        cwd=str(REPO_ROOT),
     )
     for line in reversed(proc.stdout.splitlines()):
         if line.startswith("BENCH-RESULT "):
@@ -343,6 +369,8 @@ def run_bench(
     from coaxjax import results
 
     names, ns, d = _validate(realisations, duration, controllers)
+    if baselines:
+        check_baselines()
     out = Path(out)
     cache_dir = out / "jax_cache"
     before = machine_info()

@@ -25,7 +25,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from coaxjax.config import REPO_ROOT
+from coaxjax.resources import REPO_ROOT
 
 NOTEBOOK_DIR = REPO_ROOT / "notebooks"
 NOTEBOOKS = ("statistical_comparison", "paper_reproduction", "tuning")
@@ -70,6 +70,13 @@ def notebook_path(name: str) -> Path:
     stem = Path(name).stem if name.endswith(".ipynb") else name
     if stem not in NOTEBOOKS:
         raise ValueError(f"unknown notebook {name!r} (allowed: {', '.join(NOTEBOOKS)})")
+    if not NOTEBOOK_DIR.is_dir():
+        # Not shipped in the wheel: the notebooks read and write the source checkout (REPO_ROOT/out,
+        # the outputs of `make run`/`make paper`/`make tune`), so they run from a clone only.
+        raise ValueError(
+            f"no notebooks/ beside the package ({NOTEBOOK_DIR}): the notebooks are not installed "
+            "with coaxjax; run them from a source checkout (git clone, then `make notebooks`)"
+        )
     return NOTEBOOK_DIR / f"{stem}.ipynb"
 
 
@@ -206,7 +213,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--html", action="store_true", help="write HTML renderings")
     parser.add_argument("--out", default=None, help="directory for results and HTML")
     args = parser.parse_args(argv)
-    for n in args.names:
+    for n in args.names or NOTEBOOKS:
         try:
             notebook_path(n)
         except ValueError as e:
