@@ -12,7 +12,22 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from coaxjax.config import ConfigError
+from coaxjax import __version__
+from coaxjax.validation import ConfigError
+
+DESCRIPTION = """\
+coaxjax: JAX-vectorised Monte Carlo gust-robustness studies for the coaxial-rotor MAV of
+"Path Following with Coaxial-Rotor MAV in the Presence of Wind Gusts". The 6-DOF model and the
+seven roll/pitch controllers (pd, pid, nested_saturation, smc, smc2, hosm,
+adaptive_backstepping) run as the lanes of one vectorised loop over thousands of gust
+realisations (Dryden, von Karman, 1-cosine, ...), with statistics instead of one lucky run."""
+
+EPILOG = """\
+Configs and sweeps: a bare name (paper, coax, smoke) is a built-in file shipped with the
+package; anything else is a path relative to the current directory. Every command writes
+DIR/summary.json next to its other outputs. Exit status: 0 success, 2 bad input (one line on
+stderr naming the file, key or flag), 1 anything else. `coaxjax COMMAND --help` for the flags
+of one command; README.md and docs/ for the method."""
 
 
 class UsageError(Exception):
@@ -144,8 +159,16 @@ def _cmd_bench(a: argparse.Namespace) -> dict[str, Any]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="coaxjax", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    parser = _Parser(
+        prog="coaxjax",
+        description=DESCRIPTION,
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--version", action="version", version=f"coaxjax {__version__}")
+    sub = parser.add_subparsers(
+        dest="command", required=True, parser_class=_Parser, title="commands", metavar="COMMAND"
+    )
 
     def add(name: str, handler: Callable, help_: str) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_, description=help_)

@@ -100,6 +100,23 @@ def test_summary_statistics_match_numpy(reference):
     assert float(row["ci_low"]) <= float(row["mean"]) <= float(row["ci_high"])
 
 
+def test_summary_md_headers_carry_units_and_efforts_are_in_mNm(reference):
+    # summary.md speaks the README's units (deg, m, mN m); summary.csv keeps SI (N m).
+    out, _ = reference
+    import csv
+
+    md = (out / "summary.md").read_text()
+    for header in ("## l2_error_roll [deg]", "## l2_effort_roll [mN m]",
+                   "## rms_position_error [m]", "## Gust-tolerance envelope [m/s]"):  # fmt: skip
+        assert header in md, header
+    rows = list(csv.DictReader((out / "summary.csv").open()))
+    mean = next(float(r["mean"]) for r in rows if r["controller"] == "smc"
+                and r["metric"] == "l2_effort_roll" and float(r["intensity"]) == 0)  # fmt: skip
+    section = md.split("## l2_effort_roll [mN m]")[1].split("## ")[0]
+    line = next(x for x in section.splitlines() if x.startswith("| smc |"))
+    assert line.split("|")[3].strip().startswith(f"{1e3 * mean:.3g} [")
+
+
 def test_failures_flagged_and_excluded(tmp_path):
     path = tmp_path / "f.toml"
     path.write_text(SWEEP.replace('[0.0, "moderate"]', "[0.0, 30.0]").replace('"smc"', '"pid"'))
