@@ -99,3 +99,40 @@ def test_no_import_cycles():
     assert "coaxjax.config" in mods and "coaxjax.tune" in mods
     cycle = find_cycle(import_edges(mods))
     assert cycle is None, "import cycle: " + " -> ".join(cycle)
+
+
+# docs/architecture.md, bottom to top. A module may import its own layer or the ones below.
+# Modules not named here (new packages) are not checked until they are added.
+LAYERS = (
+    ("validation", "resources", "vehicle", "fastmath", "integrators", "metrics", "stats",
+     "results"),
+    ("dynamics", "guidance"),
+    ("controllers", "gusts"),
+    ("config",),
+    ("rollout",),
+    ("plots",),
+    ("simulate", "sweep", "paper", "bench", "tune", "gusts.record"),
+    ("cli", "__main__", "notebooks"),
+)  # fmt: skip
+
+
+def layer_of(module: str) -> int | None:
+    """Layer index of a dotted coaxjax module (the most specific entry of LAYERS that names it)."""
+    rel = module.split(".", 1)[1] if "." in module else ""
+    for candidate in (rel, rel.split(".")[0]):
+        for i, names in enumerate(LAYERS):
+            if candidate in names:
+                return i
+    return None
+
+
+def test_imports_point_down_the_layers():
+    edges = import_edges(module_files())
+    upward = [
+        f"{a} -> {b}"
+        for a, targets in edges.items()
+        if a != "coaxjax"  # the package __init__ re-exports the public API
+        for b in targets
+        if layer_of(a) is not None and layer_of(b) is not None and layer_of(b) > layer_of(a)
+    ]
+    assert not upward, "imports against the layers of docs/architecture.md: " + ", ".join(upward)
