@@ -49,14 +49,24 @@ def _positive_int(text: str) -> int:
     return value
 
 
-def _nonnegative_int(text: str) -> int:
+def _seed(text: str) -> int:
+    from coaxjax.validation import SEED_LIMIT, as_seed
+
     try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {text!r}")
-    return value
+        return as_seed(int(text), "--seed", "")
+    except ValueError:  # int() of a non-integer, or ConfigError (a ValueError) of the range
+        raise argparse.ArgumentTypeError(
+            f"must be an integer 0 <= seed < 2^31 = {SEED_LIMIT}, got {text!r}"
+        ) from None
+
+
+def _out_dir(text: str) -> Path:
+    from coaxjax.rundir import check_out
+
+    try:
+        return check_out(text)
+    except ConfigError as err:
+        raise argparse.ArgumentTypeError(err.message) from None
 
 
 def _float(text: str) -> float:
@@ -129,6 +139,7 @@ def _cmd_sweep(a: argparse.Namespace) -> dict[str, Any]:
         realisations=a.realisations,
         chunk_size=a.chunk_size,
         resume=a.resume,
+        overwrite=a.overwrite,
     )
 
 
@@ -142,6 +153,7 @@ def _cmd_tune(a: argparse.Namespace) -> dict[str, Any]:
         realisations=a.realisations,
         out=a.out,
         resume=a.resume,
+        overwrite=a.overwrite,
     )
 
 
@@ -172,7 +184,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     def add(name: str, handler: Callable, help_: str) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_, description=help_)
-        p.add_argument("--out", type=Path, required=True, help="output directory")
+        p.add_argument("--out", type=_out_dir, required=True, help="output directory")
         p.set_defaults(handler=handler)
         return p
 
@@ -183,7 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--altitude", type=_positive_float, default=None, help="m")
     p.add_argument("--duration", type=_positive_float, required=True, help="s")
     p.add_argument("--dt", type=_positive_float, required=True, help="s")
-    p.add_argument("--seed", type=_nonnegative_int, default=0)
+    p.add_argument("--seed", type=_seed, default=0, help="0 <= seed < 2^31")
 
     p = add("simulate", _cmd_simulate, "one closed-loop realisation per controller, with figures")
     p.add_argument(
@@ -192,7 +204,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", default="all", help="controller name or 'all'")
     p.add_argument("--gust", default=None, help="override the scenario's gust model")
     p.add_argument("--intensity", default=None, help="override the gust intensity (number|preset)")
-    p.add_argument("--seed", type=_nonnegative_int, default=0)
+    p.add_argument("--seed", type=_seed, default=0, help="0 <= seed < 2^31")
     p.add_argument("--gains", default=None, help="gains TOML (e.g. from coaxjax tune)")
 
     p = add("paper", _cmd_paper, "the paper's Tables 1-2 and Figures 2-21, nominal and Monte Carlo")
@@ -205,13 +217,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--realisations", type=_positive_int, default=None, help="override per cell")
     p.add_argument("--chunk-size", type=_positive_int, default=None, help="realisations per chunk")
     p.add_argument("--resume", action="store_true", help="continue an interrupted sweep in --out")
+    p.add_argument("--overwrite", action="store_true", help="replace the run already in --out")
 
     p = add("tune", _cmd_tune, "tune controller gains with optax against the L2 cost")
     p.add_argument("--controller", required=True, help="controller name or 'all'")
     p.add_argument("--config", default=None, help="tuning TOML (configs/tuning/*.toml)")
     p.add_argument("--iterations", type=_positive_int, default=None)
     p.add_argument("--realisations", type=_positive_int, default=None)
-    p.add_argument("--resume", action="store_true")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    p.add_argument("--overwrite", action="store_true", help="replace the run already in --out")
 
     p = add("bench", _cmd_bench, "throughput of the JAX path against NumPy and Numba baselines")
     p.add_argument("--realisations", type=_positive_int, nargs="+", default=None)
@@ -246,6 +260,21 @@ def configure_jax() -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
+def _interrupted_message(args: argparse.Namespace, argv: Sequence[str] | None) -> str:
+    """What an interrupted command kept, and the command line that continues it."""
+    import shlex
+
+    if args.command not in ("sweep", "tune"):
+        return "interrupted; nothing was left half-written (every file is replaced whole)"
+    words = [w for w in (sys.argv[1:] if argv is None else argv) if w != "--overwrite"]
+    if "--resume" not in words:
+        words.append("--resume")
+    kept = "finished chunks are" if args.command == "sweep" else "the last checkpoints are"
+    return f"interrupted; the {kept} kept in {args.out}; continue with: " + shlex.join(
+        ["coaxjax", *words]
+    )
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the `coaxjax` console script; returns the exit status."""
     try:
@@ -262,7 +291,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"coaxjax {args.command}: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"coaxjax {args.command}: interrupted", file=sys.stderr)
+        print(f"coaxjax {args.command}: {_interrupted_message(args, argv)}", file=sys.stderr)
+        from coaxjax import worker
+
+        if worker.busy():  # an abandoned XLA computation: do not wait for it at shutdown
+            import os
+
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(130)
         return 130
     except Exception as err:  # noqa: BLE001 - exit 1 with one line; COAXJAX_DEBUG=1 re-raises
         import os
@@ -271,6 +308,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(f"coaxjax {args.command}: error: {type(err).__name__}: {err}", file=sys.stderr)
         return 1
+    for line in summary.get("warnings", []) if isinstance(summary, dict) else []:
+        print(f"coaxjax {args.command}: warning: {line}", file=sys.stderr)
     message = summary.get("message") if isinstance(summary, dict) else None
     print(message or f"coaxjax {args.command}: wrote {args.out}/summary.json")
     return 0

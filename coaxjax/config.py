@@ -22,6 +22,7 @@ from coaxjax.validation import (
     as_bool,
     as_float,
     as_int,
+    as_seed,
     as_str,
     check_keys,
     get_table,
@@ -36,7 +37,9 @@ __all__ = [
     "as_bool",
     "as_float",
     "as_int",
+    "as_seed",
     "as_str",
+    "check_duration",
     "check_keys",
     "default_scenario",
     "get_table",
@@ -176,6 +179,35 @@ class Scenario:
         return d
 
 
+MAX_CONTROL_STEPS = 10_000_000  # one rollout: beyond ~10 min of compute per realisation batch
+
+
+def check_duration(
+    duration: float, control_dt: float, gust_dt: float, t0: float, source: Any, key: str
+) -> float:
+    """The flight duration [s] of a scenario, sweep or tuning run, validated the same way
+    everywhere: finite, > t0, a whole multiple of gust_dt, at most MAX_CONTROL_STEPS steps."""
+    duration = as_float(duration, source, key, positive=True)
+    if duration <= t0:
+        raise ConfigError(
+            source, key, f"must exceed the scenario's t0 ({t0:g} s), got {duration:g}"
+        )
+    steps = duration / control_dt
+    if steps > MAX_CONTROL_STEPS:
+        raise ConfigError(
+            source,
+            key,
+            f"{duration:g} s is {steps:.3g} control steps of {control_dt:g} s; at most "
+            f"{MAX_CONTROL_STEPS:.0e} allowed (duration <= {MAX_CONTROL_STEPS * control_dt:g} s)",
+        )
+    blocks = duration / gust_dt
+    if abs(blocks - round(blocks)) > 1e-6:
+        raise ConfigError(
+            source, key, f"must be a whole multiple of gust_dt ({gust_dt:g} s), got {duration:g}"
+        )
+    return duration
+
+
 def _floats(table, keys, source, prefix, positive=False):
     return {
         k: as_float(table[k], source, prefix + k, positive=positive) for k in keys if k in table
@@ -233,15 +265,7 @@ def scenario_from_dict(data: Mapping[str, Any], source: Any) -> Scenario:
             )
         fields["gust_dt"] = gdt
     gdt = fields.get("gust_dt", Scenario.gust_dt)
-    steps = duration / gdt
-    if abs(steps - round(steps)) > 1e-6:
-        raise ConfigError(
-            source,
-            "scenario.duration",
-            f"must be a whole multiple of gust_dt ({gdt} s), got {duration}",
-        )
-    if duration / dt > 1e7:
-        raise ConfigError(source, "scenario.duration", "more than 1e7 control steps")
+    check_duration(duration, dt, gdt, fields.get("t0", 0.0), source, "scenario.duration")
 
     path = get_table(data, "path", source)
     check_keys(path, SCENARIO_KEYS["path"], source, "path.")

@@ -29,9 +29,20 @@ def resolve_controllers(names: str | Sequence[str], source: str = "--controller"
 
 
 def resolve_gains(names: Sequence[str], gains_file: str | Path | None) -> dict[str, Any]:
-    """Gains per controller: from `gains_file` where it has them, else the defaults."""
-    loaded = ctl.load_gains(gains_file) if gains_file else {}
-    return {n: loaded.get(n, ctl.default_gains(n)) for n in names}
+    """Gains per controller: all from `gains_file` when one is given (a controller it lacks
+    raises ConfigError naming the file: never a silent fallback), else the defaults."""
+    if not gains_file:
+        return {n: ctl.default_gains(n) for n in names}
+    loaded = ctl.load_gains(gains_file)
+    missing = [n for n in names if n not in loaded]
+    if missing:
+        raise ConfigError(
+            gains_file,
+            "",
+            f"no gains for {', '.join(missing)} (the file has: {', '.join(loaded) or 'none'}); "
+            "add them, or choose controllers the file has",
+        )
+    return {n: loaded[n] for n in names}
 
 
 def override_gust(scenario: Scenario, gust: str | None, intensity: str | None) -> Scenario:

@@ -6,8 +6,12 @@ Semantics (DESIGN.md section 9):
   every controller and gain set sees the same gusts (paired comparisons) and results do not
   depend on chunk size, device count or resume point;
 * each chunk of realisations of one (controller, gain set, intensity) cell is written atomically
-  to DIR/chunks/ as soon as it is done; `--resume` skips finished chunks, and a finished sweep
-  is assembled again without recomputation;
+  to DIR/chunks/<fingerprint>/ as soon as it is done, its sha256 in the manifest beside it;
+  `--resume` skips finished intact chunks (damaged ones are recomputed), and a finished sweep
+  is assembled again without recomputation; the fingerprint hashes the resolved settings and
+  the content of every input file, so edited inputs are a different sweep;
+* DIR is locked for the run; a DIR holding another run is refused unless --resume or
+  --overwrite (old results stay until the new ones are complete; coaxjax.rundir);
 * failed (diverged) realisations are flagged per realisation, stored with NaN metrics in
   results.nc, excluded from means and counted in the failure rate.
 """
@@ -19,6 +23,7 @@ import hashlib
 import json
 import shutil
 import time
+import zipfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -28,7 +33,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from coaxjax import controllers as ctl
-from coaxjax.config import Scenario, load_scenario
+from coaxjax.config import Scenario, check_duration, load_scenario
+from coaxjax.gusts import MAX_INTENSITY  # noqa: F401 - re-exported (sweep.MAX_INTENSITY)
 from coaxjax.metrics import METRIC_KEYS, SUMMARY_METRICS, UNITS, display_unit
 from coaxjax.resources import resolve_sweep
 from coaxjax.rollout import LANE_BLOCK, make_batch_rollout, realisation_keys
@@ -36,6 +42,7 @@ from coaxjax.validation import (
     ConfigError,
     as_float,
     as_int,
+    as_seed,
     as_str,
     check_keys,
     get_table,
@@ -59,7 +66,6 @@ SWEEP_KEYS = {
     "vehicle": ("mass_spread", "inertia_spread"),
     "envelope": ("metric", "threshold", "probability"),
 }
-MAX_INTENSITY = 30.0  # m/s: beyond any MIL-F-8785C or discrete-gust design value
 DEFAULT_CHUNK = 512
 # Realisations per device are padded to a multiple of rollout.LANE_BLOCK (bitwise invariance).
 
@@ -103,19 +109,30 @@ class SweepSpec:
         d["gain_sets"] = [dataclasses.asdict(g) for g in self.gain_sets]
         return d
 
+    def input_files(self) -> tuple[str, ...]:
+        """The files the numbers depend on besides the sweep file: gain-set files, the
+        scenario and its gains file (the vehicle file enters resolved, in scenario.vehicle)."""
+        files = [g.file for g in self.gain_sets if g.file]
+        files += [f for f in (self.scenario.gains, self.scenario.source) if f]
+        return tuple(sorted({f for f in files if Path(f).is_file()}))
+
     def fingerprint(self) -> str:
-        """Hash of everything that determines the numbers (not the chunking)."""
+        """Hash of everything that determines the numbers (not the chunking), including the
+        content (sha256) of every input file, so that an edited gains file is a new sweep."""
+        from coaxjax.rundir import file_digest
+
         d = self.to_dict()
         for key in ("chunk_size", "source", "description", "envelope_metric",
                     "envelope_threshold", "envelope_probability"):  # fmt: skip
             d.pop(key)  # presentation only: they do not change a single number
+        d["input_digests"] = {f: file_digest(f) for f in self.input_files()}
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
 def load_sweep(path: str | Path, realisations: int | None = None) -> SweepSpec:
     """Validate a sweep TOML (sweeps/*.toml); `realisations` overrides the file's count."""
     from coaxjax.gusts import GUSTS, resolve_intensity
-    from coaxjax.simulate import resolve_controllers
+    from coaxjax.simulate import resolve_controllers, resolve_gains
 
     path = resolve_sweep(path)  # a user path against the current directory, or a built-in name
     data = load_toml(path)
@@ -143,12 +160,9 @@ def load_sweep(path: str | Path, realisations: int | None = None) -> SweepSpec:
     intensities, labels = [], []
     for i, v in enumerate(raw):
         key = f"sweep.intensities[{i}]"
-        if isinstance(v, str):
-            value = resolve_intensity(gust, v, f"{path}: {key}")
-        else:
-            value = as_float(v, path, key, nonnegative=True)
-        if value > MAX_INTENSITY:
-            raise ConfigError(path, key, f"intensity {value} out of range [0, {MAX_INTENSITY}] m/s")
+        if not isinstance(v, str):
+            as_float(v, path, key)  # a number or a preset name, nothing else
+        value = resolve_intensity(gust, v, path, key)  # capped at gusts.MAX_INTENSITY
         intensities.append(float(value))
         labels.append(v if isinstance(v, str) else f"{value:g}")
     n = as_int(sw["realisations"], path, "sweep.realisations", minimum=1)
@@ -157,24 +171,16 @@ def load_sweep(path: str | Path, realisations: int | None = None) -> SweepSpec:
     scenario = load_scenario(as_str(sw.get("scenario", "paper"), path, "sweep.scenario"))
     scenario = scenario.replace(gust=gust)
     if "duration" in sw:
-        duration = as_float(sw["duration"], path, "sweep.duration", positive=True)
-        if scenario.t0 >= duration:
-            raise ConfigError(
-                path, "sweep.duration", f"must exceed the scenario's t0 {scenario.t0}"
-            )
-        blocks = duration / scenario.gust_dt
-        if abs(blocks - round(blocks)) > 1e-6:
-            raise ConfigError(
-                path,
-                "sweep.duration",
-                f"must be a whole multiple of the gust step {scenario.gust_dt} s",
-            )
+        duration = check_duration(sw["duration"], scenario.control_dt, scenario.gust_dt,
+                                  scenario.t0, path, "sweep.duration")  # fmt: skip
         scenario = scenario.replace(duration=duration)
-    seed = as_int(sw.get("seed", 0), path, "sweep.seed", minimum=0)
+    seed = as_seed(sw.get("seed", 0), path, "sweep.seed")
     chunk = as_int(sw.get("chunk_size", DEFAULT_CHUNK), path, "sweep.chunk_size", minimum=1)
 
     g = get_table(data, "gains", path)
     check_keys(g, SWEEP_KEYS["gains"], path, "gains.")
+    if scenario.gains:  # the nominal set: every swept controller must be in the file
+        resolve_gains(controllers, scenario.gains)
     sets = [GainSet("nominal", scenario.gains)]
     if "sets" in g:
         if not isinstance(g["sets"], list):
@@ -193,7 +199,15 @@ def load_sweep(path: str | Path, realisations: int | None = None) -> SweepSpec:
                     fpath = Path(file)
                 if not fpath.is_file():
                     raise ConfigError(path, f"gains.sets[{i}].file", f"no gains file {file}")
-                ctl.load_gains(fpath)  # validate now, before anything is computed
+                loaded = ctl.load_gains(fpath)  # validate now, before anything is computed
+                missing = [c for c in controllers if c not in loaded]
+                if missing:
+                    raise ConfigError(
+                        path,
+                        f"gains.sets[{i}].file",
+                        f"{fpath} has no gains for {', '.join(missing)} (it has: "
+                        f"{', '.join(loaded) or 'none'}); no silent fallback to the defaults",
+                    )
                 file = str(fpath)
             sets.append(GainSet(nm, file or None))
         if len({s.name for s in sets}) != len(sets):
@@ -326,8 +340,84 @@ def make_cell_fn(spec: SweepSpec, controller: str, mesh=None):
     return run
 
 
-def _chunk_path(out: Path, c: str, g: str, j: int, start: int) -> Path:
-    return out / "chunks" / c / g / f"i{j:02d}_{start:08d}.npz"
+CHUNK_DIR = "chunks"  # DIR/chunks/<fingerprint>/: the chunk cache of one sweep
+# what a damaged npz or JSON file raises on reading (truncated, overwritten, wrong shapes)
+DAMAGED_FILE_ERRORS = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)
+
+
+def _chunk_path(cache: Path, c: str, g: str, j: int, start: int) -> Path:
+    return cache / c / g / f"i{j:02d}_{start:08d}.npz"
+
+
+def _read_manifest(path: Path, fingerprint: str) -> dict[str, Any]:
+    """The chunk manifest {fingerprint, chunk_size, source, chunks: {relative path: sha256}};
+    ValueError when it is not what run_sweep wrote."""
+    try:
+        m = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise ValueError(f"unreadable ({type(err).__name__})") from None
+    ok = (
+        isinstance(m, dict)
+        and m.get("fingerprint") == fingerprint
+        and isinstance(m.get("chunk_size"), int)
+        and m["chunk_size"] >= 1
+        and isinstance(m.get("chunks"), dict)
+        and all(isinstance(v, str) for v in m["chunks"].values())
+    )
+    if not ok:
+        raise ValueError("not a chunk manifest of this sweep")
+    return m
+
+
+def _describe_runs(out: Path) -> str:
+    """What `out` holds, for messages: the sources of its chunk caches, else its files."""
+    sources = []
+    for mp in sorted((out / CHUNK_DIR).glob("*/manifest.json")):
+        try:
+            sources.append(str(json.loads(mp.read_text()).get("source")))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError):
+            sources.append(f"{mp} (damaged)")
+    if sources:
+        return "sweep " + ", ".join(sources)
+    names = sorted(p.name for p in out.iterdir() if not p.name.startswith("."))
+    return ", ".join(names[:4]) + (", ..." if len(names) > 4 else "")
+
+
+def _prepare_cache(
+    spec: SweepSpec, out: Path, cache: Path, resume: bool, overwrite: bool, warnings: list[str]
+) -> dict[str, Any]:
+    """Decide what happens to `out` (run directory semantics, README "Run directories") and
+    return the manifest to continue: resume an existing cache of this fingerprint, start a
+    fresh one, or refuse (ConfigError) a directory that holds another run."""
+    from coaxjax.rundir import holds_run
+
+    fp = spec.fingerprint()
+    manifest_path = cache / "manifest.json"
+    if resume and manifest_path.exists():
+        try:
+            return _read_manifest(manifest_path, fp)
+        except ValueError as err:
+            warnings.append(f"{manifest_path}: damaged chunk manifest ({err}); every chunk of "
+                            "this sweep is recomputed")  # fmt: skip
+            shutil.rmtree(cache)
+    elif resume and holds_run(out) and not cache.exists():
+        raise ConfigError(
+            "--resume",
+            "",
+            f"{out} holds no chunks of this sweep (fingerprint {fp}) but {_describe_runs(out)}: "
+            "another sweep or edited input files; use --overwrite or another --out",
+        )
+    elif not resume and holds_run(out) and not overwrite:
+        raise ConfigError(
+            "--out",
+            "",
+            f"{out} already holds a run ({_describe_runs(out)}); continue it with --resume, "
+            "replace it with --overwrite, or choose another directory",
+        )
+    elif cache.exists():  # --overwrite (or a stray cache): this sweep starts over
+        shutil.rmtree(cache)
+    return {"fingerprint": fp, "chunk_size": spec.chunk_size, "source": spec.source,
+            "chunks": {}}  # fmt: skip
 
 
 def run_sweep(
@@ -338,34 +428,48 @@ def run_sweep(
     resume: bool = False,
     progress: bool = True,
     max_chunks: int | None = None,
+    overwrite: bool = False,
 ) -> dict[str, Any]:
     """Run (or resume) a sweep and write results.nc, summary.{csv,md,json} and figures.
 
+    `out` is locked for the whole run (a second run into it is refused); a directory holding
+    another run is refused unless `resume` (continue this sweep's chunks) or `overwrite`
+    (start over; the old results stay until the new ones are complete). Chunks are checked
+    against their sha256 in the manifest; a damaged one is recomputed (listed in "warnings").
     `max_chunks` stops after computing that many chunks (used to test interruption).
     """
-    from tqdm.auto import tqdm
-
-    from coaxjax import results
+    from coaxjax.rundir import check_out, lock
 
     spec = load_sweep(sweep, realisations)
     if chunk_size is not None:
         spec = dataclasses.replace(spec, chunk_size=chunk_size)
-    out = Path(out)
-    manifest_path = out / "chunks" / "manifest.json"
-    fp = spec.fingerprint()
-    if manifest_path.exists():
-        old = json.loads(manifest_path.read_text())
-        if resume and old.get("fingerprint") != fp:
-            raise ConfigError(str(sweep), "", f"--resume: {out} holds a different sweep "
-                              f"({old.get('source')}); use another --out")  # fmt: skip
-        if resume:
-            spec = dataclasses.replace(spec, chunk_size=int(old["chunk_size"]))
-        else:
-            shutil.rmtree(out / "chunks")
-    elif resume and (out / "results.nc").exists():
-        raise ConfigError(str(out), "", "--resume: no chunk manifest in this directory")
-    results.write_json(manifest_path, {"fingerprint": fp, "chunk_size": spec.chunk_size,
-                                       "source": spec.source})  # fmt: skip
+    if resume and overwrite:
+        raise ConfigError("--overwrite", "", "cannot be combined with --resume (one continues "
+                          "the run in --out, the other replaces it)")  # fmt: skip
+    with lock(check_out(out)) as out:
+        return _run_locked(spec, out, resume, overwrite, progress, max_chunks)
+
+
+def _run_locked(
+    spec: SweepSpec,
+    out: Path,
+    resume: bool,
+    overwrite: bool,
+    progress: bool,
+    max_chunks: int | None,
+) -> dict[str, Any]:
+    from tqdm.auto import tqdm
+
+    from coaxjax import results
+    from coaxjax.rundir import file_digest
+    from coaxjax.worker import call_interruptibly
+
+    warnings: list[str] = []
+    cache = out / CHUNK_DIR / spec.fingerprint()
+    manifest_path = cache / "manifest.json"
+    manifest = _prepare_cache(spec, out, cache, resume, overwrite, warnings)
+    spec = dataclasses.replace(spec, chunk_size=int(manifest["chunk_size"]))
+    results.write_json(manifest_path, manifest)
 
     mesh = local_mesh()
     n_dev = mesh.size
@@ -377,8 +481,20 @@ def run_sweep(
     starts = list(range(0, N, C))
     cells = [(c, g, j) for c in spec.controllers for g in spec.gain_sets
              for j in range(len(spec.intensities))]  # fmt: skip
-    todo = [(c, g, j, s) for (c, g, j) in cells for s in starts
-            if not _chunk_path(out, c, g.name, j, s).exists()]  # fmt: skip
+    todo = []
+    for c, g, j in cells:
+        for s in starts:
+            path = _chunk_path(cache, c, g.name, j, s)
+            rel = path.relative_to(cache).as_posix()
+            digest = manifest["chunks"].get(rel)
+            if path.is_file() and digest is not None and file_digest(path) == digest:
+                continue  # finished and intact
+            if digest is not None:  # recorded, but changed or removed since
+                warnings.append(f"{path}: damaged or missing chunk (sha256 differs from the "
+                                "manifest); recomputed")  # fmt: skip
+                del manifest["chunks"][rel]
+            path.unlink(missing_ok=True)  # unrecorded: written, then killed before the manifest
+            todo.append((c, g, j, s))
     steps_per_real = spec.scenario.n_steps
     t_start = time.perf_counter()
     computed = 0
@@ -387,22 +503,27 @@ def run_sweep(
                smoothing=0.1)  # fmt: skip
     fns: dict[str, Any] = {}
     gains_cache: dict[tuple[str, str], Any] = {}
-    for c, g, j, s in todo:
-        if max_chunks is not None and computed >= max_chunks:
-            break
-        if c not in fns:
-            fns = {c: make_cell_fn(spec, c, mesh)}  # one compiled controller at a time
-        key = (c, g.name)
-        if key not in gains_cache:
-            gains_cache[key] = gains_for(spec, g, c)
-        stop = min(s + C, N)
-        idx = np.arange(s, s + Cp, dtype=np.uint32)  # padded lanes are computed and dropped
-        m = fns[c](gains_cache[key], idx, j, spec.intensities[j])
-        results.write_npz(_chunk_path(out, c, g.name, j, s), **{k: v[: stop - s] for k, v in
-                                                                  m.items()})  # fmt: skip
-        computed += 1
-        bar.update(stop - s)
-    bar.close()
+    try:  # the bar is closed (its line ended) whatever stops the loop, Ctrl-C included
+        for c, g, j, s in todo:
+            if max_chunks is not None and computed >= max_chunks:
+                break
+            if c not in fns:
+                fns = {c: make_cell_fn(spec, c, mesh)}  # one compiled controller at a time
+            key = (c, g.name)
+            if key not in gains_cache:
+                gains_cache[key] = gains_for(spec, g, c)
+            stop = min(s + C, N)
+            idx = np.arange(s, s + Cp, dtype=np.uint32)  # padded lanes are computed and dropped
+            # in a worker thread, so that Ctrl-C stops the run at once (coaxjax.worker)
+            m = call_interruptibly(fns[c], gains_cache[key], idx, j, spec.intensities[j])
+            path = _chunk_path(cache, c, g.name, j, s)
+            results.write_npz(path, **{k: v[: stop - s] for k, v in m.items()})
+            manifest["chunks"][path.relative_to(cache).as_posix()] = file_digest(path)
+            results.write_json(manifest_path, manifest)
+            computed += 1
+            bar.update(stop - s)
+    finally:
+        bar.close()
     wall = time.perf_counter() - t_start
     remaining = len(todo) - computed
     if remaining:
@@ -410,28 +531,37 @@ def run_sweep(
             "command": "sweep",
             "complete": False,
             "chunks_left": remaining,
+            "warnings": warnings,
             "message": f"coaxjax sweep: stopped with {remaining} chunks left; --resume",
         }
     done_reals = sum(min(s + C, N) - s for (_, _, _, s) in todo)
-    ds = assemble(spec, out)
+    ds = assemble(spec, cache)
+    # the old summary.json (complete: true) must not outlive the old results beside new ones
+    (out / "summary.json").unlink(missing_ok=True)
     summary = write_outputs(spec, ds, out)
     summary |= {
         "command": "sweep",
         "complete": True,
+        "fingerprint": spec.fingerprint(),
         "units": UNITS,
         "wall_time_s": wall,
         "realisations_computed": done_reals,
         "realisation_steps_per_s": done_reals * steps_per_real / wall if done_reals else None,
         "devices": n_dev,
+        "warnings": warnings,
         "message": f"coaxjax sweep: {spec.name} done in {wall:.1f} s; results in {out}",
     }
     results.write_summary(out, summary)
+    for other in (out / CHUNK_DIR).iterdir():  # caches of the replaced run: now superseded
+        if other != cache:
+            shutil.rmtree(other) if other.is_dir() else other.unlink()
     return summary
 
 
-def assemble(spec: SweepSpec, out: Path):
-    """Gather every chunk into an xarray Dataset controller x intensity x gain_set x
-    realisation (failed realisations: NaN metrics, failed = 1)."""
+def assemble(spec: SweepSpec, cache: Path):
+    """Gather every chunk of the cache DIR/chunks/<fingerprint> into an xarray Dataset
+    controller x intensity x gain_set x realisation (failed realisations: NaN metrics,
+    failed = 1). A chunk that cannot be read raises ConfigError naming it."""
     import xarray as xr
 
     import coaxjax
@@ -444,14 +574,19 @@ def assemble(spec: SweepSpec, out: Path):
         for b, g in enumerate(spec.gain_sets):
             for j in range(len(spec.intensities)):
                 for s in range(0, N, C):
-                    with np.load(_chunk_path(out, c, g.name, j, s)) as z:
-                        f = z["failed"].astype(bool)
-                        failed[a, j, b, s : s + f.size] = f
-                        for k in arrays:
-                            v = z[k].astype(np.float32)
-                            if k != "failure_time":
-                                v = np.where(f, np.nan, v)
-                            arrays[k][a, j, b, s : s + f.size] = v
+                    path = _chunk_path(cache, c, g.name, j, s)
+                    try:
+                        with np.load(path) as z:
+                            f = z["failed"].astype(bool)
+                            failed[a, j, b, s : s + f.size] = f
+                            for k in arrays:
+                                v = z[k].astype(np.float32)
+                                if k != "failure_time":
+                                    v = np.where(f, np.nan, v)
+                                arrays[k][a, j, b, s : s + f.size] = v
+                    except DAMAGED_FILE_ERRORS as err:
+                        why = f"damaged chunk ({type(err).__name__}); --resume recomputes it"
+                        raise ConfigError(path, "", why) from None
     dims = ("controller", "intensity", "gain_set", "realisation")
     data = {k: (dims, v) for k, v in arrays.items()}
     data["failed"] = (dims, failed)

@@ -28,6 +28,8 @@ class ConfigError(ValueError):
 def load_toml(path: str | Path) -> dict[str, Any]:
     """Read a TOML file; a missing or malformed file raises ConfigError."""
     path = Path(path)
+    if path.is_dir():
+        raise ConfigError(path, "", "is a directory, not a TOML file")
     if not path.is_file():
         raise ConfigError(path, "", "file not found")
     try:
@@ -92,6 +94,20 @@ def as_int(value: Any, source: Any, key: str, *, minimum: int | None = None) -> 
         raise ConfigError(source, key, f"must be an integer, got {type(value).__name__} {value!r}")
     if minimum is not None and value < minimum:
         raise ConfigError(source, key, f"must be >= {minimum}, got {value}")
+    return value
+
+
+SEED_LIMIT = 2**31  # seeds are 0 <= seed < 2^31: a jax.random.key seed and a NetCDF3 int attr
+
+
+def as_seed(value: Any, source: Any, key: str) -> int:
+    """A PRNG seed, 0 <= seed < SEED_LIMIT (no silent wrap-around of larger integers)."""
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(source, key, f"must be an integer, got {type(value).__name__} {value!r}")
+    if not 0 <= value < SEED_LIMIT:
+        raise ConfigError(
+            source, key, f"seed {value} out of range (allowed: 0 <= seed < 2^31 = {SEED_LIMIT})"
+        )
     return value
 
 

@@ -28,6 +28,7 @@ __all__ = [
     "DEFAULT_ALTITUDE",
     "GUSTS",
     "GustModel",
+    "MAX_INTENSITY",
     "PRESETS",
     "analytic_psd",
     "gust_from_dict",
@@ -54,6 +55,7 @@ OPTIONS: dict[str, dict[str, Any]] = {
     **{name: turbulence.OPTIONS for name in TURBULENCE},
 }
 _COMMON = ("airspeed", "altitude")
+MAX_INTENSITY = 30.0  # m/s: beyond any MIL-F-8785C or discrete-gust design value
 
 
 def _check_name(name: Any, source: Any, key: str) -> str:
@@ -104,7 +106,8 @@ def resolve_intensity(
     """Intensity [m/s] of model `name` from a number (or numeric string) or a preset name.
 
     Presets: calm, light, moderate, severe, uav_light, uav_moderate (coaxjax.gusts.presets).
-    Unknown presets, negative or non-finite values raise ConfigError(source, key, ...).
+    Unknown presets, negative, non-finite or values above MAX_INTENSITY (the same cap for
+    `gust`, `simulate`, scenarios, sweeps and tuning) raise ConfigError(source, key, ...).
     """
     _check_name(name, source, key)
     presets = PRESETS[name]
@@ -121,10 +124,17 @@ def resolve_intensity(
                 f"unknown intensity preset {value!r} for {name} (allowed: a number >= 0 in m/s "
                 f"or one of {', '.join(presets)})",
             ) from None
-        return as_float(number, source, key, nonnegative=True)
-    if isinstance(value, np.generic) and np.ndim(value) == 0:
+        value = number
+    elif isinstance(value, np.generic) and np.ndim(value) == 0:
         value = value.item()
-    return as_float(value, source, key, nonnegative=True)
+    value = as_float(value, source, key, nonnegative=True)
+    if value > MAX_INTENSITY:
+        raise ConfigError(
+            source,
+            key,
+            f"intensity {value:.3g} m/s out of range (allowed: 0 to {MAX_INTENSITY:g} m/s)",
+        )
+    return value
 
 
 def gust_parameters(

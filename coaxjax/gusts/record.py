@@ -24,7 +24,7 @@ from coaxjax.gusts import (
     resolve_intensity,
 )
 from coaxjax.gusts.presets import PRESETS
-from coaxjax.validation import ConfigError, as_float
+from coaxjax.validation import ConfigError, as_float, as_seed
 
 MIN_SAMPLES = 16  # a record shorter than this has no meaningful PSD
 MAX_SAMPLES = 20_000_000  # ~240 MB of float32 (t, u, v, w): beyond this, use a sweep
@@ -87,14 +87,20 @@ def run_gust(
     preset = preset if preset in PRESETS[model] else None
     duration = as_float(duration, "--duration", "", positive=True)
     dt = as_float(dt, "--dt", "", positive=True)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ConfigError("--seed", "", f"must be a non-negative integer, got {seed!r}")
+    seed = as_seed(seed, "--seed", "")
     try:
         gust = make_gust(model, dt=dt, airspeed=airspeed, altitude=altitude)
         params = gust_parameters(model, value, airspeed, altitude)
     except ConfigError as err:
         raise _flag_error(err) from None
-    n = int(round(duration / dt))
+    steps = duration / dt  # a float: 1e12 / 1e-300 is inf, not an int with 300 digits
+    if steps > MAX_SAMPLES:
+        raise ConfigError(
+            "--duration",
+            "",
+            f"{steps:.3g} steps of dt = {dt:g} s is more than the {MAX_SAMPLES} allowed",
+        )
+    n = int(round(steps))
     if n < MIN_SAMPLES:
         raise ConfigError(
             "--duration",
@@ -102,13 +108,9 @@ def run_gust(
             f"{duration:g} s is only {n} steps of dt = {dt:g} s; need at least {MIN_SAMPLES} "
             f"(duration >= {MIN_SAMPLES * dt:g} s)",
         )
-    if n > MAX_SAMPLES:
-        raise ConfigError(
-            "--duration", "", f"{n} steps of dt = {dt:g} s is more than the {MAX_SAMPLES} allowed"
-        )
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ConfigError("--out", "", f"{out} exists and is not a directory")
+    from coaxjax.rundir import check_out
+
+    out = check_out(out)
 
     # --- simulate
     key = jax.random.key(seed)

@@ -6,6 +6,7 @@ Part of the `coaxjax.tune` package (its docstring and docs/tuning.md describe th
 from __future__ import annotations
 
 import json
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -75,12 +76,17 @@ def save_checkpoint(
 
 def load_checkpoint(path: Path, theta0, opt_state0) -> dict[str, Any]:
     """Inverse of save_checkpoint; the optax state is rebuilt on the tree of `opt_state0`."""
+
+    def like(name: str, ref) -> jnp.ndarray:  # the stored array, of the shape it must have
+        value = z[name]
+        if np.shape(value) != np.shape(ref):
+            raise ValueError(f"{name} has shape {np.shape(value)}, expected {np.shape(ref)}")
+        return jnp.asarray(value, jnp.asarray(ref).dtype)
+
     with np.load(path) as z:
-        theta = {k: jnp.asarray(z[f"theta/{k}"], jnp.asarray(v).dtype) for k, v in theta0.items()}
+        theta = {k: like(f"theta/{k}", v) for k, v in theta0.items()}
         leaves0, tree = jax.tree.flatten(opt_state0)
-        leaves = [
-            jnp.asarray(z[f"opt/{i:03d}"], jnp.asarray(l0).dtype) for i, l0 in enumerate(leaves0)
-        ]
+        leaves = [like(f"opt/{i:03d}", l0) for i, l0 in enumerate(leaves0)]
         result = str(z["result"])
         return {
             "theta": theta,
@@ -94,7 +100,14 @@ def load_checkpoint(path: Path, theta0, opt_state0) -> dict[str, Any]:
 
 
 def checkpoint_fingerprint(path: Path) -> str | None:
+    """The fingerprint stored in checkpoint `path` (None: no checkpoint). Every array is read,
+    so a damaged file (zip CRC, truncation) raises ValueError here, before any work."""
     if not path.is_file():
         return None
-    with np.load(path) as z:
-        return str(z["fingerprint"])
+    try:
+        with np.load(path) as z:
+            for name in z.files:
+                z[name]  # noqa: B018 - reading checks the member's CRC
+            return str(z["fingerprint"])
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
+        raise ValueError(f"damaged checkpoint ({type(err).__name__})") from None

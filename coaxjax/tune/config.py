@@ -17,20 +17,22 @@ from coaxjax.config import (
     Scenario,
     as_float,
     as_int,
+    as_seed,
     as_str,
+    check_duration,
     check_keys,
     get_table,
     load_scenario,
     load_toml,
     resolve_path,
 )
+from coaxjax.gusts import MAX_INTENSITY  # noqa: F401 - re-exported (tune.MAX_INTENSITY)
 
 METHODS = ("gradient", "es")
 RISKS = ("mean", "cvar")
 SCHEDULES = ("constant", "cosine", "exponential")
 AD_MODES = ("reverse", "forward")
 DEFAULT_CONFIG = "default"  # configs/tuning/default.toml
-MAX_INTENSITY = 30.0  # m/s, as sweep.MAX_INTENSITY
 
 TUNE_KEYS = {
     "tuning": (
@@ -174,11 +176,8 @@ def load_tune_config(
     if "gust" in tu:
         scenario = scenario.replace(gust=as_str(tu["gust"], path, "tuning.gust", list(GUSTS)))
     if "duration" in tu:
-        duration = as_float(tu["duration"], path, "tuning.duration", positive=True)
-        if duration <= scenario.t0:
-            raise ConfigError(
-                path, "tuning.duration", f"must exceed the scenario's t0 {scenario.t0} s"
-            )
+        duration = check_duration(tu["duration"], scenario.control_dt, scenario.gust_dt,
+                                  scenario.t0, path, "tuning.duration")  # fmt: skip
         scenario = scenario.replace(duration=duration)
     raw = tu.get("intensities", [scenario.intensity])
     if not isinstance(raw, list) or not raw:
@@ -188,10 +187,9 @@ def load_tune_config(
     intensities, labels = [], []
     for i, v in enumerate(raw):
         key = f"tuning.intensities[{i}]"
-        if isinstance(v, str):
-            value = float(resolve_intensity(scenario.gust, v, path, key))
-        else:
-            value = as_float(v, path, key, nonnegative=True, high=MAX_INTENSITY)
+        if not isinstance(v, str):
+            as_float(v, path, key)
+        value = float(resolve_intensity(scenario.gust, v, path, key))  # capped: MAX_INTENSITY
         intensities.append(value)
         labels.append(v if isinstance(v, str) else f"{value:g}")
 
@@ -219,8 +217,10 @@ def load_tune_config(
             raise ConfigError(path, "tuning.gains", f"no gains file {tu['gains']}")
         ctl.load_gains(gpath)  # validated now, before anything is computed
         gains = str(gpath)
-    seed = integer("tuning", "seed", minimum=0)
-    heldout_seed = integer("heldout", "seed", "heldout_seed", minimum=0)
+    seed = as_seed(t["tuning"].get("seed", dflt["seed"].default), path, "tuning.seed")
+    heldout_seed = as_seed(
+        t["heldout"].get("seed", dflt["heldout_seed"].default), path, "heldout.seed"
+    )
     if heldout_seed == seed:
         raise ConfigError(
             path,

@@ -75,6 +75,7 @@ def tune_controller(
     from tqdm import tqdm
 
     from coaxjax import controllers as ctl
+    from coaxjax.worker import call_interruptibly
 
     out = Path(out)
     t_start = time.perf_counter()
@@ -89,7 +90,11 @@ def tune_controller(
     columns = [*HISTORY_FIELDS, *_gain_columns(start)]
 
     ck = checkpoint_path(out, controller)
-    state = load_checkpoint(ck, theta0, opt0) if resume and ck.is_file() else None
+    try:
+        state = load_checkpoint(ck, theta0, opt0) if resume and ck.is_file() else None
+    except (KeyError, ValueError, TypeError) as err:  # arrays of the wrong shape or kind
+        raise ConfigError(ck, "", f"damaged checkpoint ({type(err).__name__}); rerun with "
+                          "--overwrite to start over") from None  # fmt: skip
     if state is not None and state["result"] is not None:
         return state["result"]
 
@@ -101,7 +106,8 @@ def tune_controller(
         "heldout": evaluation_keys(cfg.heldout_seed, cfg),
     }
     if state is None:
-        j_ref = max(float(evaluate(start, sets["train"], intens).objective), 1e-6)
+        j0 = call_interruptibly(evaluate, start, sets["train"], intens)  # compiles: long
+        j_ref = max(float(j0.objective), 1e-6)
         state = {
             "theta": theta0,
             "opt_state": opt0,
@@ -143,9 +149,12 @@ def tune_controller(
             gains_k = param.gains(theta)
             held = math.nan
             if k % cfg.eval_every == 0:  # learning curve on held-out seeds, true law
-                held = float(evaluate(gains_k, sets["heldout"], intens).objective)
+                ev = call_interruptibly(evaluate, gains_k, sets["heldout"], intens)
+                held = float(ev.objective)
             eps = eps_stage(stages, K, k)
-            theta, opt_state, info = step_fn(eps)(theta, opt_state, jnp.asarray(k, jnp.int32))
+            theta, opt_state, info = call_interruptibly(  # Ctrl-C stops at once (worker.py)
+                step_fn(eps), theta, opt_state, jnp.asarray(k, jnp.int32)
+            )
             history.append(
                 [
                     k,
@@ -217,30 +226,54 @@ def run_tune(
     *,
     progress: bool = True,
     max_iterations: int | None = None,
+    overwrite: bool = False,
 ) -> dict[str, Any]:
     """`coaxjax tune`: tune one controller or 'all', each with the same budget; writes
     DIR/gains.toml (multi-controller format, loadable by controllers.load_gains), history.csv,
     summary.json, learning_curves.png, heldout_objective.png and the checkpoints
     DIR/checkpoints/<controller>.npz. Every input is validated before anything is written.
     max_iterations (API only) stops after that many iterations in this call (--resume goes on).
+    DIR is locked for the run; a DIR that holds another run is refused unless resume or
+    overwrite (coaxjax.rundir); with resume, a damaged checkpoint is deleted and that
+    controller is tuned from the start (listed in the summary's "warnings").
     """
+    from coaxjax.rundir import check_out, holds_run, lock
     from coaxjax.simulate import resolve_controllers
 
     cfg = load_tune_config(config, iterations, realisations)
     names = resolve_controllers(controller)
-    out = Path(out)
-    for name in names:  # start gains and checkpoints are checked before anything is written
-        start, fp = _start(cfg, name)
+    if resume and overwrite:
+        raise ConfigError("--overwrite", "", "cannot be combined with --resume")
+    fps = {}
+    for name in names:  # start gains are checked before anything is written
+        start, fps[name] = _start(cfg, name)
         make_parameterisation(name, start, cfg.max_log_ratio, cfg.gains or "defaults")
-        ck = checkpoint_path(out, name)
-        old = checkpoint_fingerprint(ck) if resume else None
-        if old is not None and old != fp:
-            raise ConfigError(
-                ck,
-                "",
-                "checkpoint made with another tuning config, budget or "
-                "start gains; rerun without --resume or with the same options",
-            )
+    with lock(check_out(out)) as out:
+        if not resume and not overwrite and holds_run(out):
+            raise ConfigError("--out", "", f"{out} already holds a run; continue it with "
+                              "--resume, replace it with --overwrite, or choose another "
+                              "directory")  # fmt: skip
+        warnings = []
+        for name in names if resume else ():  # checkpoints are checked before any work
+            ck = checkpoint_path(out, name)
+            try:
+                old = checkpoint_fingerprint(ck)
+            except ValueError as err:
+                warnings.append(f"{ck}: {err}; {name} is tuned again from the start")
+                ck.unlink()
+                continue
+            if old is not None and old != fps[name]:
+                raise ConfigError(
+                    ck,
+                    "",
+                    "checkpoint made with another tuning config, budget or "
+                    "start gains; rerun with the same options, or with --overwrite",
+                )
+        summary = _tune_all(cfg, names, out, resume, progress, max_iterations)
+        return summary | {"warnings": warnings}
+
+
+def _tune_all(cfg, names, out, resume, progress, max_iterations) -> dict[str, Any]:
     t0 = time.perf_counter()
     per: dict[str, dict] = {}
     budget = max_iterations
@@ -256,4 +289,5 @@ def run_tune(
                 "message": f"coaxjax tune: stopped at iteration {per[name]['iteration']} "
                 f"of {name}; continue with --resume",
             }
+    (out / "summary.json").unlink(missing_ok=True)  # no stale summary beside new results
     return write_outputs(cfg, per, out, time.perf_counter() - t0)

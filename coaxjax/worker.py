@@ -1,0 +1,54 @@
+"""Long computations that Ctrl-C can stop at once.
+
+A compiled XLA program (a sweep chunk, a tuning iteration, its first compilation) runs in native
+code for as long as it takes; Python delivers SIGINT to the main thread only between bytecodes,
+so a main thread inside that call would see Ctrl-C minutes later. `call_interruptibly` runs the
+call in a daemon worker thread and has the main thread wait on an Event, which a signal
+interrupts: KeyboardInterrupt is raised in the caller at once while the worker is abandoned.
+Nothing the worker computes reaches a file (the callers write results in their own thread,
+atomically), so an interrupted run keeps exactly the chunks or checkpoints finished before.
+`busy()` tells the CLI that an abandoned worker is still running, so that it ends the process
+with os._exit instead of waiting for the worker at interpreter shutdown.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+_active: set[threading.Thread] = set()
+
+
+def call_interruptibly(fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+    """fn(*args, **kwargs) computed in a daemon thread; the caller waits interruptibly.
+
+    Returns fn's value or re-raises its exception; KeyboardInterrupt while waiting propagates
+    to the caller immediately (the worker keeps running until the process ends).
+    """
+    box: dict[str, Any] = {}
+    done = threading.Event()
+
+    def target() -> None:
+        try:
+            box["value"] = fn(*args, **kwargs)
+        except BaseException as err:  # noqa: BLE001 - handed to the caller's thread
+            box["error"] = err
+        finally:
+            _active.discard(threading.current_thread())
+            done.set()
+
+    worker = threading.Thread(target=target, name="coaxjax-compute", daemon=True)
+    _active.add(worker)
+    worker.start()
+    while not done.wait(0.5):  # Event.wait returns to the interpreter: signals get through
+        pass
+    if "error" in box:
+        raise box["error"]
+    return box["value"]
+
+
+def busy() -> bool:
+    """True while a worker started by call_interruptibly has not finished."""
+    return any(t.is_alive() for t in list(_active))

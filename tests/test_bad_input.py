@@ -1,0 +1,537 @@
+"""Hostile input and faults against the CLI (issue 14): one line on stderr naming the file, key
+or flag, exit status 2, and every earlier output intact. Concurrency, SIGINT, SIGKILL during a
+write and damaged files are exercised with real processes (`python -m coaxjax`)."""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from coaxjax import controllers as ctl
+from coaxjax import results
+from coaxjax.cli import main
+from coaxjax.rundir import LOCK_NAME
+from coaxjax.sweep import load_results, run_sweep
+
+SWEEP = """
+[sweep]
+name = "t"
+controllers = ["pd"]
+gust = "dryden"
+intensities = [0.0, "moderate"]
+realisations = 4
+duration = 0.5
+seed = 3
+chunk_size = 2
+"""
+# a sweep whose one chunk runs for minutes: 256 realisations x 3e6 control steps
+LONG_SWEEP = (
+    SWEEP.replace("duration = 0.5", "duration = 3000.0")
+    .replace("realisations = 4", "realisations = 256")
+    .replace("chunk_size = 2", "chunk_size = 256")
+)
+TUNE = """
+[tuning]
+scenario = "paper"
+duration = 0.5
+intensities = ["moderate"]
+iterations = 3
+realisations = 8
+seed = 5
+checkpoint_every = 1
+[heldout]
+seed = 6
+realisations = 8
+eval_every = 2
+"""
+VARS = ("l2_error_roll", "l2_error_pitch", "l2_effort_roll", "rms_position_error", "failed")
+PROMPT_S = 30.0  # an interrupted run must be gone well before its chunk (minutes) would end;
+# generous because five test suites share two cores
+
+
+def _snapshot(out: Path) -> dict[str, bytes]:
+    """Every file under `out` but the lock: what a refused or failed command must not touch."""
+    return {str(p.relative_to(out)): p.read_bytes() for p in sorted(out.rglob("*"))
+            if p.is_file() and p.name != LOCK_NAME}  # fmt: skip
+
+
+def _one_line(err: str, *fragments: str) -> str:
+    lines = [ln for ln in err.strip().splitlines() if ln.startswith("coaxjax ")]
+    assert len(lines) == 1, err
+    for f in fragments:
+        assert f in lines[0], (f, lines[0])
+    assert "Traceback" not in err, err
+    return lines[0]
+
+
+def _cli(capsys, *argv: str) -> tuple[int, str]:
+    rc = main([str(a) for a in argv])
+    return rc, capsys.readouterr().err
+
+
+def _proc(*argv: str, **kw) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "coaxjax", *map(str, argv)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            **kw)  # fmt: skip
+
+
+def _run(*argv: str, timeout: float = 600) -> tuple[int, str]:
+    p = _proc(*argv)
+    _, err = p.communicate(timeout=timeout)
+    return p.returncode, err
+
+
+def _wait_for(cond, proc: subprocess.Popen, timeout: float = 300.0) -> None:
+    t = time.monotonic()
+    while not cond():
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() - t < timeout, "timed out waiting for the process"
+        time.sleep(0.1)
+
+
+def _same(a: Path, b: Path) -> None:
+    x, y = load_results(a), load_results(b)
+    for v in VARS:
+        np.testing.assert_array_equal(x[v].values, y[v].values, err_msg=v)
+
+
+@pytest.fixture(scope="module")
+def sweep_file(tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("sw") / "t.toml"
+    path.write_text(SWEEP)
+    return path
+
+
+@pytest.fixture(scope="module")
+def finished(sweep_file, tmp_path_factory) -> Path:
+    """A finished sweep (uninterrupted): the reference every resumed run must reproduce."""
+    out = tmp_path_factory.mktemp("finished")
+    run_sweep(sweep_file, out, progress=False)
+    return out
+
+
+def _cache(out: Path) -> Path:
+    (cache,) = [p for p in (out / "chunks").iterdir() if p.is_dir()]
+    return cache
+
+
+# ------------------------------------------------------------------ 1. content fingerprints
+
+
+@pytest.mark.parametrize("edited", ["gains", "scenario", "vehicle"])
+def test_resume_refuses_edited_input_files(edited, tmp_path, capsys):
+    veh = tmp_path / "v.toml"
+    veh.write_text("[vehicle]\nmass = 0.302\n")
+    scen = tmp_path / "s.toml"
+    scen.write_text(f'[scenario]\nname = "s"\nvehicle = "{veh}"\n[path]\nkind = "paper"\n')
+    gains = tmp_path / "g.toml"
+    results.write_toml(gains, ctl.gains_to_dict("pd", ctl.default_gains("pd")))
+    sweep = tmp_path / "e.toml"
+    sets = f'[gains]\nsets = [{{name = "hand"}}, {{name = "g", file = "{gains}"}}]\n'
+    sweep.write_text(SWEEP.replace("seed = 3", f'seed = 3\nscenario = "{scen}"') + sets)
+    out = tmp_path / "o"
+    assert not run_sweep(sweep, out, progress=False, max_chunks=0)["complete"]
+    before = _snapshot(out)
+    if edited == "gains":
+        gains.write_text(re.sub(r"kp = \S+", "kp = 1.5", gains.read_text()))
+        assert ctl.load_gains(gains)["pd"].kp[0] == 1.5
+    elif edited == "scenario":
+        scen.write_text(scen.read_text() + "[command_filter]\nomega = 25.0\n")
+    else:
+        veh.write_text("[vehicle]\nmass = 0.31\n")
+    rc, err = _cli(capsys, "sweep", sweep, "--out", out, "--resume")
+    assert rc == 2
+    _one_line(err, "--resume", str(out), "holds no chunks of this sweep")
+    assert _snapshot(out) == before
+
+
+# ---------------------------------------------- 2 and 5. lock, and Ctrl-C, with real processes
+
+
+def test_second_run_is_refused_and_ctrl_c_stops_at_once(tmp_path):
+    long = tmp_path / "long.toml"
+    long.write_text(LONG_SWEEP)
+    out = tmp_path / "o"
+    first = _proc("sweep", long, "--out", out)
+    try:
+        _wait_for(lambda: any((out / "chunks").glob("*/manifest.json")), first)
+        before = _snapshot(out)
+        for flags in ([], ["--resume"], ["--overwrite"]):
+            rc, err = _run("sweep", long, "--out", out, *flags)
+            assert rc == 2, err
+            _one_line(err, "--out", str(out), "in use by another coaxjax run")
+        assert _snapshot(out) == before and first.poll() is None  # the first one goes on
+        t = time.monotonic()
+        first.send_signal(signal.SIGINT)
+        _, err = first.communicate(timeout=PROMPT_S)
+        assert time.monotonic() - t < PROMPT_S
+    finally:
+        if first.poll() is None:
+            first.kill()
+            first.wait()
+    assert first.returncode == 130
+    line = _one_line(err, "interrupted", "--resume", str(out))
+    assert line.endswith(f"--out {out} --resume")
+    assert _snapshot(out) == before
+
+
+def test_ctrl_c_stops_tuning_at_once(tmp_path):
+    cfg = tmp_path / "long.toml"
+    cfg.write_text(TUNE.replace("duration = 0.5", "duration = 3000.0").replace(
+        "realisations = 8\nseed", "realisations = 256\nseed"))  # fmt: skip
+    out = tmp_path / "o"
+    proc = _proc("tune", "--controller", "pd", "--config", cfg, "--out", out)
+    try:
+        _wait_for(lambda: (out / LOCK_NAME).is_file() and (out / LOCK_NAME).read_text(), proc)
+        time.sleep(2.0)  # inside the first (compiling, then minutes-long) evaluation
+        t = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=PROMPT_S)
+        assert time.monotonic() - t < PROMPT_S
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130
+    _one_line(err, "interrupted", "--resume", str(out))
+
+
+# ------------------------------------------------------- 3. a directory that holds another run
+
+
+@pytest.mark.parametrize("command", ["sweep", "tune"])
+def test_rerun_into_a_finished_run_needs_overwrite(command, finished, sweep_file, tmp_path,
+                                                   capsys):  # fmt: skip
+    out = tmp_path / "o"
+    shutil.copytree(finished, out)
+    before = _snapshot(out)
+    if command == "sweep":
+        argv = ["sweep", sweep_file, "--out", out]
+    else:
+        cfg = tmp_path / "tune.toml"
+        cfg.write_text(TUNE)
+        argv = ["tune", "--controller", "pd", "--config", cfg, "--out", out]
+    rc, err = _cli(capsys, *argv)
+    assert rc == 2
+    _one_line(err, "--out", str(out), "already holds a run", "--overwrite")
+    rc, err = _cli(capsys, *argv, "--resume", "--overwrite")
+    assert rc == 2
+    _one_line(err, "--overwrite", "--resume")
+    assert _snapshot(out) == before
+
+
+def test_overwrite_keeps_old_results_until_the_new_ones_are_complete(finished, tmp_path):
+    out = tmp_path / "o"
+    shutil.copytree(finished, out)
+    old = _snapshot(out)  # results, summary, figures and the chunk cache of the old run
+    other = tmp_path / "other.toml"
+    other.write_text(LONG_SWEEP.replace("seed = 3", "seed = 4"))
+    proc = _proc("sweep", other, "--out", out, "--overwrite")
+    try:
+        _wait_for(lambda: len(list((out / "chunks").glob("*/manifest.json"))) == 2, proc)
+        time.sleep(1.0)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    now = _snapshot(out)
+    assert {k: now.get(k) for k in old} == old  # nothing of the old run changed or went
+    assert any(k.startswith("chunks/") and k not in old for k in now)  # the new run's start
+
+
+def test_overwrite_replaces_a_finished_run(finished, sweep_file, tmp_path, capsys):
+    out = tmp_path / "o"
+    shutil.copytree(finished, out)
+    other = tmp_path / "other.toml"
+    other.write_text(SWEEP.replace("seed = 3", "seed = 4"))
+    rc, err = _cli(capsys, "sweep", other, "--out", out, "--overwrite")
+    assert rc == 0, err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["complete"] and s["sweep"]["seed"] == 4
+    assert [p.name for p in (out / "chunks").iterdir()] == [s["fingerprint"]]
+    assert load_results(out).attrs["seed"] == 4
+
+
+# ----------------------------------------------------------------------------- 4. seed ranges
+
+SEED_CASES = [
+    ("sweep", "seed = 3", f"seed = {2**31}", "sweep.seed"),
+    ("sweep", "seed = 3", "seed = -1", "sweep.seed"),
+    ("tune", "seed = 5", f"seed = {2**31}", "tuning.seed"),
+    ("tune", "seed = 6", f"seed = {2**32 + 6}", "heldout.seed"),
+    ("gust", "", "4294967297", "--seed"),
+    ("gust", "", str(2**64 + 1), "--seed"),
+    ("simulate", "", str(2**31), "--seed"),
+]
+
+
+@pytest.mark.parametrize("command,old,new,key", SEED_CASES)
+def test_seed_out_of_range(command, old, new, key, tmp_path, capsys):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "keep.txt").write_text("precious")
+    if command == "sweep":
+        path = tmp_path / "s.toml"
+        path.write_text(SWEEP.replace(old, new))
+        argv = ["sweep", path]
+    elif command == "tune":
+        path = tmp_path / "t.toml"
+        path.write_text(TUNE.replace(old, new))
+        argv = ["tune", "--controller", "pd", "--config", path]
+    elif command == "gust":
+        argv = ["gust", "--model", "dryden", "--duration", "1", "--dt", "0.01", "--seed", new]
+    else:
+        argv = ["simulate", "--controller", "pd", "--seed", new]
+    rc, err = _cli(capsys, *argv, "--out", out)
+    assert rc == 2
+    _one_line(err, key, "2^31")
+    assert _snapshot(out) == {"keep.txt": b"precious"}
+
+
+def test_largest_seed_is_accepted_without_aliasing(tmp_path, capsys):
+    args = ["gust", "--model", "dryden", "--duration", "1", "--dt", "0.01", "--out"]
+    assert main([*args, str(tmp_path / "a"), "--seed", str(2**31 - 1)]) == 0
+    assert main([*args, str(tmp_path / "b"), "--seed", "0"]) == 0
+    a, b = np.load(tmp_path / "a" / "gust.npz"), np.load(tmp_path / "b" / "gust.npz")
+    assert not np.array_equal(a["u"], b["u"])
+    assert json.loads((tmp_path / "a" / "summary.json").read_text())["seed"] == 2**31 - 1
+
+
+# ------------------------------------------------------------------------ 6. duration limits
+
+
+@pytest.mark.parametrize(
+    "value,fragment",
+    [
+        ("1e12", "control steps"),
+        ("1e6", "control steps"),
+        ("1.005", "whole multiple of gust_dt"),
+        ("0.0", "must be > 0"),
+        ("nan", "must be finite"),
+    ],  # fmt: skip
+)
+@pytest.mark.parametrize("command", ["sweep", "tune"])
+def test_duration_limits_are_the_scenarios(command, value, fragment, tmp_path, capsys):
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "keep.txt").write_text("precious")
+    path = tmp_path / "d.toml"
+    if command == "sweep":
+        path.write_text(SWEEP.replace("duration = 0.5", f"duration = {value}"))
+        argv, key = ["sweep", path], "sweep.duration"
+    else:
+        path.write_text(TUNE.replace("duration = 0.5", f"duration = {value}"))
+        argv, key = ["tune", "--controller", "pd", "--config", path], "tuning.duration"
+    rc, err = _cli(capsys, *argv, "--out", out)
+    assert rc == 2
+    _one_line(err, str(path), key, fragment)
+    assert _snapshot(out) == {"keep.txt": b"precious"}
+
+
+def test_scenario_duration_uses_the_same_check(tmp_path, capsys):
+    path = tmp_path / "s.toml"
+    path.write_text("[scenario]\nduration = 1e12\n")
+    rc, err = _cli(capsys, "simulate", "--config", path, "--out", tmp_path / "o")
+    assert rc == 2
+    _one_line(err, str(path), "scenario.duration", "control steps")
+
+
+# ----------------------------------------------------- 7. damaged chunk, manifest, checkpoint
+
+
+def _damage(path: Path, how: str) -> None:
+    data = path.read_bytes()
+    if how == "truncate":
+        path.write_bytes(data[: len(data) // 2])
+    elif how == "flip":  # one byte inside the first array's data: only a checksum sees it
+        i = len(data) // 3
+        path.write_bytes(data[:i] + bytes([data[i] ^ 0xFF]) + data[i + 1 :])
+    else:
+        path.write_text("{ not json")
+
+
+@pytest.mark.parametrize("what,how", [("chunk", "truncate"), ("chunk", "flip"),
+                                      ("manifest", "garbage")])  # fmt: skip
+def test_damaged_sweep_files_are_named_and_recomputed(what, how, finished, sweep_file, tmp_path):
+    out = tmp_path / "o"
+    shutil.copytree(finished, out)
+    cache = _cache(out)
+    target = sorted(cache.rglob("*.npz"))[1] if what == "chunk" else cache / "manifest.json"
+    _damage(target, how)
+    rc, err = _run("sweep", sweep_file, "--out", out)  # without --resume: refused, untouched
+    assert rc == 2, err
+    rc, err = _run("sweep", sweep_file, "--out", out, "--resume")
+    assert rc == 0, err
+    warn = [ln for ln in err.splitlines() if "warning" in ln]
+    assert len(warn) == 1 and str(target) in warn[0] and "damaged" in warn[0], err
+    _same(out, finished)
+
+
+@pytest.fixture(scope="module")
+def tuned(tmp_path_factory) -> tuple[Path, list[str]]:
+    """A finished tuning run (uninterrupted) and the argv that made it, less --out."""
+    base = tmp_path_factory.mktemp("tuned")
+    cfg = base / "tune.toml"
+    cfg.write_text(TUNE)
+    argv = ["tune", "--controller", "pd", "--config", str(cfg)]
+    assert main([*argv, "--out", str(base / "ref")]) == 0
+    return base / "ref", argv
+
+
+def test_damaged_tuning_checkpoint_is_named_and_recomputed(tuned, tmp_path):
+    ref, argv = tuned
+    out = tmp_path / "o"
+    shutil.copytree(ref, out)
+    ck = out / "checkpoints" / "pd.npz"
+    _damage(ck, "truncate")
+    rc, err = _run(*argv, "--out", out)  # without --resume: refused, untouched
+    assert rc == 2, err
+    rc, err = _run(*argv, "--out", out, "--resume")
+    assert rc == 0, err
+    warn = [ln for ln in err.splitlines() if "warning" in ln]
+    assert len(warn) == 1 and str(ck) in warn[0] and "damaged checkpoint" in warn[0], err
+    assert (out / "gains.toml").read_text() == (ref / "gains.toml").read_text()
+
+
+def test_checkpoint_with_wrong_arrays_exits_2_naming_it(tuned, tmp_path, capsys):
+    ref, argv = tuned
+    out = tmp_path / "o"
+    shutil.copytree(ref, out)
+    ck = out / "checkpoints" / "pd.npz"
+    with np.load(ck) as z:
+        arrays = {k: z[k] for k in z.files}
+    arrays = {k: (np.zeros(7, v.dtype) if k.startswith("theta/") else v) for k, v in arrays.items()}
+    arrays["result"] = np.array("")  # unfinished, so that resume loads the arrays
+    results.write_npz(ck, **arrays)
+    before = _snapshot(out)
+    rc, err = _cli(capsys, *argv, "--out", out, "--resume")
+    assert rc == 2
+    _one_line(err, str(ck), "damaged checkpoint")
+    assert _snapshot(out) == before
+
+
+# ------------------------------------------------------ 8. gains files without the controller
+
+
+def test_gains_file_without_the_controller(tmp_path, capsys):
+    gains = tmp_path / "pd_only.toml"
+    results.write_toml(gains, ctl.gains_to_dict("pd", ctl.default_gains("pd")))
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "keep.txt").write_text("precious")
+    rc, err = _cli(capsys, "simulate", "--controller", "smc", "--gains", gains, "--out", out)
+    assert rc == 2
+    _one_line(err, str(gains), "no gains for smc")
+    sweep = tmp_path / "s.toml"
+    sets = f'[gains]\nsets = [{{name = "hand"}}, {{name = "g", file = "{gains}"}}]\n'
+    sweep.write_text(SWEEP.replace('["pd"]', '["pd", "smc"]') + sets)
+    rc, err = _cli(capsys, "sweep", sweep, "--out", out)
+    assert rc == 2
+    _one_line(err, str(sweep), "gains.sets[1].file", "no gains for smc")
+    assert _snapshot(out) == {"keep.txt": b"precious"}
+
+
+# ---------------------------------------------------------------------- 9. intensity ceiling
+
+
+@pytest.mark.parametrize(
+    "argv,key",
+    [
+        (["gust", "--model", "dryden", "--duration", "1", "--dt", "0.01", "--intensity", "1e300"],
+         "--intensity"),
+        (["gust", "--model", "one_minus_cosine", "--duration", "1", "--dt", "0.01",
+          "--intensity", "30.5"], "--intensity"),
+        (["simulate", "--controller", "pd", "--intensity", "31"], "--intensity"),
+        (["sweep", "INTENSITY"], "sweep.intensities[1]"),
+    ],
+)  # fmt: skip
+def test_intensity_has_one_ceiling(argv, key, tmp_path, capsys):
+    if argv[-1] == "INTENSITY":
+        path = tmp_path / "s.toml"
+        path.write_text(SWEEP.replace('"moderate"', "31.0"))
+        argv = ["sweep", str(path)]
+    out = tmp_path / "o"
+    rc, err = _cli(capsys, *argv, "--out", out)
+    assert rc == 2
+    _one_line(err, key, "out of range (allowed: 0 to 30 m/s)")
+    assert not out.exists()
+
+
+# ------------------------------------------------------------------------------- 10. --out
+
+
+@pytest.mark.parametrize("command", ["gust", "simulate", "paper", "sweep", "tune", "bench"])
+@pytest.mark.parametrize("kind", ["file", "empty", "inside_file"])
+def test_out_must_be_a_directory(command, kind, sweep_file, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    blocker = tmp_path / "a_file"
+    blocker.write_text("precious")
+    out = {"file": str(blocker), "empty": "", "inside_file": str(blocker / "sub")}[kind]
+    gust = ["--model", "dryden", "--duration", "1", "--dt", "0.01"]
+    rest = {"gust": gust, "sweep": [str(sweep_file)], "tune": ["--controller", "pd"]}
+    rest = rest.get(command, [])
+    rc, err = _cli(capsys, command, *rest, "--out", out)
+    assert rc == 2
+    _one_line(err, "--out")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file"]
+    assert blocker.read_text() == "precious"
+
+
+# ------------------------------------------------------------------------------- 11. minor
+
+
+def test_sigkill_during_a_write_leaves_no_temporaries_after_resume(finished, sweep_file,
+                                                                   tmp_path):  # fmt: skip
+    """SIGKILL while a chunk is being written (np.savez made slow to catch the moment): the
+    .tmp file is left, no chunk is half-written, --resume removes it and ends bit-identical."""
+    out = tmp_path / "o"
+    code = (
+        "import sys, time, numpy as np; from coaxjax.cli import main; savez = np.savez\n"
+        "def slow(*a, **k):\n    savez(*a, **k); time.sleep(600)\n"
+        "np.savez = slow\n"
+        f"sys.exit(main(['sweep', {str(sweep_file)!r}, '--out', {str(out)!r}]))\n"
+    )
+    proc = subprocess.Popen([sys.executable, "-c", code], stderr=subprocess.DEVNULL)
+    try:
+        _wait_for(lambda: any(out.rglob(".*.npz.*.tmp")), proc)
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    tmps = list(out.rglob(".*.tmp"))
+    assert tmps and not list(out.rglob("*.npz"))  # killed inside the first chunk's write
+    rc, err = _run("sweep", sweep_file, "--out", out, "--resume")
+    assert rc == 0, err
+    assert not list(out.rglob(".*.tmp"))
+    _same(out, finished)
+
+
+def test_directory_given_as_sweep_file(tmp_path, capsys):
+    rc, err = _cli(capsys, "sweep", tmp_path, "--out", tmp_path / "o")
+    assert rc == 2
+    _one_line(err, str(tmp_path), "is a directory")
+
+
+@pytest.mark.parametrize("dt", ["1e-300", "5e-324"])
+def test_tiny_dt_message_is_short(dt, tmp_path, capsys):
+    rc, err = _cli(capsys, "gust", "--model", "dryden", "--duration", "1", "--dt", dt,
+                   "--out", tmp_path / "o")  # fmt: skip
+    assert rc == 2
+    line = _one_line(err, "--duration", "steps")
+    assert len(line) < 200 and not re.search(r"\d{20}", line), line
+
+
+def test_stale_lock_of_a_dead_process_does_not_block(finished, sweep_file, tmp_path):
+    """The lock is a flock: a run killed with SIGKILL leaves the file but not the lock."""
+    out = tmp_path / "o"
+    shutil.copytree(finished, out)
+    (out / LOCK_NAME).write_text("99999999\n")
+    rc, err = _run("sweep", sweep_file, "--out", out, "--resume")
+    assert rc == 0, err
