@@ -36,7 +36,7 @@ paper: $(STAMP)
 	$(VENV)/bin/coaxjax paper --out $(OUT)/paper --realisations 200
 
 tune: $(STAMP)
-	$(VENV)/bin/coaxjax tune --controller all --out $(OUT)/tune
+	$(VENV)/bin/coaxjax tune --controller all --out $(OUT)/tune --overwrite
 
 bench: $(STAMP)
 	$(VENV)/bin/coaxjax bench --out $(OUT)/bench
