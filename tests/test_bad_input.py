@@ -4,6 +4,7 @@ write and damaged files are exercised with real processes (`python -m coaxjax`).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import re
 import shutil
@@ -84,6 +85,28 @@ def _proc(*argv: str, **kw) -> subprocess.Popen:
                             **kw)  # fmt: skip
 
 
+@contextlib.contextmanager
+def _background(*argv: str):
+    """`coaxjax *argv` in a process of its own, killed if the block leaves it running."""
+    proc = _proc(*argv)
+    try:
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
+def _interrupt(proc: subprocess.Popen) -> str:
+    """Ctrl-C: SIGINT, then the process must be gone within PROMPT_S; returns its stderr."""
+    t = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=PROMPT_S)
+    assert time.monotonic() - t < PROMPT_S
+    assert proc.returncode == 130, err
+    return err
+
+
 def _run(*argv: str, timeout: float = 600) -> tuple[int, str]:
     p = _proc(*argv)
     _, err = p.communicate(timeout=timeout)
@@ -161,8 +184,7 @@ def test_second_run_is_refused_and_ctrl_c_stops_at_once(tmp_path):
     long = tmp_path / "long.toml"
     long.write_text(LONG_SWEEP)
     out = tmp_path / "o"
-    first = _proc("sweep", long, "--out", out)
-    try:
+    with _background("sweep", long, "--out", out) as first:
         _wait_for(lambda: any((out / "chunks").glob("*/manifest.json")), first)
         before = _snapshot(out)
         for flags in ([], ["--resume"], ["--overwrite"]):
@@ -170,15 +192,7 @@ def test_second_run_is_refused_and_ctrl_c_stops_at_once(tmp_path):
             assert rc == 2, err
             _one_line(err, "--out", str(out), "in use by another coaxjax run")
         assert _snapshot(out) == before and first.poll() is None  # the first one goes on
-        t = time.monotonic()
-        first.send_signal(signal.SIGINT)
-        _, err = first.communicate(timeout=PROMPT_S)
-        assert time.monotonic() - t < PROMPT_S
-    finally:
-        if first.poll() is None:
-            first.kill()
-            first.wait()
-    assert first.returncode == 130
+        err = _interrupt(first)
     line = _one_line(err, "interrupted", "--resume", str(out))
     assert line.endswith(f"--out {out} --resume")
     assert _snapshot(out) == before
@@ -189,19 +203,10 @@ def test_ctrl_c_stops_tuning_at_once(tmp_path):
     cfg.write_text(TUNE.replace("duration = 0.5", "duration = 3000.0").replace(
         "realisations = 8\nseed", "realisations = 256\nseed"))  # fmt: skip
     out = tmp_path / "o"
-    proc = _proc("tune", "--controller", "pd", "--config", cfg, "--out", out)
-    try:
+    with _background("tune", "--controller", "pd", "--config", cfg, "--out", out) as proc:
         _wait_for(lambda: (out / LOCK_NAME).is_file() and (out / LOCK_NAME).read_text(), proc)
         time.sleep(2.0)  # inside the first (compiling, then minutes-long) evaluation
-        t = time.monotonic()
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=PROMPT_S)
-        assert time.monotonic() - t < PROMPT_S
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode == 130
+        err = _interrupt(proc)
     _one_line(err, "interrupted", "--resume", str(out))
 
 
@@ -235,11 +240,9 @@ def test_overwrite_keeps_old_results_until_the_new_ones_are_complete(finished, t
     old = _snapshot(out)  # results, summary, figures and the chunk cache of the old run
     other = tmp_path / "other.toml"
     other.write_text(LONG_SWEEP.replace("seed = 3", "seed = 4"))
-    proc = _proc("sweep", other, "--out", out, "--overwrite")
-    try:
+    with _background("sweep", other, "--out", out, "--overwrite") as proc:
         _wait_for(lambda: len(list((out / "chunks").glob("*/manifest.json"))) == 2, proc)
         time.sleep(1.0)
-    finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait()
     now = _snapshot(out)
