@@ -52,12 +52,13 @@ KNOWN_SETTINGS = {
     "pid": ("anti_windup", "tracking_time"),
     "nested_saturation": ("feedforward",),
     "smc": (),
-    "smc2": ("n_sub",),
+    "smc2": ("form", "n_sub"),
     "hosm": ("form", "realization", "n_sub"),
     "adaptive_backstepping": ("kw_max",),
 }
 ANTI_WINDUP_IDS = {"back_calculation": 0, "clamping": 1, "none": 2}
-HOSM_FORM_IDS = {"paper": 0, "levant": 1}
+HOSM_FORM_IDS = {"paper_continuous": 0, "levant": 1}
+SMC2_FORMS = ("paper",)  # the references implement the printed (30) only
 HOSM_REALIZATION_IDS = {"integrated": 0, "direct": 1}
 
 # Constants of the JAX closed loop that are design choices rather than paper equations
@@ -210,6 +211,10 @@ def controller_settings(scenario: Any, controller: str) -> dict[str, Any]:
     unknown = sorted(set(settings) - set(KNOWN_SETTINGS[controller]))
     if unknown:
         raise NotImplementedError(f"reference {controller} does not implement settings {unknown}")
+    if controller == "smc2" and settings["form"] not in SMC2_FORMS:
+        raise NotImplementedError(
+            f"reference smc2 implements form {SMC2_FORMS}, not {settings['form']!r}"
+        )
     return settings
 
 

@@ -159,7 +159,7 @@ def law_step(
         s1, s2 = z1 / lam, z2 / lam**2
         nrm = (np.abs(s1) ** 3 + np.abs(s) ** 2) ** (1.0 / 6.0)
         psi = s2 + 2.0 * nrm * np.sign(s1 + _spow(s, 2.0 / 3.0))
-        gsw = -alpha * (psi if p.settings["form"] == "paper" else np.sign(psi))
+        gsw = -alpha * (psi if p.settings["form"] == "paper_continuous" else np.sign(psi))
         integrated = p.settings["realization"] == "integrated"
         v = ref_acc - k1 * e_dot + (st["u"] if integrated else gsw)
         tau = np.clip(-Mo + I * v, -lim, lim)

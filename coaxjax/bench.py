@@ -134,7 +134,7 @@ def _jax_worker(spec: dict[str, Any]) -> dict[str, Any]:
     from coaxjax.rollout import make_batch_rollout, realisation_keys
 
     sc = _scenario(spec["duration"])
-    gains = ctl.default_gains(spec["controller"])
+    gains = ctl.default_gains(spec["controller"], sc.settings_for(spec["controller"]).get("form"))
     from jax.sharding import NamedSharding
     from jax.sharding import PartitionSpec as P
 
@@ -211,7 +211,7 @@ def _baseline_worker(spec: dict[str, Any]) -> dict[str, Any]:
     common, numpy_loop, numba_loop = import_benchmarks()
     impl = spec["impl"]
     full = _scenario(spec["duration"])
-    gains = ctl.default_gains(spec["controller"])
+    gains = ctl.default_gains(spec["controller"], full.settings_for(spec["controller"]).get("form"))
     gust = common.dryden_filter(full, full.intensity)
     rss0 = _peak_rss_mb()
 

@@ -75,7 +75,7 @@ def run_paper(
 
     scenario = load_scenario(config)
     names = list(ctl.CONTROLLERS)
-    gain_sets = resolve_gains(names, gains or scenario.gains)
+    gain_sets = resolve_gains(names, gains or scenario.gains, scenario)
     out = Path(out)
     nominal, trajs, mc = {}, {}, {}
     import jax

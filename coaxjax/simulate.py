@@ -28,11 +28,18 @@ def resolve_controllers(names: str | Sequence[str], source: str = "--controller"
     return [n for n in ctl.CONTROLLERS if n in names]
 
 
-def resolve_gains(names: Sequence[str], gains_file: str | Path | None) -> dict[str, Any]:
+def resolve_gains(
+    names: Sequence[str], gains_file: str | Path | None, scenario: Scenario | None = None
+) -> dict[str, Any]:
     """Gains per controller: all from `gains_file` when one is given (a controller it lacks
-    raises ConfigError naming the file: never a silent fallback), else the defaults."""
+    raises ConfigError naming the file: never a silent fallback), else the defaults of the
+    law's form in `scenario` (its `[controllers.<name>] form`; None: the default form)."""
     if not gains_file:
-        return {n: ctl.default_gains(n) for n in names}
+
+        def form(n: str) -> str | None:
+            return None if scenario is None else scenario.settings_for(n).get("form")
+
+        return {n: ctl.default_gains(n, form(n)) for n in names}
     loaded = ctl.load_gains(gains_file)
     missing = [n for n in names if n not in loaded]
     if missing:
@@ -95,7 +102,7 @@ def run_simulate(
 
     scenario = override_gust(load_scenario(config), gust, intensity)
     names = resolve_controllers(controller)
-    gain_sets = resolve_gains(names, gains or scenario.gains)
+    gain_sets = resolve_gains(names, gains or scenario.gains, scenario)
     out = Path(out)
     per, trajs = {}, {}
     for name in names:

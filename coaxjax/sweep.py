@@ -262,7 +262,7 @@ def gains_for(spec: SweepSpec, gain_set: GainSet, controller: str) -> Any:
     """
     from coaxjax.simulate import resolve_gains
 
-    gains = resolve_gains([controller], gain_set.file)[controller]
+    gains = resolve_gains([controller], gain_set.file, spec.scenario)[controller]
     if gain_set.sample is None or gain_set.spread == 0.0:
         return gains
     idx = list(ctl.CONTROLLERS).index(controller)

@@ -7,7 +7,8 @@ one axis or (2,) for (roll, pitch) at once. `eps` = 0 gives the exact sign funct
 
 Registry:
   CONTROLLERS: name -> factory; GAINS: name -> Gains class
-  default_gains(name)            gains from configs/gains/<name>.toml, leaves (2,) float32
+  default_gains(name, form=None) gains from configs/gains/<name>[_<form>].toml, leaves (2,) f32
+  default_form(name)             the factory's default `form` (None: the law has no forms)
   load_gains(path, controllers)  {name: Gains} from a gains TOML (either format, gains.py)
   gains_to_dict(name, gains)     table for coaxjax.results.write_toml (multi-controller format)
   make_axis_model(vehicle)       AxisModel of (14)-(17), roll and pitch stacked, shape (2,)
@@ -92,10 +93,24 @@ def _check_name(name: str) -> None:
         )
 
 
-def default_gains(name: str) -> NamedTuple:
-    """The default gains of controller `name` (configs/gains/<name>.toml), leaves (2,) float32."""
+def default_form(name: str) -> str | None:
+    """The factory's default `form` setting of controller `name` (None: the law has no forms)."""
     _check_name(name)
-    return load_gains_file(gains_dir() / f"{name}.toml", GAINS, [name])[name]
+    p = inspect.signature(CONTROLLERS[name]).parameters.get("form")
+    return None if p is None else p.default
+
+
+def default_gains(name: str, form: str | None = None) -> NamedTuple:
+    """The default gains of controller `name` for `form` (None: the factory's default form),
+    leaves (2,) float32: configs/gains/<name>.toml for the default form, else
+    configs/gains/<name>_<form>.toml (each form's gains follow its own design rule)."""
+    _check_name(name)
+    if form is None or form == default_form(name):
+        path = gains_dir() / f"{name}.toml"
+    else:
+        check_settings(name, {"form": form}, "form")
+        path = gains_dir() / f"{name}_{form}.toml"
+    return load_gains_file(path, GAINS, [name])[name]
 
 
 def load_gains(path: str | Path, controllers: Iterable[str] | None = None) -> dict[str, NamedTuple]:
@@ -176,6 +191,7 @@ __all__ = [
     "SMCState",
     "abs_pow",
     "check_settings",
+    "default_form",
     "default_gains",
     "gains_to_dict",
     "gust_estimate",

@@ -1,5 +1,7 @@
-"""High-order (3-)sliding-mode attitude law, paper eqs. (34) (roll) and (50) (pitch), with
-Levant's second-order robust exact differentiator (31)-(33) in its corrected form.
+"""High-order (3-)sliding-mode attitude law, paper eqs. (34) (roll) and (50) (pitch) with the
+outer sign the paper omits (Levant's nested 3-sliding law, the default), and (34) as printed,
+which is a continuous law (form "paper_continuous", not a sliding mode); both with Levant's
+second-order robust exact differentiator (31)-(33) in its corrected form.
 
 Tracking error e = angle - angle_d, e' = rate - rate_d; s = e' + k1 e (as in smc.py), which
 has relative degree 1 (s' contains tau). With the 3-sliding expression (Levant 2003)
@@ -7,8 +9,14 @@ has relative degree 1 (s' contains tau). With the 3-sliding expression (Levant 2
 evaluated on the time-scaled derivatives psi_lam = psi(s, z1 / lam, z2 / lam^2)
 (z1, z2: Levant-2 estimates of s', s''; lam [1/s] is Levant's homogeneous time scale, lam = 1
 gives the printed coefficients; homogeneity, see docs/controllers.md):
-  form "paper":  g = -alpha psi_lam                  (34)/(50) as printed (no outer sign)
-  form "levant": g = -alpha sign(psi_lam)            Levant's nested 3-sliding controller
+  form "levant" (default): g = -alpha sign(psi_lam)   Levant's nested 3-sliding controller
+      ((34) corrected with its outer sign). Integrated (below), s''' = g + d'' and s = s' =
+      s'' = 0 in finite time for alpha large enough against |d''|, with the sampled accuracy
+      |s| ~ tau^3, |s'| ~ tau^2, |s''| ~ tau (Levant 2003; tests/test_sliding_accuracy.py).
+  form "paper_continuous": g = -alpha psi_lam          (34)/(50) as printed (no outer sign).
+      Integrated, s''' = -alpha s'' - 2 alpha N sign(...) + d'' (N the bracket's 1/6 power):
+      not homogeneous of negative degree, so no finite-time convergence, and the switching
+      term vanishes at the origin: a continuous law with double integral action.
 realization "integrated" (default): g drives the second derivative of the switching part u of
   the control (artificial increase of the relative degree to 3, Levant 2003 "chattering
   removal"; Shtessel et al. 2014), so that s''' = g + (gust terms) / I:
@@ -19,7 +27,8 @@ realization "direct": tau = sat( -L_bar + I [ angle_d'' - k1 e' + g ] ), (34) re
   s'' then contains tau', an algebraic loop through the differentiator (docs/controllers.md,
   erratum C5: it does not converge with any gains tried). Kept to document why.
 The same erratum as (27) applies (-k1 e' instead of -k1 (phi - phi_d), feed-forward angle_d'').
-L bounds |s'''|: |u''| = alpha |psi_lam| (paper) or alpha (levant), plus gust terms.
+L bounds |s'''|: |u''| = alpha (levant) or alpha |psi_lam| (paper_continuous), plus gust terms.
+Default gains per form: configs/gains/hosm.toml (levant), hosm_paper_continuous.toml.
 At sample k the law uses the differentiator's estimates for t_k (from samples up to k-1),
 then feeds s(t_k) to it; the differentiator starts at (s, 0, 0) at the first sample.
 """
@@ -43,13 +52,13 @@ from coaxjax.controllers.base import (
 from coaxjax.controllers.differentiators import Levant2State, check_n_sub, levant2_step
 from coaxjax.controllers.smc import sliding_variable
 
-FORMS = ("paper", "levant")
+FORMS = ("levant", "paper_continuous")
 REALIZATIONS = ("integrated", "direct")
 
 
 class HOSMGains(NamedTuple):
-    """k1 [1/s] surface slope; alpha: 3-sliding gain (integrated realization: paper form
-    [rad/s^3 per unit psi], Levant form [rad/s^4]); lam [1/s] time scale; L [rad/s^4] bound on
+    """k1 [1/s] surface slope; alpha: 3-sliding gain (integrated realization: Levant form
+    [rad/s^4], paper_continuous [rad/s^3 per unit psi]); lam [1/s] time scale; L [rad/s^4] bound on
     |s'''| for the differentiator. Leaves () or (2,) (roll, pitch)."""
 
     k1: jnp.ndarray
@@ -83,13 +92,14 @@ def make_hosm(
     model: AxisModel,
     *,
     eps: float = 0.0,
-    form: str = "paper",
+    form: str = "levant",
     realization: str = "integrated",
     n_sub: int = 1,
 ) -> Controller:
     """HOSM (34)/(50), corrected (see module docstring).
 
-    form: "paper" (default) or "levant"; realization: "integrated" (default) or "direct";
+    form: "levant" (default, 3-sliding) or "paper_continuous" ((34) as printed, continuous);
+    realization: "integrated" (default) or "direct";
     eps: 0 exact signs, > 0 tanh boundary layers (width eps [rad/s] on s, scaled by
     homogeneity for the other signs and inside the differentiator);
     n_sub: static Euler sub-steps of the differentiator per control period.
@@ -119,7 +129,7 @@ def make_hosm(
         )
         psi = nested_3sliding(s, z.z1 / gains.lam, z.z2 / gains.lam**2, eps)  # (34), time-scaled
         # (34)/(50); Levant's outer sign has weight 1: boundary layer eps^(1/3)
-        g = -gains.alpha * (psi if form == "paper" else sign(psi, eps ** (1.0 / 3.0)))
+        g = -gains.alpha * (psi if form == "paper_continuous" else sign(psi, eps ** (1.0 / 3.0)))
         e_dot = meas.rate - ref.rate
         u_now = state.u if realization == "integrated" else g
         v = ref.accel - gains.k1 * e_dot + u_now  # (34)/(50), corrected as (27)

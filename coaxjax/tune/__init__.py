@@ -66,9 +66,11 @@ from coaxjax.tune.objective import (
 )
 from coaxjax.tune.outputs import gains_numpy, summarize_evaluation, write_outputs
 from coaxjax.tune.parameterisation import (
+    FORM_RELATIONS,
     RELATIONS,
     Parameterisation,
     make_parameterisation,
+    relations,
     uses_eps,
 )
 from coaxjax.tune.run import run_tune, tune_controller
@@ -88,6 +90,7 @@ __all__ = [
     "DEFAULT_CONFIG",
     "ES_STREAM",
     "Evaluation",
+    "FORM_RELATIONS",
     "HISTORY_FIELDS",
     "MAX_INTENSITY",
     "METHODS",
@@ -113,6 +116,7 @@ __all__ = [
     "make_gradient_step",
     "make_optimizer",
     "make_parameterisation",
+    "relations",
     "make_schedule",
     "realisation_cost",
     "risk_measure",

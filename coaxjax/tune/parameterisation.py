@@ -22,12 +22,27 @@ from coaxjax.config import (
 #   (field, "margin", (lower,)):   field = lower + (start_field - start_lower) exp(theta)
 #   (field, "ratio", (f1, ...)):   field = (f1 + ...) (start_field / (start_f1 + ...)) exp(theta)
 RELATIONS: dict[str, tuple[tuple[str, str, tuple[str, ...]], ...]] = {
-    # reaching condition beta1 - beta2 > |k_* w| / I (smc2.py); Levant-1's L must follow the
-    # reaching-phase steps of s', which scale with beta1 + beta2 (configs/gains/smc2.toml)
+    # reaching condition beta1 - beta2 > |k_* w| / I (smc2.py, form "paper"; the twisting
+    # form's beta1 - beta2 > C); Levant-1's L must follow the steps of s' (paper) or bound
+    # |s''| <= beta1 + beta2 + C (twisting): it scales with beta1 + beta2 (smc2_*.toml)
     "smc2": (("beta1", "margin", ("beta2",)), ("L", "ratio", ("beta1", "beta2"))),
     # Levant-2's L bounds |s'''| = alpha |psi| (hosm.py): it scales with alpha
     "hosm": (("L", "ratio", ("alpha",)),),
 }
+# Forms whose gains obey other relations: super-twisting's beta1 = 1.5 sqrt(C), beta2 = 1.1 C
+# are tied to C, not to each other (beta2 > beta1 is normal there), and it has no
+# differentiator (L unused): its gains are free.
+FORM_RELATIONS: dict[tuple[str, str], tuple[tuple[str, str, tuple[str, ...]], ...]] = {
+    ("smc2", "super_twisting"): (),
+}
+
+
+def relations(controller: str, form: str | None = None) -> tuple:
+    """The gain relations of `controller` in `form` (None: the factory's default form)."""
+    from coaxjax import controllers as ctl
+
+    form = ctl.default_form(controller) if form is None else form
+    return FORM_RELATIONS.get((controller, form), RELATIONS.get(controller, ()))
 
 
 # --------------------------------------------------------------------------------------------
@@ -48,7 +63,11 @@ class Parameterisation(NamedTuple):
 
 
 def make_parameterisation(
-    controller: str, start: Any, max_log_ratio: float | None = None, source: str = "gains"
+    controller: str,
+    start: Any,
+    max_log_ratio: float | None = None,
+    source: str = "gains",
+    form: str | None = None,
 ) -> Parameterisation:
     """Log parameterisation relative to the start gains, with the RELATIONS built in.
 
@@ -56,10 +75,11 @@ def make_parameterisation(
     exp(theta_f_margin), so it always exceeds `lower`; a "ratio" gain is (sum of its reference
     gains) times its start ratio times exp(theta_f_ratio), so it scales with them. theta = 0
     at the start gains. Start gains that are not positive or violate a margin raise ConfigError.
+    form: the law's form (None: its default), which selects the relations (`relations`).
     """
     cls = type(start)
     base = {f: np.asarray(getattr(start, f), np.float64) for f in cls._fields}
-    rel = {f: (kind, refs) for f, kind, refs in RELATIONS.get(controller, ())}
+    rel = {f: (kind, refs) for f, kind, refs in relations(controller, form)}
     for f, b in base.items():
         if not np.all(b > 0):
             raise ConfigError(source, f"{controller}.{f}", f"must be > 0 for tuning, got {b}")
@@ -115,7 +135,7 @@ def uses_eps(scenario: Scenario, controller: str) -> bool:
     from coaxjax import controllers as ctl
     from coaxjax.controllers.base import AxisMeasurement, AxisReference
 
-    gains = ctl.default_gains(controller)
+    gains = ctl.default_gains(controller, scenario.settings_for(controller).get("form"))
     z = jnp.zeros(2, jnp.float32)
     meas, ref = AxisMeasurement(z, z), AxisReference(z, z, z)
 

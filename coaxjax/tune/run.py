@@ -50,7 +50,7 @@ def _start(cfg: TuneConfig, controller: str) -> tuple[Any, str]:
     from coaxjax import controllers as ctl
     from coaxjax.simulate import resolve_gains
 
-    start = resolve_gains([controller], cfg.gains)[controller]
+    start = resolve_gains([controller], cfg.gains, cfg.scenario)[controller]
     fp = cfg.fingerprint(controller, ctl.gains_to_dict(controller, gains_numpy(start)))
     return start, fp
 
@@ -80,7 +80,10 @@ def tune_controller(
     out = Path(out)
     t_start = time.perf_counter()
     start, fp = _start(cfg, controller)
-    param = make_parameterisation(controller, start, cfg.max_log_ratio, cfg.gains or "defaults")
+    form = cfg.scenario.settings_for(controller).get("form")
+    param = make_parameterisation(
+        controller, start, cfg.max_log_ratio, cfg.gains or "defaults", form
+    )
     theta0 = {k: jnp.zeros(np.shape(v), jnp.float32) for k, v in param.init(start).items()}
     optimizer = make_optimizer(cfg)
     opt0 = optimizer.init(theta0)
@@ -247,7 +250,8 @@ def run_tune(
     fps = {}
     for name in names:  # start gains are checked before anything is written
         start, fps[name] = _start(cfg, name)
-        make_parameterisation(name, start, cfg.max_log_ratio, cfg.gains or "defaults")
+        form = cfg.scenario.settings_for(name).get("form")
+        make_parameterisation(name, start, cfg.max_log_ratio, cfg.gains or "defaults", form)
     with lock(check_out(out)) as out:
         if not resume and not overwrite and holds_run(out):
             raise ConfigError("--out", "", f"{out} already holds a run; continue it with "
