@@ -63,8 +63,9 @@ def test_largest_and_wrong_winner():
     wrong = Finding("largest effort: smc2", "m", ("smc2",), "largest")
     r = decide_finding(wrong, vals)
     assert not r["holds"] and r["ours"] == ["smc"]
-    # smc2 - smc < 0 on every gust: the one-sided "greater" p is exactly 1 (Holm keeps 1)
-    assert r["weakest_pair"] == ["smc2", "smc"] and r["p_value"] == 1.0
+    # smc2 is below smc and backstepping on every gust: those one-sided "greater" p are
+    # exactly 1 (Holm keeps 1), and the weakest pair is one of them
+    assert r["weakest_pair"][1] in ("smc", "adaptive_backstepping") and r["p_value"] == 1.0
 
 
 def test_no_difference_does_not_hold():
@@ -90,8 +91,9 @@ def test_failed_realisations_are_dropped():
 def test_decide_findings_and_markdown():
     order = ["adaptive_backstepping", "pid", "pd", "hosm", "nested_saturation", "smc2", "smc"]
     vals = _ordered(order)
-    values = {law: {m: vals[law] for m in ("l2_error_roll", "l2_error_pitch", "l2_effort_roll",
-                    "l2_effort_pitch")} | {"failed": np.zeros(N, bool)} for law in LAWS}  # fmt: skip
+    metrics = ("l2_error_roll", "l2_error_pitch", "l2_effort_roll", "l2_effort_pitch")
+    values = {law: dict.fromkeys(metrics, vals[law]) | {"failed": np.zeros(N, bool)}
+              for law in LAWS}  # fmt: skip
     out = decide_findings(values)
     assert [f["finding"] for f in out] == [f.claim for f in PAPER_FINDINGS]
     holds = [f["holds"] for f in out]

@@ -23,8 +23,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from coaxjax.controllers import CONTROLLERS, AxisMeasurement, AxisModel, AxisReference
-from coaxjax.controllers import default_gains, make_axis_model
+from coaxjax.controllers import (
+    CONTROLLERS,
+    AxisMeasurement,
+    AxisModel,
+    AxisReference,
+    default_gains,
+    make_axis_model,
+)
 from coaxjax.dynamics import axis_derivative
 from coaxjax.vehicle import VehicleParams
 
