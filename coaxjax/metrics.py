@@ -144,25 +144,29 @@ def update_metrics(
 
 
 def finalize_metrics(m: MetricState, duration: float, t0: float, dt: float) -> Metrics:
-    """Normalise the sums over the window T - t0 (eqs. 54-55); angles reported in degrees."""
+    """Normalise the sums over the window T - t0 (eqs. 54-55); angles reported in degrees.
+    Every metric is NaN where the realisation failed (`failed`, `failure_time` kept)."""
     span = duration - t0
     n = span / dt
     l2e = jnp.sqrt(m.err2 / span) * RAD2DEG
     l2u = jnp.sqrt(m.eff2 / span)
     chat = m.tv / span
+    # A failed realisation reports NaN for every metric (DESIGN.md 8): its partial sums over a
+    # cut-short window would otherwise look small; `failed` and `failure_time` say what happened.
+    nan_if_failed = lambda x: jnp.where(m.failed, jnp.nan, x)  # noqa: E731
     return Metrics(
-        l2_error_roll=l2e[0],
-        l2_error_pitch=l2e[1],
-        l2_effort_roll=l2u[0],
-        l2_effort_pitch=l2u[1],
-        rms_position_error=jnp.sqrt(m.pos2 / span),
-        max_error_roll=m.max_err[0] * RAD2DEG,
-        max_error_pitch=m.max_err[1] * RAD2DEG,
-        max_position_error=m.max_pos,
-        chattering_roll=chat[0],
-        chattering_pitch=chat[1],
-        saturation_roll=m.sat[0] / n,
-        saturation_pitch=m.sat[1] / n,
+        l2_error_roll=nan_if_failed(l2e[0]),
+        l2_error_pitch=nan_if_failed(l2e[1]),
+        l2_effort_roll=nan_if_failed(l2u[0]),
+        l2_effort_pitch=nan_if_failed(l2u[1]),
+        rms_position_error=nan_if_failed(jnp.sqrt(m.pos2 / span)),
+        max_error_roll=nan_if_failed(m.max_err[0] * RAD2DEG),
+        max_error_pitch=nan_if_failed(m.max_err[1] * RAD2DEG),
+        max_position_error=nan_if_failed(m.max_pos),
+        chattering_roll=nan_if_failed(chat[0]),
+        chattering_pitch=nan_if_failed(chat[1]),
+        saturation_roll=nan_if_failed(m.sat[0] / n),
+        saturation_pitch=nan_if_failed(m.sat[1] / n),
         failed=m.failed,
         failure_time=m.failure_time,
     )

@@ -1,5 +1,7 @@
 """`coaxjax paper`: the paper's Tables 1-2 and Figures 2-21, for one nominal gust realisation
-(as the paper did) and as Monte Carlo means with 95% confidence intervals."""
+(as the paper did) and as Monte Carlo means with 95% confidence intervals; the paper's printed
+laws and the genuine sliding-mode forms side by side (extra rows); the paper's findings decided
+by paired tests on the Monte Carlo realisations (coaxjax.findings), written as findings.md."""
 
 from __future__ import annotations
 
@@ -32,31 +34,50 @@ PAPER_TABLE2 = {
 TABLES = {"table1": ("roll", PAPER_TABLE1), "table2": ("pitch", PAPER_TABLE2)}
 
 
-def _argmin(d: dict[str, float]) -> str:
-    return min(d, key=lambda k: d[k] if np.isfinite(d[k]) else np.inf)
+# Genuine sliding-mode forms shown beside the paper's printed laws (extra table rows): row id
+# "<controller>:<form>" -> (controller, form).
+GENUINE_FORMS = {
+    "smc2:super_twisting": ("smc2", "super_twisting"),
+    "smc2:twisting": ("smc2", "twisting"),
+    "hosm:levant": ("hosm", "levant"),
+}
+FORM_LABELS = {
+    ("smc2", "paper"): "Second-order SM, (30) as printed (1-sliding)",
+    ("smc2", "super_twisting"): "Super-twisting (2-sliding)",
+    ("smc2", "twisting"): "Twisting (2-sliding)",
+    ("hosm", "paper_continuous"): "High-order SM, (34) as printed (continuous)",
+    ("hosm", "levant"): "Levant 3-sliding (HOSM)",
+}
+UNITS = {"l2_error_roll": "deg", "l2_error_pitch": "deg", "l2_effort_roll": "mN m",
+         "l2_effort_pitch": "mN m"}  # fmt: skip
+SCALE = {"l2_effort_roll": 1e3, "l2_effort_pitch": 1e3}
 
 
-def _argmax(d: dict[str, float]) -> str:
-    return max(d, key=lambda k: d[k] if np.isfinite(d[k]) else -np.inf)
+def row_label(controller: str, form: str | None) -> str:
+    """Display name of a law in a given form (what the law is, not only its registry name)."""
+    from coaxjax.plots.closed_loop import label
+
+    return FORM_LABELS.get((controller, form), label(controller))
 
 
 def findings(table: dict[str, dict[str, dict[str, float]]]) -> list[dict[str, Any]]:
-    """Check the paper's conclusions on `table[axis][controller] = {"error", "effort"}`."""
+    """The paper's findings read off ONE realisation, `table[axis][controller] = {"error",
+    "effort"}`: which laws have the smallest / largest value (descriptive; nothing can be
+    tested on one gust; the Monte Carlo findings are decided by `coaxjax.findings`)."""
+    from coaxjax.findings import PAPER_FINDINGS
+
     out = []
-    for axis in ("roll", "pitch"):
-        err = {c: v["error"] for c, v in table[axis].items()}
-        best = _argmin(err)
-        out.append({"finding": f"smallest {axis} error: adaptive backstepping",
-                    "ours": best, "holds": best == "adaptive_backstepping"})  # fmt: skip
-    for axis in ("roll", "pitch"):
-        eff = {c: v["effort"] for c, v in table[axis].items()}
-        worst = _argmax(eff)
-        out.append({"finding": f"largest {axis} effort: first-order sliding mode",
-                    "ours": worst, "holds": worst == "smc"})  # fmt: skip
-    eff = {c: v["effort"] for c, v in table["roll"].items()}
-    two = sorted(eff, key=lambda k: eff[k])[:2]
-    out.append({"finding": "smallest roll effort: PD and PID", "ours": two,
-                "holds": set(two) == {"pd", "pid"}})  # fmt: skip
+    for f in PAPER_FINDINGS:
+        axis = "roll" if f.metric.endswith("roll") else "pitch"
+        q = "error" if "error" in f.metric else "effort"
+        vals = {c: v[q] for c, v in table[axis].items()}
+        worst = np.inf if f.direction == "smallest" else -np.inf
+        key = {c: (x if np.isfinite(x) else worst) for c, x in vals.items()}
+        order = sorted(key, key=key.get, reverse=f.direction == "largest")
+        ours = order[: len(f.winners)]
+        out.append({"finding": f.claim, "claim": f.claim,
+                    "ours": ours[0] if len(ours) == 1 else ours,
+                    "holds": set(ours) == set(f.winners)})  # fmt: skip
     return out
 
 
@@ -69,6 +90,7 @@ def run_paper(
     """Nominal run (realisation 0) with figures, then `realisations` Monte Carlo runs."""
     from coaxjax import results, stats
     from coaxjax.config import load_scenario
+    from coaxjax.findings import decide_findings, render_findings_markdown
     from coaxjax.plots.closed_loop import closed_loop_figures
     from coaxjax.rollout import make_batch_rollout, realisation_keys
     from coaxjax.simulate import resolve_gains, simulate_one, write_trajectories
@@ -80,41 +102,58 @@ def run_paper(
     nominal, trajs, mc = {}, {}, {}
     import jax
 
+    # rows: the seven laws in the scenario's forms (the paper's printed laws in paper.toml),
+    # then the genuine sliding-mode forms beside them
+    rows_spec = {n: (n, scenario.settings_for(n).get("form")) for n in names}
+    rows_spec |= GENUINE_FORMS
     keys = realisation_keys(0, 0, np.arange(realisations))
-    for name in names:
-        nominal[name], trajs[name] = simulate_one(scenario, name, gain_sets[name], seed=0)
-        batch = jax.jit(make_batch_rollout(scenario, name))
-        m = batch(gain_sets[name], keys, scenario.intensity)
-        mc[name] = {k: np.asarray(v) for k, v in m._asdict().items()}
+    for row, (name, form) in rows_spec.items():
+        if row in names:
+            sc, g = scenario, gain_sets[name]
+            nominal[row], trajs[name] = simulate_one(sc, name, g, seed=0)
+        else:  # nominal = Monte Carlo realisation 0 (the same key as simulate_one's): no
+            # second compile for the extra rows
+            settings = dict(scenario.controller_settings) | {
+                name: tuple((dict(scenario.settings_for(name)) | {"form": form}).items())
+            }
+            sc = scenario.replace(controller_settings=tuple(settings.items()))
+            g = ctl.default_gains(name, form)
+        batch = jax.jit(make_batch_rollout(sc, name))
+        m = batch(g, keys, sc.intensity)
+        mc[row] = {k: np.asarray(v) for k, v in m._asdict().items()}
+        if row not in names:
+            nominal[row] = {k: v[0].item() for k, v in mc[row].items()}
+            nominal[row]["failed"] = bool(nominal[row]["failed"])
     write_trajectories(out / "trajectory.npz", trajs)
     figures = closed_loop_figures(trajs, out)
+    labels = {row: row_label(*spec) for row, spec in rows_spec.items()}
 
     tables: dict[str, Any] = {}
-    nominal_tab: dict[str, dict[str, dict[str, float]]] = {}
-    mc_tab: dict[str, dict[str, dict[str, float]]] = {}
     for tname, (axis, paper) in TABLES.items():
-        header = ["controller", "paper_l2_error", "paper_l2_effort", "nominal_l2_error_deg",
-                  "nominal_l2_effort_Nm", "mc_mean_l2_error_deg", "mc_error_ci_low",
-                  "mc_error_ci_high", "mc_mean_l2_effort_Nm", "mc_effort_ci_low",
-                  "mc_effort_ci_high", "mc_failure_rate", "n"]  # fmt: skip
+        header = ["controller", "form", "label", "paper_l2_error", "paper_l2_effort",
+                  "nominal_l2_error_deg", "nominal_l2_effort_Nm", "mc_mean_l2_error_deg",
+                  "mc_error_ci_low", "mc_error_ci_high", "mc_mean_l2_effort_Nm",
+                  "mc_effort_ci_low", "mc_effort_ci_high", "mc_failure_rate", "n"]  # fmt: skip
         rows = []
-        nominal_tab[axis], mc_tab[axis] = {}, {}
-        for name in names:
-            e_nom = nominal[name][f"l2_error_{axis}"]
-            u_nom = nominal[name][f"l2_effort_{axis}"]
-            f = mc[name]["failed"]
-            se = stats.summarize(mc[name][f"l2_error_{axis}"], f)
-            su = stats.summarize(mc[name][f"l2_effort_{axis}"], f)
-            rows.append([name, *paper[name], e_nom, u_nom, se["mean"], se["ci_low"],
-                         se["ci_high"], su["mean"], su["ci_low"], su["ci_high"],
+        for row, (name, form) in rows_spec.items():
+            e_nom = nominal[row][f"l2_error_{axis}"]
+            u_nom = nominal[row][f"l2_effort_{axis}"]
+            f = mc[row]["failed"]
+            se = stats.summarize(mc[row][f"l2_error_{axis}"], f)
+            su = stats.summarize(mc[row][f"l2_effort_{axis}"], f)
+            pp = paper[name] if row in names else (float("nan"), float("nan"))
+            rows.append([row, form or "", labels[row], *pp, e_nom, u_nom, se["mean"],
+                         se["ci_low"], se["ci_high"], su["mean"], su["ci_low"], su["ci_high"],
                          se["failure_rate"], se["n"]])  # fmt: skip
-            nominal_tab[axis][name] = {"error": e_nom, "effort": u_nom}
-            mc_tab[axis][name] = {"error": se["mean"], "effort": su["mean"]}
         results.write_csv(out / f"{tname}.csv", header, rows)
-        md_rows = [[r[0], f"{r[1]:.4f}", f"{r[2]:.4f}", f"{r[3]:.3f}", f"{r[4] * 1e3:.3f}",
-                    f"{r[5]:.3f} [{r[6]:.3f}, {r[7]:.3f}]",
-                    f"{r[8] * 1e3:.3f} [{r[9] * 1e3:.3f}, {r[10] * 1e3:.3f}]",
-                    f"{100 * r[11]:.1f}%"] for r in rows]  # fmt: skip
+
+        def num(x: float, spec: str) -> str:
+            return "-" if not np.isfinite(x) else format(x, spec)
+
+        md_rows = [[r[2], num(r[3], ".4f"), num(r[4], ".4f"), num(r[5], ".3f"),
+                    num(r[6] * 1e3, ".3f"), f"{r[7]:.3f} [{r[8]:.3f}, {r[9]:.3f}]",
+                    f"{r[10] * 1e3:.3f} [{r[11] * 1e3:.3f}, {r[12] * 1e3:.3f}]",
+                    f"{100 * r[13]:.1f}%"] for r in rows]  # fmt: skip
         md = (
             f"# Table {tname[-1]}: L2 error and effort in {axis} "
             f"(nominal: realisation 0; MC: {realisations} realisations, mean [95% CI])\n\n"
@@ -124,19 +163,34 @@ def run_paper(
         )  # fmt: skip
         results.write_text(out / f"{tname}.md", md)
         tables[tname] = {"axis": axis, "header": header, "rows": rows}
+    nominal_tab = {
+        axis: {n: {"error": nominal[n][f"l2_error_{axis}"],
+                   "effort": nominal[n][f"l2_effort_{axis}"]} for n in names}
+        for axis in ("roll", "pitch")
+    }  # fmt: skip
+    mc_findings = decide_findings({n: mc[n] for n in names})
+    findings_md = render_findings_markdown(
+        mc_findings, labels=labels, units=UNITS, scale=SCALE, n=realisations
+    )
+    results.write_text(out / "findings.md", findings_md)
     summary = {
         "command": "paper",
         "scenario": scenario.to_dict(),
         "realisations": realisations,
         "controllers": nominal,
+        "rows": {
+            row: {"controller": c, "form": f, "label": labels[row]}
+            for row, (c, f) in rows_spec.items()
+        },  # fmt: skip
         "tables": tables,
         "findings_nominal": findings(nominal_tab),
-        "findings_monte_carlo": findings(mc_tab),
+        "findings_monte_carlo": mc_findings,
         "files": [
             "table1.csv",
             "table2.csv",
             "table1.md",
             "table2.md",
+            "findings.md",
             "trajectory.npz",
             *[f.name for f in figures],
         ],  # fmt: skip

@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from coaxjax.cli import main
+from coaxjax.findings import PAPER_FINDINGS
+from coaxjax.paper import GENUINE_FORMS
 from coaxjax.metrics import METRIC_KEYS
 
 SHORT = """
@@ -47,10 +49,25 @@ def test_paper_tables(short, tmp_path):
     s = json.loads((tmp_path / "summary.json").read_text())
     for t in ("table1", "table2"):
         lines = (tmp_path / f"{t}.csv").read_text().splitlines()
-        assert len(lines) == 8 and lines[0].startswith("controller,paper_l2_error")
+        # the seven laws, then super-twisting, twisting and Levant's 3-sliding beside them
+        assert len(lines) == 11 and lines[0].startswith("controller,form,label,paper_l2_error")
+        assert [ln.split(",")[0] for ln in lines[8:]] == list(GENUINE_FORMS)
         assert (tmp_path / f"{t}.md").is_file()
-    assert len(s["findings_monte_carlo"]) == 5
-    assert all(isinstance(f["holds"], bool) for f in s["findings_nominal"])
+    assert [f["claim"] for f in s["findings_monte_carlo"]] == [f.claim for f in PAPER_FINDINGS]
+    for f in s["findings_monte_carlo"]:
+        # holds only if significant after Holm (and Friedman) at 0.05
+        assert f["holds"] == (f["p_value"] is not None and f["p_value"] < 0.05)
+        assert {"p_value", "effect_size", "ci"} <= set(f)
+    # findings.md is rendered from summary.json's records
+    md = (tmp_path / "findings.md").read_text()
+    for f in s["findings_monte_carlo"]:
+        assert f"**{f['claim']}: {'holds' if f['holds'] else 'does not hold'}**" in md
+    # the nominal findings are the argmin / argmax of the nominal table's values
+    rows = s["tables"]["table1"]["rows"][:7]
+    err = {r[0]: r[5] for r in rows}
+    nominal = s["findings_nominal"][0]
+    assert nominal["ours"] == min(err, key=err.get)
+    assert nominal["holds"] == (nominal["ours"] == "adaptive_backstepping")
 
 
 @pytest.mark.parametrize(

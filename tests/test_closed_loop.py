@@ -133,3 +133,31 @@ def test_large_batches_run_in_passes_with_the_same_numbers(scenario, monkeypatch
     assert parts.l2_error_roll.shape == (300,)
     for f in ("l2_error_roll", "l2_effort_pitch", "rms_position_error", "failed"):
         np.testing.assert_array_equal(getattr(parts, f), getattr(whole, f)[:300], err_msg=f)
+
+
+def test_failed_lanes_report_nan_in_batch_rollout():
+    """A failed realisation's metrics are NaN in the raw API (make_batch_rollout), with
+    `failed` and `failure_time`; the others are finite. An 8 deg attitude limit is exceeded by
+    some of 16 moderate-turbulence realisations of PD within 0.5 s (and not by the others)."""
+    import jax
+    import numpy as np
+
+    from coaxjax import controllers
+    from coaxjax.config import load_scenario
+    from coaxjax.metrics import METRIC_KEYS
+    from coaxjax.rollout import make_batch_rollout, realisation_keys
+
+    sc = load_scenario("paper").replace(duration=0.5, max_attitude_deg=8.0)
+    run = jax.jit(make_batch_rollout(sc, "pd"))
+    m = run(controllers.default_gains("pd"), realisation_keys(0, 0, np.arange(16)), sc.intensity)
+    failed = np.asarray(m.failed, bool)
+    assert 0 < failed.sum() < failed.size
+    for key in METRIC_KEYS:
+        if key in ("failed", "failure_time"):
+            continue
+        v = np.asarray(getattr(m, key))
+        assert np.all(np.isnan(v[failed])), key
+        assert np.all(np.isfinite(v[~failed])), key
+    t_fail = np.asarray(m.failure_time)
+    assert np.all((t_fail[failed] > 0) & (t_fail[failed] < sc.duration))
+    assert np.all(np.isnan(t_fail[~failed]))

@@ -130,9 +130,17 @@ def test_failures_flagged_and_excluded(tmp_path):
     assert np.all(np.isfinite(ds["failure_time"].values[f]))
     s = json.loads((tmp_path / "o" / "summary.json").read_text())
     cells = [c for c in s["cells"] if c["metric"] == "l2_error_roll" and c["intensity"] == 30.0]
-    for c in cells:
-        assert c["failure_rate"] > 0 or c["n_failed"] == 0
-        assert c["mean"] is None or np.isfinite(c["mean"])
+    assert cells
+    for c in cells:  # failure rates count the failed lanes, means exclude them
+        sel = ds.sel(controller=c["controller"], intensity=30.0, gain_set=c["gain_set"])
+        f_cell = sel["failed"].values.astype(bool)
+        assert c["n_failed"] == int(f_cell.sum())
+        assert c["failure_rate"] == pytest.approx(f_cell.mean())
+        v_cell = sel["l2_error_roll"].values
+        if f_cell.all():
+            assert c["mean"] is None
+        else:
+            assert c["mean"] == pytest.approx(float(np.mean(v_cell[~f_cell])), rel=1e-6)
 
 
 @pytest.mark.parametrize(

@@ -28,16 +28,31 @@ def label(name: str) -> str:
 
 
 def attitude_responses(trajs: Mapping[str, Mapping[str, np.ndarray]], axis: str, path: Path):
-    """All controllers' roll (Fig. 2) or pitch (Fig. 10) response against the reference."""
+    """Every controller's roll (Fig. 2) or pitch (Fig. 10) response against ITS OWN reference
+    (each law's outer loop and command filter produce their own desired angle): one panel per
+    controller (small multiples, shared axes, legible for seven laws), angle solid, its desired
+    angle dashed, and the tracking error angle - desired on the lower panel of each pair."""
     i_state, i_ref, sym = AXES[axis]
-    fig, ax = plt.subplots(figsize=(9, 4))
-    first = next(iter(trajs.values()))
-    ax.plot(first["t"], first["att_ref"][:, i_ref] * RAD2DEG, "k--", lw=1.2, label="desired")
-    for name, tr in trajs.items():
-        ax.plot(tr["t"], tr["state"][:, i_state] * RAD2DEG, lw=0.9, label=label(name))
-    ax.set(xlabel="t [s]", ylabel=f"{sym} [deg]", title=f"Response in {axis} angle (with gusts)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, ncol=4)
+    names = list(trajs)
+    fig, axes = plt.subplots(len(names), 2, figsize=(11, 1.5 * len(names) + 0.8), sharex=True,
+                             squeeze=False)  # fmt: skip
+    for row, name in zip(axes, names, strict=True):
+        tr = trajs[name]
+        ang, ref = tr["state"][:, i_state] * RAD2DEG, tr["att_ref"][:, i_ref] * RAD2DEG
+        row[0].plot(tr["t"], ref, "k--", lw=1.0, label="its desired")
+        row[0].plot(tr["t"], ang, lw=0.9, label=label(name))
+        row[0].set_ylabel(f"{sym} [deg]", fontsize=7)
+        row[0].legend(fontsize=6, loc="upper right")
+        row[1].plot(tr["t"], ang - ref, lw=0.8, color="C3")
+        row[1].set_ylabel("error [deg]", fontsize=7)
+        row[1].set_title(label(name), fontsize=7, loc="left")
+        for a in row:
+            a.grid(alpha=0.3)
+            a.tick_params(labelsize=6)
+    axes[-1, 0].set_xlabel("t [s]")
+    axes[-1, 1].set_xlabel("t [s]")
+    fig.suptitle(f"Response in {axis} angle (with gusts): each law against its own reference")
+    fig.tight_layout()
     return save_figure(fig, path)
 
 
