@@ -149,6 +149,43 @@ def test_rotation_matrix_is_proper_orthonormal():
     np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=2e-6)
 
 
+def test_rotation_matrix_matches_scipy_zyx():
+    """Phi(eta) against an independent construction: scipy's intrinsic Z-Y-X rotation
+    R = Rz(psi) Ry(theta) Rx(phi) (body to inertial). float64: agreement to 1e-12 (rounding of
+    a few products of unit-norm sines); any other convention differs by O(1)."""
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(3)
+    etas = rng.uniform(-np.pi, np.pi, size=(32, 3)) * np.array([1.0, 0.49, 1.0])
+    with jax.enable_x64(True):
+        R = np.asarray(jax.vmap(dynamics.rotation_matrix)(jnp.asarray(etas, jnp.float64)))
+    ref = Rotation.from_euler("ZYX", etas[:, ::-1]).as_matrix()
+    np.testing.assert_allclose(R, ref, atol=1e-12)
+
+
+def test_euler_kinematics_by_finite_differences_of_the_rotation():
+    """eta' = W^-1 Omega (eq. 3) against the rotation itself: with the body rates Omega,
+    R' = R [Omega]x (body-frame angular velocity). R(eta) from scipy (independent of the code),
+    central differences along eta' with h = 1e-6 in float64: truncation O(h^2) ~ 1e-12 and
+    rounding ~ 1e-16 / h = 1e-10, so 1e-8 is safe while a wrong row of W^-1 errs by O(1)."""
+    from scipy.spatial.transform import Rotation
+
+    def rot(eta):
+        return Rotation.from_euler("ZYX", eta[::-1]).as_matrix()
+
+    rng = np.random.default_rng(4)
+    h = 1e-6
+    for phi, theta, psi in rng.uniform(-1.2, 1.2, size=(10, 3)):
+        eta = np.array([phi, theta, psi])
+        omega = rng.normal(size=3)
+        with jax.enable_x64(True):
+            eta_dot = np.asarray(dynamics.euler_rates(jnp.asarray(eta), jnp.asarray(omega)))
+        r_dot = (rot(eta + h * eta_dot) - rot(eta - h * eta_dot)) / (2 * h)
+        p, q, r = omega
+        skew = np.array([[0.0, -r, q], [r, 0.0, -p], [-q, p, 0.0]])
+        np.testing.assert_allclose(r_dot, rot(eta) @ skew, atol=1e-8)
+
+
 def test_euler_kinematics_inverts_W():
     """W_eta (Omega = W eta') is the textbook Z-Y-X matrix; W^-1 of eq. (3) must invert it."""
     rng = np.random.default_rng(2)
