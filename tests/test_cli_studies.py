@@ -7,8 +7,8 @@ import pytest
 
 from coaxjax.cli import main
 from coaxjax.findings import PAPER_FINDINGS
-from coaxjax.paper import GENUINE_FORMS
 from coaxjax.metrics import METRIC_KEYS
+from coaxjax.paper import GENUINE_FORMS
 
 SHORT = """
 [scenario]
