@@ -359,13 +359,23 @@ def test_pid_anti_windup_limits_overshoot():
     assert over["clamping"] < 0.8 * over["none"]
 
 
-def test_hosm_levant_form_converges():
-    """form="levant" with its own gains (docs: alpha = 2160, L = 4 alpha) settles too."""
-    g = default_gains("hosm")._replace(alpha=jnp.full(2, 2160.0), L=jnp.full(2, 8640.0))
-    run = jax.jit(make_rollout(make_controller("hosm", VEH, form="levant")))
+PRINTED_FORMS = [("smc2", "paper"), ("hosm", "paper_continuous")]
+
+
+@pytest.mark.parametrize(("name", "form"), PRINTED_FORMS)
+def test_printed_forms_regulate_and_reject_a_constant_gust(name, form):
+    """The paper's printed (30) and (34) (the paper scenario's forms), with their own gains,
+    regulate a 20 deg start and remove a constant gust error as the default forms do (the
+    bands of test_regulation_from_20_deg and test_constant_gust_is_rejected)."""
+    run = jax.jit(make_rollout(make_controller(name, VEH, form=form)))
+    g = default_gains(name, form)
     for wind in ((0.0, 0.0), WIND):
-        xs, _, _ = _simulate(run, g, wind=wind)
-        assert np.max(np.abs(np.degrees(xs[T >= 2.0, :, 0]))) < BAND_DEG
+        xs, taus, _ = _simulate(run, g, wind=wind)
+        err = np.degrees(xs[T >= 2.5, :, 0])
+        assert np.max(np.abs(err)) < BAND_DEG
+        assert np.max(np.abs(taus)) <= VEH.tau_phi_max * (1 + 1e-6)
+        if wind != (0.0, 0.0):
+            assert np.all(np.abs(err.mean(axis=0)) < 0.1)
 
 
 def test_hosm_direct_realization_does_not_settle():

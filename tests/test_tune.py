@@ -75,10 +75,11 @@ def _x64_problem(name):
     moderate-Dryden realisations, boundary layer eps = 0.03 (the default first stage)."""
     sc = load_scenario("paper").replace(duration=1.0)
     spec = ObjectiveSpec(lambda_effort=1.0)
-    param = make_parameterisation(name, ctl.default_gains(name))
+    form = sc.settings_for(name).get("form")  # the paper scenario's form, with its gains
+    start = ctl.default_gains(name, form)
+    param = make_parameterisation(name, start, form=form)
     cost = make_cost(sc, name, spec, eps=0.03)
-    theta0 = {k: jnp.zeros(np.shape(v), jnp.float64) for k, v in param.init(
-        ctl.default_gains(name)).items()}  # fmt: skip
+    theta0 = {k: jnp.zeros(np.shape(v), jnp.float64) for k, v in param.init(start).items()}
     flat, unravel = jax.flatten_util.ravel_pytree(theta0)
     keys = realisation_keys(3, 0, np.arange(2))[None]
     intens = jnp.asarray([resolve_intensity(sc.gust, "moderate")], jnp.float64)
@@ -256,10 +257,14 @@ def test_cvar_is_the_mean_of_the_worst_tail(alpha):
 # ------------------------------------------------------------------------------ parameterisation
 
 
-@pytest.mark.parametrize("name", NAMES)
-def test_parameterisation_keeps_gains_positive_and_constrained(name):
-    start = ctl.default_gains(name)
-    p = make_parameterisation(name, start, max_log_ratio=2.0)
+FORMS = [(n, None) for n in NAMES] + [("smc2", "paper"), ("smc2", "twisting"),
+                                      ("hosm", "paper_continuous")]  # fmt: skip
+
+
+@pytest.mark.parametrize(("name", "form"), FORMS)
+def test_parameterisation_keeps_gains_positive_and_constrained(name, form):
+    start = ctl.default_gains(name, form)
+    p = make_parameterisation(name, start, max_log_ratio=2.0, form=form)
     rng = np.random.default_rng(1)
     for _ in range(5):
         theta = {k: jnp.asarray(rng.normal(0, 3, 2), jnp.float32) for k in p.names}
@@ -270,7 +275,7 @@ def test_parameterisation_keeps_gains_positive_and_constrained(name):
             np.testing.assert_allclose(back[k], theta[k], atol=2e-5)
         proj = p.project(theta)
         assert all(np.all(np.abs(np.asarray(v)) <= 2.0) for v in proj.values())
-        if name == "smc2":  # reaching condition beta1 > beta2 for every theta
+        if name == "smc2" and form in ("paper", "twisting"):  # beta1 > beta2 for every theta
             assert np.all(np.asarray(g.beta1) > np.asarray(g.beta2))
             ratio = np.asarray(g.L) / (np.asarray(g.beta1) + np.asarray(g.beta2))
             r0 = np.asarray(start.L) / (np.asarray(start.beta1) + np.asarray(start.beta2))
@@ -285,9 +290,13 @@ def test_parameterisation_keeps_gains_positive_and_constrained(name):
 
 
 def test_start_gains_violating_a_constraint_are_refused():
-    g = ctl.default_gains("smc2")._replace(beta1=jnp.asarray([4.0, 4.0]))
+    g = ctl.default_gains("smc2", "paper")._replace(beta1=jnp.asarray([4.0, 4.0]))
     with pytest.raises(ConfigError, match="smc2.beta1"):
-        make_parameterisation("smc2", g)
+        make_parameterisation("smc2", g, form="paper")
+    # super-twisting's gains are free (beta2 = 1.1 C > beta1 = 1.5 sqrt(C) by design)
+    st = ctl.default_gains("smc2", "super_twisting")
+    assert float(st.beta2[0]) > float(st.beta1[0])
+    make_parameterisation("smc2", st, form="super_twisting")
 
 
 # ------------------------------------------------------------------------------ keys and config
