@@ -74,7 +74,7 @@ def kernel_report(hlo: str, gust_every: int, n: int) -> dict[str, int]:
 
 
 def time_rollout(sc: Scenario, controller: str, n: int, repeats: int) -> dict[str, float]:
-    gains = ctl.default_gains(controller)
+    gains = ctl.default_gains(controller, sc.settings_for(controller).get("form"))
     keys = realisation_keys(0, 0, np.arange(n))
     fn = jax.jit(make_batch_rollout(sc, controller))
     t = time.perf_counter()
@@ -102,7 +102,11 @@ def main() -> None:
     keys = realisation_keys(0, 0, np.arange(a.n))
     hlo = (
         jax.jit(make_batch_rollout(sc, a.controller))
-        .lower(ctl.default_gains(a.controller), keys, jnp.float32(sc.intensity))
+        .lower(
+            ctl.default_gains(a.controller, sc.settings_for(a.controller).get("form")),
+            keys,
+            jnp.float32(sc.intensity),
+        )
         .compile()
         .as_text()
     )

@@ -41,13 +41,6 @@ GENUINE_FORMS = {
     "smc2:twisting": ("smc2", "twisting"),
     "hosm:levant": ("hosm", "levant"),
 }
-FORM_LABELS = {
-    ("smc2", "paper"): "Second-order SM, (30) as printed (1-sliding)",
-    ("smc2", "super_twisting"): "Super-twisting (2-sliding)",
-    ("smc2", "twisting"): "Twisting (2-sliding)",
-    ("hosm", "paper_continuous"): "High-order SM, (34) as printed (continuous)",
-    ("hosm", "levant"): "Levant 3-sliding (HOSM)",
-}
 UNITS = {"l2_error_roll": "deg", "l2_error_pitch": "deg", "l2_effort_roll": "mN m",
          "l2_effort_pitch": "mN m"}  # fmt: skip
 SCALE = {"l2_effort_roll": 1e3, "l2_effort_pitch": 1e3}
@@ -55,9 +48,9 @@ SCALE = {"l2_effort_roll": 1e3, "l2_effort_pitch": 1e3}
 
 def row_label(controller: str, form: str | None) -> str:
     """Display name of a law in a given form (what the law is, not only its registry name)."""
-    from coaxjax.plots.closed_loop import label
+    from coaxjax.plots.closed_loop import law_label
 
-    return FORM_LABELS.get((controller, form), label(controller))
+    return law_label(controller, form)
 
 
 def findings(table: dict[str, dict[str, dict[str, float]]]) -> list[dict[str, Any]]:
@@ -125,7 +118,7 @@ def run_paper(
             nominal[row] = {k: v[0].item() for k, v in mc[row].items()}
             nominal[row]["failed"] = bool(nominal[row]["failed"])
     write_trajectories(out / "trajectory.npz", trajs)
-    figures = closed_loop_figures(trajs, out)
+    figures = closed_loop_figures(trajs, out, {n: rows_spec[n][1] for n in names})
     labels = {row: row_label(*spec) for row, spec in rows_spec.items()}
 
     tables: dict[str, Any] = {}

@@ -108,7 +108,9 @@ def run_simulate(
     for name in names:
         per[name], trajs[name] = simulate_one(scenario, name, gain_sets[name], seed)
     write_trajectories(out / "trajectory.npz", trajs)
-    figures = closed_loop_figures(trajs, out)
+    figures = closed_loop_figures(
+        trajs, out, {n: scenario.settings_for(n).get("form") for n in trajs}
+    )
     summary = {
         "command": "simulate",
         "scenario": scenario.to_dict(),

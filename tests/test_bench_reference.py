@@ -93,7 +93,7 @@ def runs(scenario, keys, wind):
     """name -> (LoopParams, JAX metrics, NumPy, Numba, tolerance), computed once."""
     out = {}
     for name in NAMES:
-        gains = ctl.default_gains(name)
+        gains = ctl.default_gains(name, scenario.settings_for(name).get("form"))
         m = jax.jit(make_batch_rollout(scenario, name))(
             gains, keys, jnp.float32(scenario.intensity)
         )

@@ -30,7 +30,7 @@ def batches(scenario):
 @pytest.mark.parametrize("name", NAMES)
 def test_follows_path_calm_and_survives_moderate_dryden(name, scenario, batches):
     keys = realisation_keys(0, 0, np.arange(N))
-    gains = ctl.default_gains(name)
+    gains = ctl.default_gains(name, scenario.settings_for(name).get("form"))  # the form's gains
     calm = batches[name](gains, keys, 0.0)
     assert not np.any(calm.failed)
     # The path (18)-(19) moves at up to a_* w pi/2 = 0.47 m/s; a 1 rad/s position loop lags

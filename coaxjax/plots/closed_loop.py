@@ -23,11 +23,35 @@ LABELS = {
 AXES = {"roll": (6, 0, r"$\phi$"), "pitch": (7, 1, r"$\theta$")}
 
 
+# What a law is in a given form (controllers/smc2.py, hosm.py; docs/controllers.md).
+FORM_LABELS = {
+    ("smc2", "paper"): "Second-order SM, (30) as printed (1-sliding)",
+    ("smc2", "super_twisting"): "Super-twisting (2-sliding)",
+    ("smc2", "twisting"): "Twisting (2-sliding)",
+    ("hosm", "paper_continuous"): "High-order SM, (34) as printed (continuous)",
+    ("hosm", "levant"): "Levant 3-sliding (HOSM)",
+}
+
+
 def label(name: str) -> str:
     return LABELS.get(name, name)
 
 
-def attitude_responses(trajs: Mapping[str, Mapping[str, np.ndarray]], axis: str, path: Path):
+def law_label(name: str, form: str | None = None) -> str:
+    """Display name of controller `name` in `form` (None: the factory's default form)."""
+    from coaxjax import controllers as ctl
+
+    if name in ctl.CONTROLLERS:
+        form = ctl.default_form(name) if form is None else form
+    return FORM_LABELS.get((name, form), label(name))
+
+
+def attitude_responses(
+    trajs: Mapping[str, Mapping[str, np.ndarray]],
+    axis: str,
+    path: Path,
+    labels: Mapping[str, str] | None = None,
+):
     """Every controller's roll (Fig. 2) or pitch (Fig. 10) response against ITS OWN reference
     (each law's outer loop and command filter produce their own desired angle): one panel per
     controller (small multiples, shared axes, legible for seven laws), angle solid, its desired
@@ -40,12 +64,12 @@ def attitude_responses(trajs: Mapping[str, Mapping[str, np.ndarray]], axis: str,
         tr = trajs[name]
         ang, ref = tr["state"][:, i_state] * RAD2DEG, tr["att_ref"][:, i_ref] * RAD2DEG
         row[0].plot(tr["t"], ref, "k--", lw=1.0, label="its desired")
-        row[0].plot(tr["t"], ang, lw=0.9, label=label(name))
+        row[0].plot(tr["t"], ang, lw=0.9, label=(labels or {}).get(name, label(name)))
         row[0].set_ylabel(f"{sym} [deg]", fontsize=7)
         row[0].legend(fontsize=6, loc="upper right")
         row[1].plot(tr["t"], ang - ref, lw=0.8, color="C3")
         row[1].set_ylabel("error [deg]", fontsize=7)
-        row[1].set_title(label(name), fontsize=7, loc="left")
+        row[1].set_title((labels or {}).get(name, label(name)), fontsize=7, loc="left")
         for a in row:
             a.grid(alpha=0.3)
             a.tick_params(labelsize=6)
@@ -56,25 +80,39 @@ def attitude_responses(trajs: Mapping[str, Mapping[str, np.ndarray]], axis: str,
     return save_figure(fig, path)
 
 
-def control_signal(tr: Mapping[str, np.ndarray], name: str, axis: str, path: Path):
+def control_signal(
+    tr: Mapping[str, np.ndarray],
+    name: str,
+    axis: str,
+    path: Path,
+    labels: Mapping[str, str] | None = None,
+):
     """One controller's torque in one axis (Figs. 3-9, 11-17)."""
     i = AXES[axis][1]
     fig, ax = plt.subplots(figsize=(7, 3))
     ax.plot(tr["t"], tr["torque"][:, i] * 1e3, lw=0.7)
     tau = r"$\tau_\phi$" if axis == "roll" else r"$\tau_\theta$"
-    ax.set(xlabel="t [s]", ylabel=f"{tau} [mN m]", title=f"{label(name)}: control in {axis}")
+    ax.set(
+        xlabel="t [s]",
+        ylabel=f"{tau} [mN m]",
+        title=f"{(labels or {}).get(name, label(name))}: control in {axis}",
+    )
     ax.grid(alpha=0.3)
     return save_figure(fig, path)
 
 
-def position_responses(trajs: Mapping[str, Mapping[str, np.ndarray]], path: Path):
+def position_responses(
+    trajs: Mapping[str, Mapping[str, np.ndarray]],
+    path: Path,
+    labels: Mapping[str, str] | None = None,
+):
     """x, y, z responses of every controller against the path (Figs. 18-20)."""
     fig, axes = plt.subplots(3, 1, figsize=(9, 8), sharex=True)
     first = next(iter(trajs.values()))
     for j, (ax, coord) in enumerate(zip(axes, "xyz", strict=True)):
         ax.plot(first["t"], first["pos_ref"][:, j], "k--", lw=1.2, label="desired")
         for name, tr in trajs.items():
-            ax.plot(tr["t"], tr["state"][:, j], lw=0.9, label=label(name))
+            ax.plot(tr["t"], tr["state"][:, j], lw=0.9, label=(labels or {}).get(name, label(name)))
         ax.set_ylabel(f"{coord} [m]")
         ax.grid(alpha=0.3)
     axes[0].legend(fontsize=7, ncol=4)
@@ -83,7 +121,11 @@ def position_responses(trajs: Mapping[str, Mapping[str, np.ndarray]], path: Path
     return save_figure(fig, path)
 
 
-def path_3d(trajs: Mapping[str, Mapping[str, np.ndarray]], path: Path):
+def path_3d(
+    trajs: Mapping[str, Mapping[str, np.ndarray]],
+    path: Path,
+    labels: Mapping[str, str] | None = None,
+):
     """The flown paths in 3D (Fig. 21)."""
     fig = plt.figure(figsize=(7, 6))
     ax = fig.add_subplot(projection="3d")
@@ -92,26 +134,35 @@ def path_3d(trajs: Mapping[str, Mapping[str, np.ndarray]], path: Path):
     ax.plot(ref[:, 0], ref[:, 1], ref[:, 2], "k--", lw=1.2, label="desired")
     for name, tr in trajs.items():
         s = tr["state"]
-        ax.plot(s[:, 0], s[:, 1], s[:, 2], lw=0.8, label=label(name))
+        ax.plot(s[:, 0], s[:, 1], s[:, 2], lw=0.8, label=(labels or {}).get(name, label(name)))
     ax.set(xlabel="x [m]", ylabel="y [m]", zlabel="z [m]", title="Trajectory in 3D (with gusts)")
     ax.legend(fontsize=7)
     return save_figure(fig, path)
 
 
-def closed_loop_figures(trajs: Mapping[str, Mapping[str, np.ndarray]], out: Path) -> list[Path]:
-    """Every paper-style figure for the given trajectories; returns the files written."""
+def closed_loop_figures(
+    trajs: Mapping[str, Mapping[str, np.ndarray]],
+    out: Path,
+    forms: Mapping[str, str | None] | None = None,
+) -> list[Path]:
+    """Every paper-style figure for the given trajectories; returns the files written.
+    forms: controller -> its form in the run (None / missing: the default form), for labels
+    that say what each law is (`law_label`)."""
     out = Path(out)
+    labels = {n: law_label(n, (forms or {}).get(n)) for n in trajs}
     files = [
-        attitude_responses(trajs, "roll", out / "fig02_roll.png"),
-        attitude_responses(trajs, "pitch", out / "fig10_pitch.png"),
+        attitude_responses(trajs, "roll", out / "fig02_roll.png", labels),
+        attitude_responses(trajs, "pitch", out / "fig10_pitch.png", labels),
     ]
     order = list(LABELS)
     for axis, start in (("roll", 3), ("pitch", 11)):
         for name in trajs:
             n = start + (order.index(name) if name in order else len(order))
             files.append(
-                control_signal(trajs[name], name, axis, out / f"fig{n:02d}_{axis}_{name}.png")
+                control_signal(
+                    trajs[name], name, axis, out / f"fig{n:02d}_{axis}_{name}.png", labels
+                )
             )
-    files.append(position_responses(trajs, out / "fig18-20_xyz.png"))
-    files.append(path_3d(trajs, out / "fig21_path3d.png"))
+    files.append(position_responses(trajs, out / "fig18-20_xyz.png", labels))
+    files.append(path_3d(trajs, out / "fig21_path3d.png", labels))
     return files
