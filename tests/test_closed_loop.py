@@ -52,7 +52,9 @@ def test_divergence_flagged_and_isolated(scenario):
     m = batch(both, keys, 1.0)
     assert not bool(m.failed[0]) and bool(m.failed[1])
     assert 0.0 < float(m.failure_time[1]) < scenario.duration
-    assert np.all(np.isfinite(np.asarray(m.l2_error_roll)))  # frozen state: nothing NaN
+    # the failed lane's state is frozen (nothing non-finite propagates to its neighbour) and
+    # its metrics are reported as NaN (finalize_metrics); the healthy lane's are finite
+    assert np.isfinite(float(m.l2_error_roll[0])) and np.isnan(float(m.l2_error_roll[1]))
     # the same batch shape with a healthy neighbour gives the healthy lane bit for bit
     pair = jax.tree.map(lambda a: jnp.stack([a, a]), good)
     alone = batch(pair, keys, 1.0)
