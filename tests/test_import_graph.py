@@ -105,7 +105,7 @@ def test_no_import_cycles():
 # Modules not named here (new packages) are not checked until they are added.
 LAYERS = (
     ("validation", "resources", "vehicle", "fastmath", "integrators", "metrics", "stats",
-     "results", "rundir", "worker"),
+     "findings", "results", "rundir", "worker"),
     ("dynamics", "guidance"),
     ("controllers", "gusts"),
     ("config",),
