@@ -144,6 +144,7 @@ class Scenario:
     max_attitude_deg: float = 60.0
     max_position_error: float = 5.0
     controller_settings: tuple[tuple[str, tuple[tuple[str, Any], ...]], ...] = ()
+    loop: Any = None  # realism.LoopSpec: actuators, sensors, estimator, delay (None: ideal)
     source: str = "<defaults>"
 
     @property
@@ -166,7 +167,7 @@ class Scenario:
         d = {
             f.name: getattr(self, f.name)
             for f in dataclasses.fields(self)
-            if f.name not in ("vehicle", "path", "outer_loop", "altitude_loop", "yaw_loop")
+            if f.name not in ("vehicle", "path", "outer_loop", "altitude_loop", "yaw_loop", "loop")
         }
         d["vehicle"] = {k: float(v) for k, v in dataclasses.asdict(self.vehicle).items()}
         d["path"] = dataclasses.asdict(self.path)
@@ -176,6 +177,8 @@ class Scenario:
         d["gust_options"] = dict(self.gust_options)
         d["controller_settings"] = {k: dict(v) for k, v in self.controller_settings}
         d["gains"] = self.gains or ""
+        if self.loop is not None:
+            d["loop"] = self.loop.to_dict()
         return d
 
 

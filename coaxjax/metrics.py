@@ -26,6 +26,8 @@ METRIC_KEYS = (
     "chattering_pitch",
     "saturation_roll",
     "saturation_pitch",
+    "rate_limit_roll",
+    "rate_limit_pitch",
     "failed",
     "failure_time",
 )
@@ -55,6 +57,8 @@ UNITS = {
     "chattering_pitch": "N m / s",
     "saturation_roll": "fraction",
     "saturation_pitch": "fraction",
+    "rate_limit_roll": "fraction",
+    "rate_limit_pitch": "fraction",
     "failed": "bool",
     "failure_time": "s",
 }
@@ -81,6 +85,7 @@ class MetricState(NamedTuple):
     tv: jnp.ndarray  # (2,) total variation sum |u_k - u_{k-1}| over [t0, T)
     prev_u: jnp.ndarray  # (2,) last control (for the total variation)
     sat: jnp.ndarray  # (2,) number of saturated samples in [t0, T)
+    rate_lim: jnp.ndarray  # (2,) number of samples with the servo at its rate limit
     failed: jnp.ndarray  # () bool
     failure_time: jnp.ndarray  # () s, NaN while not failed
 
@@ -100,6 +105,8 @@ class Metrics(NamedTuple):
     chattering_pitch: jnp.ndarray
     saturation_roll: jnp.ndarray
     saturation_pitch: jnp.ndarray
+    rate_limit_roll: jnp.ndarray
+    rate_limit_pitch: jnp.ndarray
     failed: jnp.ndarray
     failure_time: jnp.ndarray
 
@@ -107,7 +114,8 @@ class Metrics(NamedTuple):
 def init_metrics(dtype=jnp.float32) -> MetricState:
     z2 = jnp.zeros(2, dtype)
     z = jnp.zeros((), dtype)
-    return MetricState(z2, z2, z, z2, z, z2, z2, z2, jnp.array(False), jnp.array(jnp.nan, dtype))
+    nan = jnp.array(jnp.nan, dtype)
+    return MetricState(z2, z2, z, z2, z, z2, z2, z2, z2, jnp.array(False), nan)
 
 
 def update_metrics(
@@ -120,9 +128,11 @@ def update_metrics(
     pos_err: jnp.ndarray,
     u_limit: jnp.ndarray,
     failed_now: jnp.ndarray,
+    rate_limited: jnp.ndarray | None = None,
 ) -> MetricState:
-    """Add one control sample at time t (s): att_err (2, *lanes) rad, u (2, *lanes) N m,
-    pos_err (3, *lanes) m (lanes: none for one realisation, or N)."""
+    """Add one control sample at time t (s): att_err (2, *lanes) rad, u (2, *lanes) N m (the
+    torque applied to the plant), pos_err (3, *lanes) m (lanes: none for one realisation, or
+    N); rate_limited (2, *lanes) bool: the servo was at its rate limit (None: no servo)."""
     active = (t >= t0 - 0.5 * dt) & ~m.failed
     w = jnp.where(active, dt, 0.0)
     pe2 = jnp.sum(pos_err**2, axis=0)
@@ -138,6 +148,9 @@ def update_metrics(
         tv=m.tv + tv_inc,
         prev_u=u,
         sat=m.sat + jnp.where(active & (jnp.abs(u) >= 0.999 * u_limit), 1.0, 0.0),
+        rate_lim=m.rate_lim
+        if rate_limited is None
+        else m.rate_lim + jnp.where(active & rate_limited, 1.0, 0.0),
         failed=m.failed | failed_now,
         failure_time=jnp.where(newly, t, m.failure_time),
     )
@@ -167,6 +180,8 @@ def finalize_metrics(m: MetricState, duration: float, t0: float, dt: float) -> M
         chattering_pitch=nan_if_failed(chat[1]),
         saturation_roll=nan_if_failed(m.sat[0] / n),
         saturation_pitch=nan_if_failed(m.sat[1] / n),
+        rate_limit_roll=nan_if_failed(m.rate_lim[0] / n),
+        rate_limit_pitch=nan_if_failed(m.rate_lim[1] / n),
         failed=m.failed,
         failure_time=m.failure_time,
     )

@@ -30,38 +30,42 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from coaxjax import dynamics, guidance, integrators
+from coaxjax import dynamics, guidance, integrators, realism
 from coaxjax.config import Scenario
 from coaxjax.controllers import CONTROLLERS, make_axis_model, make_controller
 from coaxjax.controllers.base import AxisMeasurement, AxisReference
 from coaxjax.gusts import make_gust
+from coaxjax.loop import Bus, Stage, chain, stateless
 from coaxjax.metrics import Metrics, MetricState, finalize_metrics, init_metrics, update_metrics
 from coaxjax.vehicle import VehicleParams
 
-TRAJECTORY_FIELDS = ("t", "state", "pos_ref", "att_ref", "torque", "thrust", "wind")
+TRAJECTORY_FIELDS = (
+    "t", "state", "pos_ref", "att_ref", "torque", "thrust", "wind",
+    "meas_angle", "meas_rate", "torque_cmd",
+)  # fmt: skip
 
 
 class LoopState(NamedTuple):
     """Carry of the closed-loop scan, lane-minor: every leaf has the lanes as its LAST axis."""
 
     x: jnp.ndarray  # (12, N) plant state
-    ctrl: Any  # attitude controller state, leaves (2, N)
-    filt: guidance.CommandFilterState  # leaves (2, N)
+    stages: tuple  # the states of the chained stages (guidance, ..., metrics), coaxjax.loop
     gust: Any  # gust model state, leaves (..., N)
-    z_int: jnp.ndarray  # (N,) altitude-error integral [m s]
-    metrics: MetricState  # leaves (2, N) or (N,)
 
 
 class Trajectory(NamedTuple):
     """Decimated record, each leaf with leading axis n_records. Units as in dynamics."""
 
     t: jnp.ndarray  # (n,) s, time of the control sample
-    state: jnp.ndarray  # (n, 12)
+    state: jnp.ndarray  # (n, 12) true state
     pos_ref: jnp.ndarray  # (n, 3) desired position [m]
     att_ref: jnp.ndarray  # (n, 2) filtered desired roll, pitch [rad]
-    torque: jnp.ndarray  # (n, 3) applied torques [N m]
-    thrust: jnp.ndarray  # (n,) [N]
+    torque: jnp.ndarray  # (n, 3) torques applied to the plant [N m]
+    thrust: jnp.ndarray  # (n,) thrust applied to the plant [N]
     wind: jnp.ndarray  # (n, 3) gust [m/s]
+    meas_angle: jnp.ndarray  # (n, 2) roll, pitch the controller saw [rad]
+    meas_rate: jnp.ndarray  # (n, 2) p, q the controller saw [rad/s]
+    torque_cmd: jnp.ndarray  # (n, 3) torques the controllers commanded [N m]
 
 
 class RolloutOutput(NamedTuple):
@@ -81,6 +85,141 @@ def _lanes_last(tree: Any) -> Any:
     return jax.tree.map(lambda a: jnp.moveaxis(a, 0, -1), tree)
 
 
+def _guidance_stage(scenario: Scenario) -> Stage:
+    """Path, outer position loop, command filter, yaw PD and altitude PID (docs/closed_loop.md
+    steps 1-3, 5, 6), on the true position, velocity and yaw (an external positioning system).
+
+    Reads k, t, x. Writes pos_d (3, 1), pos_err, vel_err (3, N), trig (the sines and cosines of
+    the true angles, shared with the plant's RK4), ref (AxisReference (2, N)), tau_psi (N,),
+    thrust_cmd (N,). State: (command filter state (2,), altitude-error integral () m s).
+    """
+    dt = scenario.control_dt
+    nominal = scenario.vehicle
+    path = guidance.make_path(scenario.path)
+    filt_init, filt_step = guidance.make_command_filter(
+        scenario.filter_omega, scenario.filter_zeta, dt
+    )
+    outer, alt, yaw = scenario.outer_loop, scenario.altitude_loop, scenario.yaw_loop
+
+    def init(gains, key, intensity):
+        return filt_init(jnp.zeros(2)), jnp.zeros(())
+
+    def step(bus: Bus, state):
+        filt, z_int = state
+        x = bus["x"]
+        # the path does not depend on the realisation: once per step, (3, 1) columns
+        pos_d, vel_d, acc_d = (c[:, None] for c in guidance.path_derivatives(path, bus["t"]))
+        pos_err = pos_d - x[0:3]
+        vel_err = vel_d - x[3:6]
+        # outer position loop -> desired roll/pitch, then the command filter (section 5)
+        trig = dynamics.angle_trig(x)  # sin, cos of (phi, theta, psi), once per step
+        att_cmd = guidance.attitude_command(
+            pos_err, vel_err, acc_d, nominal.g, outer, nominal.tilt_max,
+            (trig.sin[2], trig.cos[2]),
+        )  # fmt: skip
+        (ang_d, rate_d, accel_d), filt = filt_step(filt, att_cmd)
+        # yaw held at zero by a PD on (psi, r)
+        tau_psi = jnp.clip(
+            nominal.Izz * (-yaw.kp * x[8] - yaw.kd * x[11]),
+            -nominal.tau_psi_max,
+            nominal.tau_psi_max,
+        )
+        tilt_cos = trig.cos[0] * trig.cos[1]
+        thrust = guidance.altitude_thrust(
+            nominal.mass, nominal.g, pos_err[2], z_int, vel_err[2], acc_d[2],
+            tilt_cos, alt, nominal.thrust_max,
+        )  # fmt: skip
+        z_int = jnp.clip(z_int + pos_err[2] * dt, -2.0, 2.0)  # anti-windup clamp
+        ref = AxisReference(angle=ang_d, rate=rate_d, accel=accel_d)
+        bus = bus | {
+            "pos_d": pos_d, "pos_err": pos_err, "vel_err": vel_err, "trig": trig,
+            "ref": ref, "tau_psi": tau_psi, "thrust_cmd": thrust,
+        }  # fmt: skip
+        return bus, (filt, z_int)
+
+    return Stage(init, step)
+
+
+def _truth_estimator() -> Stage:
+    """The idealised loop's 'estimator': the controller sees the true (phi, theta), (p, q).
+    Reads x; writes meas (AxisMeasurement (2, N))."""
+    return stateless(lambda bus: bus | {"meas": AxisMeasurement(bus["x"][6:8], bus["x"][9:11])})
+
+
+def _controller_stage(law_one, law, g, nominal: VehicleParams, yaw, dt: float) -> Stage:
+    """The attitude law on what the estimator gives. Reads meas, ref, tau_psi, thrust_cmd;
+    writes torque_cmd (3, N) and, until an actuator stage overwrites them, torque (3, N) and
+    thrust (N,): what reaches the plant. State: the law's own (leaves (2,))."""
+
+    def step(bus: Bus, ctrl):
+        tau, ctrl = law.step(g, ctrl, bus["meas"], bus["ref"], dt)
+        torque = jnp.concatenate([tau, bus["tau_psi"][None]])
+        return bus | {"torque_cmd": torque, "torque": torque, "thrust": bus["thrust_cmd"]}, ctrl
+
+    return Stage(lambda gains, key, intensity: law_one.init(gains), step)
+
+
+def _plant_stage(scenario: Scenario, plant: VehicleParams) -> Stage:
+    """One control period of the full model with thrust, torque and gust held (RK4 or semi-
+    implicit Euler sub-steps). Reads x, thrust, torque, wind, trig; writes x_next (12, N)."""
+    dt, substeps = scenario.control_dt, scenario.plant_substeps
+    field = lambda x, u: dynamics.state_derivative(plant, x, u[0], u[1], u[2])  # noqa: E731
+
+    def plant_step(x, u, trig):
+        """One control period with u held; trig: the sines of x (the step has them)."""
+        if scenario.integrator != "rk4":
+            stepper = integrators.semi_implicit_euler_12
+            return integrators.hold_and_substep(stepper, field, x, u, dt, substeps)
+        if substeps == 1:  # RK4 with the stage sines shared (dynamics.rk4_step)
+            return dynamics.rk4_step(plant, x, u, dt, trig)
+        rk4 = lambda _, xi, ui, h: dynamics.rk4_step(plant, xi, ui, h)  # noqa: E731
+        return integrators.hold_and_substep(rk4, field, x, u, dt, substeps)
+
+    def step(bus: Bus) -> Bus:
+        u = (bus["thrust"], bus["torque"], bus["wind"])
+        return bus | {"x_next": plant_step(bus["x"], u, bus["trig"])}
+
+    return stateless(step)
+
+
+def _metrics_stage(scenario: Scenario, nominal: VehicleParams) -> Stage:
+    """Streaming metrics (coaxjax.metrics) and the failure test on the next state. Reads t,
+    x, x_next, ref, torque, pos_err and, when an actuator stage runs, rate_limited (2, N);
+    writes failed (N,). State: MetricState."""
+    dt, t0 = scenario.control_dt, scenario.t0
+    max_att = jnp.deg2rad(scenario.max_attitude_deg)
+    max_pos = scenario.max_position_error
+    u_limit = jnp.stack([nominal.tau_phi_max, nominal.tau_theta_max])[:, None]  # (2, 1)
+
+    def step(bus: Bus, m: MetricState):
+        x, x_new, pos_err = bus["x"], bus["x_next"], bus["pos_err"]
+        att_err = bus["ref"].angle - x[6:8]
+        failed_now = (
+            ~jnp.all(jnp.isfinite(x_new), axis=0)
+            | jnp.any(jnp.abs(x_new[6:8]) > max_att, axis=0)
+            | (jnp.sqrt(jnp.sum(pos_err**2, axis=0)) > max_pos)
+            | dynamics.gimbal_singular(x_new)
+        )
+        m = update_metrics(
+            m, bus["t"], dt, t0, att_err, bus["torque"][0:2], pos_err, u_limit, failed_now,
+            bus.get("rate_limited"),
+        )  # fmt: skip
+        return bus | {"failed": m.failed}, m
+
+    return Stage(lambda gains, key, intensity: init_metrics(jnp.zeros(()).dtype), step)
+
+
+def _record(bus: Bus) -> Trajectory:
+    """One control sample of the trajectory record (leaves (..., N))."""
+    x = bus["x"]
+    lanes = x.shape[1:]
+    return Trajectory(
+        bus["t"], x, jnp.broadcast_to(bus["pos_d"], (3, *lanes)),
+        jnp.broadcast_to(bus["ref"].angle, (2, *lanes)), bus["torque"], bus["thrust"],
+        bus["wind"], bus["meas"].angle, bus["meas"].rate, bus["torque_cmd"],
+    )  # fmt: skip
+
+
 def _make_lane_loop(scenario: Scenario, controller: str, eps: float, record_every: int):
     """loop(gains, keys (N,), intensity, vehicles, gains_axis) -> (Metrics (N,), x (12, N),
     Trajectory with (n, ..., N) leaves or None), the closed loop on N lanes at once.
@@ -92,6 +231,11 @@ def _make_lane_loop(scenario: Scenario, controller: str, eps: float, record_ever
     step for all lanes. A gust model whose `step` is not written for lanes (`lane_minor`
     False: the deterministic and 1-cosine models) runs under `vmap(..., in_axes=-1,
     out_axes=-1)` once per gust period.
+
+    One control period is the chain (coaxjax.loop) guidance -> [sensors -> estimator] ->
+    controller -> [actuator -> delay] -> plant -> metrics; the bracketed stages come from the
+    scenario's `loop` settings (coaxjax.realism) and are absent under the `ideal` preset, where
+    the controller sees the true state and its torque acts at once.
     """
     dt = scenario.control_dt
     n_steps = scenario.n_steps
@@ -112,100 +256,45 @@ def _make_lane_loop(scenario: Scenario, controller: str, eps: float, record_ever
     law = CONTROLLERS[controller](model, eps=eps, **settings)
     gust_options = {"altitude": scenario.path.altitude, **dict(scenario.gust_options)}
     gust_model = make_gust(scenario.gust, dt=gust_every * dt, **gust_options)
-    path = guidance.make_path(scenario.path)
-    filt_init, filt_step = guidance.make_command_filter(
-        scenario.filter_omega, scenario.filter_zeta, dt
-    )
-    outer, alt, yaw = scenario.outer_loop, scenario.altitude_loop, scenario.yaw_loop
-    max_att = jnp.deg2rad(scenario.max_attitude_deg)
-    max_pos = scenario.max_position_error
-    substeps = scenario.plant_substeps
-    u_limit = jnp.stack([nominal.tau_phi_max, nominal.tau_theta_max])[:, None]  # (2, 1)
     lanes_step = lambda f: jax.vmap(f, in_axes=-1, out_axes=-1)  # noqa: E731
     gust_step = gust_model.step if gust_model.lane_minor else lanes_step(gust_model.step)
-
-    def init_one(gains, key, intensity):
-        # start on the path with its velocity, level, at rest in rotation
-        pos0, vel0, _ = guidance.path_derivatives(path, jnp.zeros(()))
-        x0 = jnp.zeros(12).at[0:3].set(pos0).at[3:6].set(vel0)
-        return LoopState(
-            x=x0,
-            ctrl=law_one.init(gains),
-            filt=filt_init(jnp.zeros(2)),
-            gust=gust_model.init(key, intensity),
-            z_int=jnp.zeros(()),
-            metrics=init_metrics(x0.dtype),
-        )
+    guidance_stage = _guidance_stage(scenario)
+    _, vel0, _ = guidance.path_derivatives(guidance.make_path(scenario.path), jnp.zeros(()))
+    spec = scenario.loop or realism.LoopSpec()  # None: the ideal loop
+    sensing = realism.sensing_stages(spec, nominal, dt, vel0)  # (sensors, estimator) or ()
+    actuation = realism.actuation_stages(spec, nominal, dt)  # (servo, rotor, delay) or ()
+    metrics_stage = _metrics_stage(scenario, nominal)
 
     def loop(gains, keys, intensity, vehicles, gains_axis):
         plant = plant_vehicle(scenario) if vehicles is None else vehicles  # leaves () or (N,)
-        init = jax.vmap(init_one, in_axes=(gains_axis, 0, None), out_axes=-1)
-        s0 = init(gains, keys, intensity)
         # gains as (2, 1) (shared) or (2, N) (one set per lane)
         g = jax.tree.map(lambda a: a[:, None], gains) if gains_axis is None else _lanes_last(gains)
-        field = lambda x, u: dynamics.state_derivative(plant, x, u[0], u[1], u[2])  # noqa: E731
-
-        def plant_step(x, u, trig):
-            """One control period with u held; trig: the sines of x (the step has them)."""
-            if scenario.integrator != "rk4":
-                stepper = integrators.semi_implicit_euler_12
-                return integrators.hold_and_substep(stepper, field, x, u, dt, substeps)
-            if substeps == 1:  # RK4 with the stage sines shared (dynamics.rk4_step)
-                return dynamics.rk4_step(plant, x, u, dt, trig)
-            rk4 = lambda _, xi, ui, h: dynamics.rk4_step(plant, xi, ui, h)  # noqa: E731
-            return integrators.hold_and_substep(rk4, field, x, u, dt, substeps)
+        closed_loop = chain(
+            guidance_stage,
+            *(sensing or (_truth_estimator(),)),
+            _controller_stage(law_one, law, g, nominal, scenario.yaw_loop, dt),
+            *actuation,
+            _plant_stage(scenario, plant),
+            metrics_stage,
+        )
+        init = jax.vmap(closed_loop.init, in_axes=(gains_axis, 0, None), out_axes=-1)
+        pos0, vel0, _ = guidance.path_derivatives(guidance.make_path(scenario.path), jnp.zeros(()))
+        # start on the path with its velocity, level, at rest in rotation
+        x0 = jnp.zeros(12).at[0:3].set(pos0).at[3:6].set(vel0)
+        n = keys.shape[0]
+        s0 = LoopState(
+            x=jnp.broadcast_to(x0[:, None], (12, n)),
+            stages=init(gains, keys, intensity),
+            gust=jax.vmap(gust_model.init, in_axes=(0, None), out_axes=-1)(keys, intensity),
+        )
 
         def control_step(s: LoopState, k, wind):
-            x = s.x
-            t = k * dt
-            # the path does not depend on the realisation: once per step, (3, 1) columns
-            pos_d, vel_d, acc_d = (c[:, None] for c in guidance.path_derivatives(path, t))
-            pos_err = pos_d - x[0:3]
-            vel_err = vel_d - x[3:6]
-            # outer position loop -> desired roll/pitch, then the command filter (section 5)
-            trig = dynamics.angle_trig(x)  # sin, cos of (phi, theta, psi), once per step
-            att_cmd = guidance.attitude_command(
-                pos_err, vel_err, acc_d, nominal.g, outer, nominal.tilt_max,
-                (trig.sin[2], trig.cos[2]),
-            )  # fmt: skip
-            (ang_d, rate_d, accel_d), filt = filt_step(s.filt, att_cmd)
-            meas = AxisMeasurement(angle=x[6:8], rate=x[9:11])
-            ref = AxisReference(angle=ang_d, rate=rate_d, accel=accel_d)
-            tau, ctrl = law.step(g, s.ctrl, meas, ref, dt)
-            # yaw held at zero by a PD on (psi, r)
-            tau_psi = jnp.clip(
-                nominal.Izz * (-yaw.kp * x[8] - yaw.kd * x[11]),
-                -nominal.tau_psi_max,
-                nominal.tau_psi_max,
-            )
-            torque = jnp.concatenate([tau, tau_psi[None]])
-            tilt_cos = trig.cos[0] * trig.cos[1]
-            thrust = guidance.altitude_thrust(
-                nominal.mass, nominal.g, pos_err[2], s.z_int, vel_err[2], acc_d[2],
-                tilt_cos, alt, nominal.thrust_max,
-            )  # fmt: skip
-            z_int = jnp.clip(s.z_int + pos_err[2] * dt, -2.0, 2.0)  # anti-windup clamp
-            x_new = plant_step(x, (thrust, torque, wind), trig)
-            att_err = ang_d - x[6:8]
-            failed_now = (
-                ~jnp.all(jnp.isfinite(x_new), axis=0)
-                | jnp.any(jnp.abs(x_new[6:8]) > max_att, axis=0)
-                | (jnp.sqrt(jnp.sum(pos_err**2, axis=0)) > max_pos)
-                | dynamics.gimbal_singular(x_new)
-            )
-            metrics = update_metrics(
-                s.metrics, t, dt, t0, att_err, tau, pos_err, u_limit, failed_now
-            )
+            bus = {"k": k, "t": k * dt, "x": s.x, "wind": wind}
+            bus, stages = closed_loop.step(bus, s.stages)
             # a failed realisation keeps its last finite state: it cannot poison anything
-            x_new = jnp.where(metrics.failed, x, x_new)
-            rec = None
-            if record_every:
-                lanes = x.shape[1:]
-                rec = Trajectory(
-                    t, x, jnp.broadcast_to(pos_d, (3, *lanes)),
-                    jnp.broadcast_to(ang_d, (2, *lanes)), torque, thrust, wind,
-                )  # fmt: skip
-            return LoopState(x_new, ctrl, filt, s.gust, z_int, metrics), rec
+            x_new = jnp.where(bus["failed"], s.x, bus["x_next"])
+            rec = _record(bus) if record_every else None
+            return LoopState(x_new, stages, s.gust), rec
 
         def gust_block(s: LoopState, b):
             # one gust sample, held over gust_every control periods (sample-and-hold)
@@ -215,7 +304,7 @@ def _make_lane_loop(scenario: Scenario, controller: str, eps: float, record_ever
             return jax.lax.scan(lambda c, k: control_step(c, k, wind), s, ks)
 
         s, traj = jax.lax.scan(gust_block, s0, jnp.arange(n_blocks, dtype=jnp.int32))
-        metrics = finalize_metrics(s.metrics, duration, t0, dt)
+        metrics = finalize_metrics(s.stages[-1], duration, t0, dt)
         if record_every:  # (n_blocks, gust_every, ...) -> every record_every-th control step
             traj = jax.tree.map(lambda r: r.reshape((n_steps, *r.shape[2:]))[::record_every], traj)
         return metrics, s.x, traj

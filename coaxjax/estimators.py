@@ -1,0 +1,64 @@
+"""Estimator stages: what the attitude laws see.
+
+Complementary filter (per axis; e.g. Mahony, Hamel and Pflimlin, IEEE TAC 53(5) 2008, in its
+linear one-axis form; Colton, "The balance filter", MIT 2007):
+  angle(k+1) = a (angle(k) + dt gyro(k)) + (1 - a) angle_acc(k),   a = tau / (tau + dt),
+with the accelerometer's tilt angle_acc = (atan2(f_y, f_z), atan2(-f_x, sqrt(f_y^2 + f_z^2))).
+Its transfer functions are, in z, a dt / (z - a) from the gyro and (1 - a) z / (z - a) ... see
+`complementary_transfer`; for dt << tau they approach tau / (tau s + 1) (gyro, integrated) and
+1 / (tau s + 1) (accelerometer): gyro above 1 / (2 pi tau) Hz, accelerometer below.
+The body rates p, q stand in for the Euler rates (small-angle form; the yaw rate is small here,
+docs/closed_loop.md). The rates the laws see are the gyro's, bias included: the Levant
+differentiators then differentiate noisy signals, as on the vehicle.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+from coaxjax.controllers.base import AxisMeasurement
+from coaxjax.loop import Bus, Stage
+
+
+def accel_tilt(f: jnp.ndarray) -> jnp.ndarray:
+    """(roll, pitch) (2, *lanes) [rad] of the gravity direction in a specific force f (3, *lanes),
+    exact when the vehicle does not accelerate: f = R^T g e_z = g (-s_theta, s_phi c_theta,
+    c_phi c_theta)."""
+    roll = jnp.arctan2(f[1], f[2])
+    pitch = jnp.arctan2(-f[0], jnp.sqrt(f[1] ** 2 + f[2] ** 2))
+    return jnp.stack([roll, pitch])
+
+
+def complementary_update(angle, gyro, tilt, a, dt: float):
+    """One step of the complementary filter (module docstring); leaves (2, *lanes)."""
+    return a * (angle + dt * gyro) + (1.0 - a) * tilt
+
+
+def complementary_transfer(a: float, dt: float):
+    """(num, den) in z of angle(k) from gyro(k) and from the accelerometer angle(k) (the filter
+    output is the updated angle, so both have the delay-free form b z / (z - a)):
+    gyro: a dt z / (z - a), accelerometer: (1 - a) z / (z - a)."""
+    return ([a * dt, 0.0], [1.0, -a]), ([1.0 - a, 0.0], [1.0, -a])
+
+
+class ComplementaryState(NamedTuple):
+    angle: jnp.ndarray  # (2,) estimated roll, pitch [rad]
+    a: jnp.ndarray  # () blending coefficient tau / (tau + dt)
+
+
+def make_complementary_filter(time_constant: float, dt: float, draw=None) -> Stage:
+    """Complementary-filter stage with crossover time constant `time_constant` [s], starting at
+    level (the vehicle starts level). Reads gyro (2, N), accel (3, N); writes meas."""
+
+    def init(gains, key, intensity):
+        tau = time_constant if draw is None else draw(key, "time_constant", time_constant)
+        return ComplementaryState(jnp.zeros(2), jnp.asarray(tau / (tau + dt)))
+
+    def step(bus: Bus, s: ComplementaryState):
+        angle = complementary_update(s.angle, bus["gyro"], accel_tilt(bus["accel"]), s.a, dt)
+        meas = AxisMeasurement(angle=angle, rate=bus["gyro"])
+        return bus | {"meas": meas}, s._replace(angle=angle)
+
+    return Stage(init, step)

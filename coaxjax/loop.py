@@ -1,0 +1,56 @@
+"""Closed-loop stages as (init, step) pairs, composed like `optax.chain`.
+
+A `Stage` is a NamedTuple of two pure functions (optax's GradientTransformation shape):
+
+  init(gains, key, intensity) -> state     one realisation's stage state (any pytree; the loop
+                                           maps it over the lanes, so its leaves get a last
+                                           lane axis N)
+  step(bus, state) -> (bus, state)         one control period on lane-minor signals
+
+`bus` is a dict of named signals (leaves (..., N), the lanes last) that each stage reads and
+adds to: the loop seeds it with the step index `k`, the time `t`, the true plant state `x`
+(12, N) and the held gust `wind` (3, N); guidance adds the references, sensors the raw
+measurements, the estimator what the controller sees, the controller its command, the actuator
+and the delay what reaches the plant, the plant the next state, the metrics the failure flag.
+The signal names a stage reads and writes are listed in its factory's docstring. A stage that a
+preset switches off is not in the chain at all (no identity arithmetic), so the `ideal` loop
+computes exactly the operations of the idealised loop.
+
+`chain(*stages)` is a Stage whose state is the tuple of the stages' states: adding a stage is
+adding an element to that tuple, not editing the middle of the loop.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+Bus = dict[str, Any]
+
+
+class Stage(NamedTuple):
+    """One stage of the closed loop (see the module docstring for the contract)."""
+
+    init: Callable[[Any, Any, Any], Any]
+    step: Callable[[Bus, Any], tuple[Bus, Any]]
+
+
+def stateless(step: Callable[[Bus], Bus]) -> Stage:
+    """A stage without state from `step(bus) -> bus` (its state is the empty tuple)."""
+    return Stage(lambda gains, key, intensity: (), lambda bus, state: (step(bus), state))
+
+
+def chain(*stages: Stage) -> Stage:
+    """Compose stages in order: the bus flows through them, each keeps its own state."""
+
+    def init(gains, key, intensity):
+        return tuple(s.init(gains, key, intensity) for s in stages)
+
+    def step(bus: Bus, state: tuple) -> tuple[Bus, tuple]:
+        new = []
+        for s, st in zip(stages, state, strict=True):
+            bus, st = s.step(bus, st)
+            new.append(st)
+        return bus, tuple(new)
+
+    return Stage(init, step)

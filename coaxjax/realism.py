@@ -1,0 +1,150 @@
+"""The realistic loop's settings: actuators, sensors, estimator and delay, with two presets.
+
+`LoopSpec` is the static description (closed over by the rollout); `sensing_stages` and
+`actuation_stages` turn it into the stages the closed loop chains (coaxjax.loop) between
+guidance and controller and between controller and plant. The `ideal` preset has none of them
+(the idealised loop: the controller sees the true state, its torque acts at once), so its
+results are bit-identical to the loop before these stages existed. The `realistic` preset's
+defaults and their sources (docs/closed_loop.md, "The realistic loop"):
+
+  servo lag tau           0.028 s    identified servo time constant T_servo of a small UAV
+                                     (bernhardpg/vtol-system-identification, static_coeffs.m)
+  servo rate              600 deg/s  micro-servo rating 0.1 s / 60 deg (ratings 0.08-0.12 s)
+  servo max deflection    15 deg     CoaX swashplate limit (mfaessle/coax-control parameter.m);
+                                     full deflection is the vehicle's torque limit
+  rotor lag tau_up/down   0.1 s      published small-rotorcraft motor time constants 0.05-0.15 s
+                                     (rotors_simulator's quadrotor motors: 0.0125 / 0.025 s;
+                                     the CoaX rotors are larger and slower)
+  gyro                    ADIS16448 defaults of rotors_simulator (gazebo_imu_plugin.h):
+                          noise 3.3937e-4 rad/s/sqrt(Hz) (= 2 x 35 deg/h/sqrt(Hz)),
+                          bias walk 3.8785e-5 rad/s^2/sqrt(Hz), turn-on bias 0.0087 rad/s
+  accelerometer           same source: noise 4e-3 m/s^2/sqrt(Hz), bias walk 6e-3 m/s^3/sqrt(Hz),
+                          turn-on bias 0.196 m/s^2
+  complementary filter    tau = 0.5 s (a = 0.98 at 100 Hz, Colton, "The balance filter", 2007)
+  delay                   2 control periods (2 ms): an IMU-read-to-PWM latency (our assumption)
+
+Domain randomisation: `spreads` maps a setting name to a relative spread s; each realisation
+draws value * (1 + s z), z ~ N(0, 1) clipped to +-3 (so values stay positive for s < 1/3),
+from its own stream fold_in(key, PARAMS_STREAM), the same for every controller.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+
+from coaxjax.actuators import make_rotor_lag, make_servo
+from coaxjax.delay import make_delay
+from coaxjax.estimators import make_complementary_filter
+from coaxjax.sensors import ImuParams, make_imu
+
+PRESETS = ("ideal", "realistic")
+ESTIMATORS = ("truth", "complementary")
+PARAMS_STREAM = 0x9A4A05  # fold_in tag of the per-realisation loop-parameter draws
+
+
+@dataclasses.dataclass(frozen=True)
+class LoopSpec:
+    """Static settings of the realistic-loop stages (units in the names or in realism.py)."""
+
+    preset: str = "ideal"
+    actuators: bool = False
+    servo_tau: float = 0.028  # s
+    servo_rate: float = 600.0  # deg/s of vane deflection
+    servo_max_deflection: float = 15.0  # deg (= the torque limit)
+    rotor_tau_up: float = 0.1  # s
+    rotor_tau_down: float = 0.1  # s
+    sensors: bool = False
+    gyro_noise_density: float = 3.3937e-4  # rad/s/sqrt(Hz)
+    gyro_random_walk: float = 3.8785e-5  # rad/s^2/sqrt(Hz)
+    gyro_turn_on_bias: float = 0.0087  # rad/s
+    accel_noise_density: float = 4.0e-3  # m/s^2/sqrt(Hz)
+    accel_random_walk: float = 6.0e-3  # m/s^3/sqrt(Hz)
+    accel_turn_on_bias: float = 0.196  # m/s^2
+    estimator: str = "truth"
+    time_constant: float = 0.5  # s, complementary-filter crossover
+    delay_steps: int = 0  # control periods
+    spreads: tuple[tuple[str, float], ...] = ()
+
+    @property
+    def is_ideal(self) -> bool:
+        return not (self.actuators or self.sensors or self.delay_steps)
+
+    def imu(self) -> ImuParams:
+        return ImuParams(*(getattr(self, f) for f in ImuParams._fields))
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["spreads"] = dict(self.spreads)
+        return d
+
+
+def preset(name: str) -> LoopSpec:
+    """`ideal` (no stage) or `realistic` (every stage on, defaults as in the module docstring)."""
+    if name == "ideal":
+        return LoopSpec()
+    if name == "realistic":
+        return LoopSpec(
+            preset="realistic", actuators=True, sensors=True, estimator="complementary",
+            delay_steps=2,
+        )  # fmt: skip
+    raise ValueError(f"unknown loop preset {name!r} (allowed: {', '.join(PRESETS)})")
+
+
+# settings that a spread may randomise (positive reals; the delay is an integer, not drawn)
+RANDOMISABLE = (
+    "servo_tau", "servo_rate", "rotor_tau_up", "rotor_tau_down", *ImuParams._fields,
+    "time_constant",
+)  # fmt: skip
+
+
+def spread_draw(spec: LoopSpec):
+    """draw(key, name, value) -> value * (1 + s clip(z, -3, 3)) for the realisation key, or None
+    when no spread is set. The draw of each name has its own sub-stream (fold_in of the name's
+    index), so adding a spread to one setting leaves the others' draws unchanged."""
+    spreads = dict(spec.spreads)
+    if not any(spreads.values()):
+        return None
+
+    def draw(key, name, value):
+        s = spreads.get(name, 0.0)
+        if not s:
+            return value
+        k = jax.random.fold_in(jax.random.fold_in(key, PARAMS_STREAM), RANDOMISABLE.index(name))
+        return value * (1.0 + s * jnp.clip(jax.random.normal(k), -3.0, 3.0))
+
+    return draw
+
+
+def sensing_stages(spec: LoopSpec, nominal, dt: float, velocity0) -> tuple:
+    """(sensors, estimator) stages, or () when the controller sees the true state.
+
+    nominal: VehicleParams (g); velocity0: (3,) initial velocity [m/s]."""
+    if not spec.sensors:
+        if spec.estimator != "truth":
+            raise ValueError("an estimator needs sensors (sensors = true)")
+        return ()
+    draw = spread_draw(spec)
+    imu = make_imu(spec.imu(), dt, nominal.g, velocity0, draw)
+    if spec.estimator == "truth":
+        raise ValueError("sensors need an estimator (estimator = 'complementary')")
+    return imu, make_complementary_filter(spec.time_constant, dt, draw)
+
+
+def actuation_stages(spec: LoopSpec, nominal, dt: float) -> tuple:
+    """(servo, rotor lag, delay) stages as switched on, in that order (possibly ())."""
+    draw = spread_draw(spec)
+    hover = nominal.mass * nominal.g
+    stages = []
+    if spec.actuators:
+        limit = jnp.stack([jnp.asarray(nominal.tau_phi_max), jnp.asarray(nominal.tau_theta_max)])
+        stages.append(
+            make_servo(spec.servo_tau, spec.servo_rate, spec.servo_max_deflection, limit, dt, draw)
+        )
+        stages.append(make_rotor_lag(spec.rotor_tau_up, spec.rotor_tau_down, hover, dt, draw))
+    if spec.delay_steps:
+        stages.append(make_delay(spec.delay_steps, hover))
+    return tuple(stages)
