@@ -13,7 +13,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from coaxjax import guidance
+from coaxjax import guidance, realism
 from coaxjax.controllers import CONTROLLERS, check_settings
 from coaxjax.gusts import gust_from_dict
 from coaxjax.resources import REPO_ROOT, resolve_path
@@ -92,6 +92,7 @@ SCENARIO_KEYS = {
         "gains",
         "max_attitude_deg",
         "max_position_error",
+        "loop",
     ),
     "path": (
         "kind",
@@ -219,7 +220,7 @@ def _floats(table, keys, source, prefix, positive=False):
 
 def scenario_from_dict(data: Mapping[str, Any], source: Any) -> Scenario:
     """Validate a scenario TOML document and resolve it into a `Scenario`."""
-    check_keys(data, [*SCENARIO_KEYS, "gust", "controllers"], source)
+    check_keys(data, [*SCENARIO_KEYS, "gust", "controllers", *realism.TABLES], source)
     sc = get_table(data, "scenario", source)
     check_keys(sc, SCENARIO_KEYS["scenario"], source, "scenario.")
     fields: dict[str, Any] = {"source": str(source)}
@@ -329,6 +330,7 @@ def scenario_from_dict(data: Mapping[str, Any], source: Any) -> Scenario:
         check_settings(name, table, source)
         settings.append((name, tuple(sorted(table.items()))))
     fields["controller_settings"] = tuple(settings)
+    fields["loop"] = realism.loop_from_dict(data, source)
     return default_scenario().replace(**fields)
 
 
@@ -339,6 +341,7 @@ def default_scenario() -> Scenario:
         outer_loop=guidance.OuterLoopGains(),
         altitude_loop=guidance.AltitudeGains(),
         yaw_loop=guidance.YawGains(),
+        loop=realism.LoopSpec(),
     )
 
 

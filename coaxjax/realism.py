@@ -40,6 +40,15 @@ from coaxjax.actuators import make_rotor_lag, make_servo
 from coaxjax.delay import make_delay
 from coaxjax.estimators import make_complementary_filter
 from coaxjax.sensors import ImuParams, make_imu
+from coaxjax.validation import (
+    ConfigError,
+    as_bool,
+    as_float,
+    as_int,
+    as_str,
+    check_keys,
+    get_table,
+)
 
 PRESETS = ("ideal", "realistic")
 ESTIMATORS = ("truth", "complementary")
@@ -148,3 +157,60 @@ def actuation_stages(spec: LoopSpec, nominal, dt: float) -> tuple:
     if spec.delay_steps:
         stages.append(make_delay(spec.delay_steps, hover))
     return tuple(stages)
+
+
+# scenario tables: key -> LoopSpec field (each randomisable key also takes `<key>_spread`)
+TABLES = {
+    "actuators": {
+        "enabled": "actuators", "servo_tau": "servo_tau", "servo_rate": "servo_rate",
+        "servo_max_deflection": "servo_max_deflection", "rotor_tau_up": "rotor_tau_up",
+        "rotor_tau_down": "rotor_tau_down",
+    },
+    "sensors": {"enabled": "sensors", **{f: f for f in ImuParams._fields}},
+    "estimator": {"kind": "estimator", "time_constant": "time_constant"},
+    "delay": {"steps": "delay_steps"},
+}  # fmt: skip
+# ImuParams fields that may be 0 (a noise-free or bias-free sensor); the rest must be > 0
+_NONNEGATIVE = frozenset(ImuParams._fields)
+
+
+def loop_from_dict(data, source: Any) -> LoopSpec:
+    """The LoopSpec of a scenario document: `[scenario] loop` (a preset name, default
+    'ideal'), then the `[actuators]`, `[sensors]`, `[estimator]`, `[delay]` tables override
+    single settings (and `<setting>_spread` sets a relative per-realisation spread in [0, 1/3]).
+    Raises validation.ConfigError naming the file and key."""
+    sc = data.get("scenario", {})
+    name = as_str(sc.get("loop", "ideal"), source, "scenario.loop", PRESETS)
+    fields = dataclasses.asdict(preset(name))
+    spreads = dict(fields.pop("spreads"))
+    for table, keys in TABLES.items():
+        t = get_table(data, table, source)
+        randomisable = [k for k in keys if keys[k] in RANDOMISABLE]
+        check_keys(t, [*keys, *(k + "_spread" for k in randomisable)], source, table + ".")
+        for key, value in t.items():
+            where = f"{table}.{key}"
+            if key.endswith("_spread"):
+                field = keys[key[: -len("_spread")]]
+                spreads[field] = as_float(value, source, where, nonnegative=True, high=1 / 3)
+                continue
+            field = keys[key]
+            if key == "enabled":
+                fields[field] = as_bool(value, source, where)
+            elif key == "kind":
+                fields[field] = as_str(value, source, where, ESTIMATORS)
+            elif key == "steps":
+                fields[field] = as_int(value, source, where, minimum=0)
+            elif field in _NONNEGATIVE:
+                fields[field] = as_float(value, source, where, nonnegative=True)
+            else:
+                fields[field] = as_float(value, source, where, positive=True)
+    spec = LoopSpec(**fields, spreads=tuple(sorted((k, v) for k, v in spreads.items() if v)))
+    if spec.sensors != (spec.estimator != "truth"):
+        key = "estimator.kind" if spec.sensors else "sensors.enabled"
+        raise ConfigError(
+            source, key, "sensors and an estimator go together: sensors.enabled = true needs "
+            "estimator.kind = 'complementary', and 'truth' needs sensors.enabled = false",
+        )  # fmt: skip
+    if spec.actuators and spec.servo_max_deflection > 90.0:
+        raise ConfigError(source, "actuators.servo_max_deflection", "must be <= 90 deg")
+    return spec
