@@ -4,9 +4,10 @@ Complementary filter (per axis; e.g. Mahony, Hamel and Pflimlin, IEEE TAC 53(5) 
 linear one-axis form; Colton, "The balance filter", MIT 2007):
   angle(k+1) = a (angle(k) + dt gyro(k)) + (1 - a) angle_acc(k),   a = tau / (tau + dt),
 with the accelerometer's tilt angle_acc = (atan2(f_y, f_z), atan2(-f_x, sqrt(f_y^2 + f_z^2))).
-Its transfer functions are, in z, a dt / (z - a) from the gyro and (1 - a) z / (z - a) ... see
-`complementary_transfer`; for dt << tau they approach tau / (tau s + 1) (gyro, integrated) and
-1 / (tau s + 1) (accelerometer): gyro above 1 / (2 pi tau) Hz, accelerometer below.
+Its transfer functions are, in z, a dt z / (z - a) from the gyro and (1 - a) z / (z - a) from
+the accelerometer angle (`complementary_transfer`); for dt << tau they approach tau / (tau s + 1)
+from the gyro rate (i.e. s tau / (tau s + 1) from the angle it integrates) and 1 / (tau s + 1)
+from the accelerometer: the gyro above 1 / (2 pi tau) Hz, the accelerometer below.
 The body rates p, q stand in for the Euler rates (small-angle form; the yaw rate is small here,
 docs/closed_loop.md). The rates the laws see are the gyro's, bias included: the Levant
 differentiators then differentiate noisy signals, as on the vehicle.
@@ -18,6 +19,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
+from coaxjax import fastmath
 from coaxjax.controllers.base import AxisMeasurement
 from coaxjax.loop import Bus, Stage
 
@@ -25,9 +27,11 @@ from coaxjax.loop import Bus, Stage
 def accel_tilt(f: jnp.ndarray) -> jnp.ndarray:
     """(roll, pitch) (2, *lanes) [rad] of the gravity direction in a specific force f (3, *lanes),
     exact when the vehicle does not accelerate: f = R^T g e_z = g (-s_theta, s_phi c_theta,
-    c_phi c_theta)."""
-    roll = jnp.arctan2(f[1], f[2])
-    pitch = jnp.arctan2(-f[0], jnp.sqrt(f[1] ** 2 + f[2] ** 2))
+    c_phi c_theta). atan2(f_y, f_z) and atan2(-f_x, |(f_y, f_z)|) written as atan of the ratio
+    (fastmath.atan vectorises; atan2 is a scalar libm call on XLA's CPU backend): the same for
+    f_z > 0, i.e. |roll| < 90 deg, which the failure test enforces (max_attitude_deg < 90)."""
+    roll = fastmath.atan(f[1] / f[2])
+    pitch = fastmath.atan(-f[0] / jnp.sqrt(f[1] ** 2 + f[2] ** 2))
     return jnp.stack([roll, pitch])
 
 

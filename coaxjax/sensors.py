@@ -8,8 +8,9 @@ each axis reads the truth plus a bias plus white noise,
 with sigma_g [rad/s/sqrt(Hz)] and sigma_a [m/s^2/sqrt(Hz)] the noise densities, sigma_bg
 [rad/s^2/sqrt(Hz)] and sigma_ba [m/s^3/sqrt(Hz)] the bias random walks, the biases starting at a
 turn-on value drawn N(0, sigma_on) per realisation, and n, n', ... independent standard normals.
-The sampled white noise then has the two-sided PSD sigma^2 (one-sided 2 sigma^2 ... see
-docs/closed_loop.md for the convention) and the bias an Allan deviation rising as tau^(1/2).
+The sampled white noise has the two-sided PSD sigma^2 (variance sigma^2 / dt over the band
++-1 / (2 dt); a one-sided estimate such as scipy.signal.welch's reads 2 sigma^2), and the bias
+an Allan deviation rising as sigma_b (tau / 3)^(1/2) (IEEE Std 952, rate random walk).
 The accelerometer measures the specific force in body axes, f_b = R^T (a + g e_z), with the
 inertial acceleration a taken as the mean over the last control period, (v_k - v_(k-1)) / dt.
 
@@ -25,10 +26,12 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from coaxjax import fastmath
 from coaxjax.gusts.noise import normal_at
 from coaxjax.loop import Bus, Stage
 
 SENSOR_STREAM = 0x5E4501  # fold_in tag of the sensor noise stream (never a realisation index)
+BIAS_EVERY = 10  # control steps per bias random-walk step
 
 
 class ImuParams(NamedTuple):
@@ -43,10 +46,11 @@ class ImuParams(NamedTuple):
 
 
 class ImuState(NamedTuple):
-    key: jax.Array  # () noise key of the realisation's sensor stream
-    gyro_bias: jnp.ndarray  # (2,) rad/s (roll, pitch axes)
-    accel_bias: jnp.ndarray  # (3,) m/s^2
+    key_white: jax.Array  # () key of the white-noise draws (one per control step)
+    key_walk: jax.Array  # () key of the bias random-walk draws (one per BIAS_EVERY steps)
+    bias: jnp.ndarray  # (5,) gyro roll/pitch axes [rad/s], accelerometer x, y, z [m/s^2]
     velocity: jnp.ndarray  # (3,) inertial velocity of the previous sample [m/s]
+    scales: jnp.ndarray  # (4,) per-sample sigmas: gyro white, gyro walk, accel white, walk
 
 
 def specific_force(trig, accel, g: float) -> jnp.ndarray:
@@ -66,40 +70,47 @@ def make_imu(params: ImuParams, dt: float, g: float, velocity0, draw=None) -> St
     acceleration). draw(key, name, value) -> per-realisation setting, or None.
 
     Reads k, x (12, N), trig; writes gyro (2, N) [rad/s] and accel (3, N) [m/s^2].
+    White noise is drawn at every control step; the bias random walks advance every
+    BIAS_EVERY steps with increments sigma sqrt(BIAS_EVERY dt) (the walk sampled at that
+    period and held: the same Allan deviation for averaging times above BIAS_EVERY dt,
+    tests/test_realism.py), which halves the noise draws per step (docs/closed_loop.md).
     """
     names = ImuParams._fields
-    root_dt = math.sqrt(dt)
+    white = 1.0 / math.sqrt(dt)
+    walk = math.sqrt(BIAS_EVERY * dt)
 
     def init(gains, key, intensity):
         skey = jax.random.fold_in(key, SENSOR_STREAM)
-        k_on, k_noise = jax.random.split(skey)
+        k_on, k_white, k_walk = jax.random.split(skey, 3)
         p = (
             params
             if draw is None
             else ImuParams(*(draw(key, n, getattr(params, n)) for n in names))
         )
         z = jax.random.normal(k_on, (5,))
-        bias_g = p.gyro_turn_on_bias * z[0:2]
-        bias_a = p.accel_turn_on_bias * z[2:5]
         v0 = jnp.asarray(velocity0, z.dtype)
-        return ImuState(k_noise, bias_g, bias_a, v0), _scales(p)
-
-    def _scales(p):
-        # per-sample standard deviations: white noise sigma / sqrt(dt), bias step sigma sqrt(dt)
-        return jnp.stack([
-            p.gyro_noise_density / root_dt, p.gyro_random_walk * root_dt,
-            p.accel_noise_density / root_dt, p.accel_random_walk * root_dt,
+        # per-sample standard deviations: white noise sigma / sqrt(dt), bias step sigma sqrt(T)
+        scales = jnp.stack([
+            p.gyro_noise_density * white, p.gyro_random_walk * walk,
+            p.accel_noise_density * white, p.accel_random_walk * walk,
         ])  # fmt: skip
+        bias = jnp.concatenate([p.gyro_turn_on_bias * z[0:2], p.accel_turn_on_bias * z[2:5]])
+        return ImuState(k_white, k_walk, bias, v0, scales)
 
-    def step(bus: Bus, state):
-        s, sc = state
-        x = bus["x"]
-        n = normal_at(s.key, bus["k"], 10, x.dtype)  # (10, N): this step's draws
-        gyro = x[9:11] + s.gyro_bias + sc[0] * n[0:2]
+    def step(bus: Bus, s: ImuState):
+        x, k = bus["x"], bus["k"]
+        # this step's white noise (5, N), computed once (fastmath.materialize)
+        n = fastmath.materialize(normal_at(s.key_white, k, 5, x.dtype))
+        gyro = x[9:11] + s.bias[0:2] + s.scales[0] * n[0:2]
         vel = x[3:6]
         f = specific_force(bus["trig"], (vel - s.velocity) / dt, g)
-        accel = f + s.accel_bias + sc[2] * n[2:5]
-        new = ImuState(s.key, s.gyro_bias + sc[1] * n[5:7], s.accel_bias + sc[3] * n[7:10], vel)
-        return bus | {"gyro": gyro, "accel": accel}, (new, sc)
+        accel = f + s.bias[2:5] + s.scales[2] * n[2:5]
+
+        def advance(bias):  # one step of both bias random walks
+            m = normal_at(s.key_walk, k // BIAS_EVERY, 5, x.dtype)
+            return bias + jnp.concatenate([s.scales[1] * m[0:2], s.scales[3] * m[2:5]])
+
+        bias = jax.lax.cond(k % BIAS_EVERY == BIAS_EVERY - 1, advance, lambda b: b, s.bias)
+        return bus | {"gyro": gyro, "accel": accel}, s._replace(bias=bias, velocity=vel)
 
     return Stage(init, step)
