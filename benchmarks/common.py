@@ -386,6 +386,9 @@ def finalize(acc: np.ndarray, p: LoopParams) -> dict[str, np.ndarray]:
         "chattering_pitch": acc[:, 9] / span,
         "saturation_roll": acc[:, 12] / n,
         "saturation_pitch": acc[:, 13] / n,
+        # the references are the ideal loop (no servo): never at a rate limit
+        "rate_limit_roll": np.zeros(acc.shape[0]),
+        "rate_limit_pitch": np.zeros(acc.shape[0]),
         "failed": acc[:, 14] > 0.5,
         "failure_time": acc[:, 15],
     }

@@ -1,0 +1,348 @@
+"""The realistic loop's stages against references nobody here wrote: python-control's step
+response for the lags, exact bookkeeping for the rate limit and the delay, scipy's Welch PSD
+and the IEEE Std 952 Allan deviation for the IMU noise, scipy's dlsim for the complementary
+filter; and the loop around them: the ideal preset unchanged, paired noise, gradients."""
+
+import control
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.signal
+
+from coaxjax import controllers as ctl
+from coaxjax import realism
+from coaxjax.actuators import lag_coefficient, make_servo, rotor_update, servo_update
+from coaxjax.config import ConfigError, load_scenario, load_toml, resolve_path, scenario_from_dict
+from coaxjax.delay import make_delay
+from coaxjax.dynamics import angle_trig
+from coaxjax.estimators import accel_tilt, complementary_update, make_complementary_filter
+from coaxjax.rollout import make_batch_rollout, make_rollout, realisation_keys
+from coaxjax.sensors import BIAS_EVERY, ImuParams, make_imu, specific_force
+
+DT = 1e-3
+
+
+def _lanes_init(stage, keys):
+    return jax.vmap(stage.init, in_axes=(None, 0, None), out_axes=-1)(None, keys, 0.0)
+
+
+# ---------------------------------------------------------------------------- actuators
+
+
+def test_servo_lag_matches_python_control_step_response():
+    tau, k = 0.028, 200
+    alpha = lag_coefficient(tau, DT)
+    u, out = jnp.zeros((2, 1)), []
+    for _ in range(k):  # rate limit far away: the pure first-order lag
+        u, limited = servo_update(u, jnp.full((2, 1), 0.5), alpha, 1e9, jnp.ones((2, 1)))
+        out.append(float(u[0, 0]))
+        assert not bool(limited.any())
+    t = DT * np.arange(k + 1)  # python-control starts at T[0]: the sample after step k is t[k]
+    _, ref = control.step_response(control.tf([1.0], [tau, 1.0]), T=t)
+    ref = ref[1:]
+    # float32 arithmetic on values <= 0.5: a few ulps of 0.5 (6e-8) per step, k steps
+    np.testing.assert_allclose(out, 0.5 * ref, atol=2e-6)
+
+
+def test_rotor_lag_rise_and_fall_time_constants():
+    up, down, k = 0.05, 0.15, 300
+    a_up, a_down = lag_coefficient(up, DT), lag_coefficient(down, DT)
+    t = DT * np.arange(k + 1)
+    T, rise = jnp.zeros(()), []
+    for _ in range(k):
+        T = rotor_update(T, 3.0, a_up, a_down)
+        rise.append(float(T))
+    T, fall = jnp.asarray(3.0), []
+    for _ in range(k):
+        T = rotor_update(T, 0.0, a_up, a_down)
+        fall.append(float(T))
+    _, r_up = control.step_response(control.tf([1.0], [up, 1.0]), T=t)
+    _, r_dn = control.step_response(control.tf([1.0], [down, 1.0]), T=t)
+    np.testing.assert_allclose(rise, 3.0 * r_up[1:], atol=1e-5)  # float32, values <= 3 N
+    np.testing.assert_allclose(fall, 3.0 * (1.0 - r_dn[1:]), atol=1e-5)
+
+
+def test_servo_rate_and_position_limits_are_exact():
+    limit = jnp.array([0.077, 0.077])
+    servo = make_servo(0.005, 600.0, 15.0, limit, DT)  # fast lag: the rate limit binds
+    s = _lanes_init(servo, jax.random.split(jax.random.key(0), 1))
+    max_step = np.float32(0.077 * 600.0 / 15.0 * DT)
+    assert float(s.max_step[0]) == pytest.approx(float(max_step), rel=3e-7)  # float32 ulps
+    cmd = jnp.array([[1.0], [-1.0], [0.0]])  # far beyond the position limit, both signs
+    u, flags = [], []
+    for _ in range(60):
+        bus, s = servo.step({"torque": cmd}, s)
+        u.append(np.asarray(bus["torque"][0:2, 0]))
+        flags.append(np.asarray(bus["rate_limited"][:, 0]))
+    u, flags = np.array(u), np.array(flags)
+    # while limited, the output moves by exactly R dt per step (float32 sums)
+    expect = np.cumsum(np.full(60, np.float32(s.max_step[0]), np.float32), dtype=np.float32)
+    n_lim = int(flags[:, 0].sum())
+    assert n_lim > 10
+    np.testing.assert_array_equal(u[:n_lim, 0], np.minimum(expect[:n_lim], np.float32(0.077)))
+    np.testing.assert_array_equal(u[:n_lim, 1], -u[:n_lim, 0])
+    assert np.all(np.abs(u) <= np.float32(0.077))  # position limit holds
+    # then the lag closes on the clipped command: e^(-dt/tau) of the gap per step
+    gap = np.float32(0.077) - u[n_lim:, 0]
+    np.testing.assert_allclose(gap[1:] / gap[:-1], np.exp(-DT / 0.005), rtol=1e-3)
+    np.testing.assert_array_equal(np.asarray(bus["torque"][2]), [0.0])  # yaw untouched
+
+
+@pytest.mark.parametrize("k", [1, 3])
+def test_delay_is_exact(k):
+    hover = 2.96
+    delay = make_delay(k, hover)
+    s = _lanes_init(delay, jax.random.split(jax.random.key(0), 5))
+    rng = np.random.default_rng(0)
+    ins = rng.normal(size=(20, 4, 5)).astype(np.float32)
+    outs = []
+    for u in ins:
+        bus, s = delay.step({"torque": jnp.asarray(u[0:3]), "thrust": jnp.asarray(u[3])}, s)
+        outs.append(np.concatenate([bus["torque"], bus["thrust"][None]]))
+    outs = np.array(outs)
+    np.testing.assert_array_equal(outs[k:], ins[:-k])
+    np.testing.assert_array_equal(outs[:k, 0:3], 0.0)
+    np.testing.assert_array_equal(outs[:k, 3], np.float32(hover))
+
+
+# ---------------------------------------------------------------------------- sensors
+
+
+def _imu_record(params, n_lanes, n_steps, angles=(0.0, 0.0), seed=0):
+    """gyro (n_steps, 2, N), accel (n_steps, 3, N) of an IMU at rest at the given tilt."""
+    imu = make_imu(params, DT, 9.81, jnp.zeros(3))
+    s0 = _lanes_init(imu, realisation_keys(seed, 0, np.arange(n_lanes)))
+    x = jnp.zeros((12, n_lanes)).at[6].set(angles[0]).at[7].set(angles[1])
+    trig = angle_trig(x)
+
+    def body(s, k):
+        bus, s = imu.step({"k": k, "x": x, "trig": trig}, s)
+        return s, (bus["gyro"], bus["accel"])
+
+    _, (gyro, accel) = jax.jit(lambda s: jax.lax.scan(body, s, jnp.arange(n_steps)))(s0)
+    return np.asarray(gyro, np.float64), np.asarray(accel, np.float64)
+
+
+ZERO = ImuParams(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+
+def test_gyro_white_noise_psd_matches_density():
+    sigma = 3.3937e-4  # ADIS16448 (rotors_simulator default), rad/s/sqrt(Hz)
+    gyro, _ = _imu_record(ZERO._replace(gyro_noise_density=sigma), 16, 8192)
+    f, p = scipy.signal.welch(gyro, fs=1.0 / DT, nperseg=512, axis=0)  # one-sided PSD
+    band = p[1:-1]  # drop DC and Nyquist bins (half weight)
+    lane_means = band.mean(axis=0).ravel() / (2.0 * sigma**2)  # one-sided = 2 x two-sided
+    # tolerance calibrated from the spread across the 32 independent records: 5 standard
+    # errors of their mean (about 1 %), not a tuned number
+    se = lane_means.std(ddof=1) / np.sqrt(lane_means.size)
+    assert abs(lane_means.mean() - 1.0) < 5 * se, (lane_means.mean(), se)
+    assert se < 0.01
+    # white: the low and the high half of the band carry the same density
+    lo, hi = band[: len(band) // 2].mean(), band[len(band) // 2 :].mean()
+    assert abs(lo / hi - 1.0) < 10 * se
+
+
+def _allan(y, m):
+    """Overlapping Allan deviation of rate samples y (n, lanes) at cluster size m
+    (IEEE Std 952-1997, annex C), averaged over lanes."""
+    theta = np.cumsum(y, axis=0) * DT
+    d = theta[2 * m :] - 2 * theta[m:-m] + theta[: -2 * m]
+    tau = m * DT
+    return np.sqrt(np.mean(d**2) / (2 * tau**2))
+
+
+def test_gyro_bias_random_walk_allan_slope():
+    walk = 3.8785e-5 * 100  # rad/s^2/sqrt(Hz), scaled up: only the slope and ratio matter
+    gyro, _ = _imu_record(ZERO._replace(gyro_random_walk=walk), 32, 60_000)
+    y = gyro.reshape(gyro.shape[0], -1)
+    ms = np.array([200, 400, 800, 1600, 3200])  # tau = 0.2 ... 3.2 s >> BIAS_EVERY dt
+    adev = np.array([_allan(y, m) for m in ms])
+    slope = np.polyfit(np.log(ms), np.log(adev), 1)[0]
+    assert abs(slope - 0.5) < 0.08, slope  # rate random walk: +1/2 (IEEE 952 Table C.1)
+    # level K sqrt(tau / 3); 64 records of 60 s: the estimate scatters by ~10 % at 3 s
+    np.testing.assert_allclose(adev, walk * np.sqrt(ms * DT / 3.0), rtol=0.2)
+    assert BIAS_EVERY * DT < 0.1 * ms[0] * DT
+
+
+def test_sensor_stream_is_the_realisation_keys_own():
+    p = ZERO._replace(gyro_noise_density=1e-3, gyro_turn_on_bias=1e-2)
+    a, _ = _imu_record(p, 4, 50, seed=0)
+    b, _ = _imu_record(p, 4, 50, seed=0)
+    c, _ = _imu_record(p, 4, 50, seed=1)
+    np.testing.assert_array_equal(a, b)  # a pure function of the keys
+    assert not np.allclose(a, c)
+    assert not np.allclose(a[:, :, 0], a[:, :, 1])  # lanes independent
+
+
+# ---------------------------------------------------------------------------- estimator
+
+
+def test_accel_tilt_is_exact_at_rest():
+    rng = np.random.default_rng(1)
+    ang = rng.uniform(-1.2, 1.2, size=(2, 64)).astype(np.float32)
+    x = jnp.zeros((12, 64)).at[6:8].set(ang).at[8].set(rng.uniform(-3, 3, 64))
+    f = specific_force(angle_trig(x), jnp.zeros((3, 64)), 9.81)
+    ref = np.stack([np.arctan2(f[1], f[2]), np.arctan2(-f[0], np.hypot(f[1], f[2]))])
+    np.testing.assert_allclose(accel_tilt(f), ref, atol=2e-6)  # float32 atan: a few ulps
+    np.testing.assert_allclose(accel_tilt(f), ang, atol=2e-6)
+
+
+def test_complementary_filter_matches_its_transfer_functions():
+    tau = 0.5
+    a = tau / (tau + DT)
+    rng = np.random.default_rng(2)
+    gyro = rng.normal(size=3000)
+    tilt = np.cumsum(rng.normal(size=3000)) * 0.01
+    angle, est = jnp.zeros(()), []
+    for g, y in zip(gyro, tilt, strict=True):
+        angle = complementary_update(angle, g, y, a, DT)
+        est.append(float(angle))
+    # analytic discrete forms, written here independently: y_k = a y_(k-1) + a dt g_k + (1-a) t_k
+    _, from_gyro = scipy.signal.dlsim(([a * DT, 0.0], [1.0, -a], DT), gyro)
+    _, from_tilt = scipy.signal.dlsim(([1.0 - a, 0.0], [1.0, -a], DT), tilt)
+    ref = (from_gyro + from_tilt).ravel()
+    # float32 recursion with a pole at a = 0.998: rounding accumulates over ~1/(1-a) steps
+    np.testing.assert_allclose(est, ref, atol=2e-5)
+    # and these are the continuous blend for dt << tau: gyro through s tau/(tau s + 1) of the
+    # integrated angle, the accelerometer through 1/(tau s + 1) (0.1 Hz: within 0.1 %)
+    w = 2 * np.pi * 0.1
+    z = np.exp(1j * w * DT)
+    assert abs((1 - a) * z / (z - a) - 1 / (tau * 1j * w + 1)) < 1e-3
+    assert abs(a * DT * z / (z - a) - tau / (tau * 1j * w + 1)) < 1e-3 * tau
+
+
+def test_complementary_filter_unbiased_at_rest():
+    params = ZERO._replace(gyro_noise_density=3.3937e-4, accel_noise_density=4e-3)
+    angles = (0.1, -0.05)
+    gyro, accel = _imu_record(params, 32, 8000, angles=angles)
+    cf = make_complementary_filter(0.5, DT)
+    s = _lanes_init(cf, jax.random.split(jax.random.key(0), 32))
+
+    def body(s, ga):
+        bus, s = cf.step({"gyro": ga[0], "accel": ga[1]}, s)
+        return s, bus["meas"].angle
+
+    _, est = jax.lax.scan(
+        body, s, (jnp.asarray(gyro, jnp.float32), jnp.asarray(accel, jnp.float32))
+    )
+    tail = np.asarray(est[6000:], np.float64)  # after 12 time constants (e^-12 of the start)
+    lane_mean = tail.mean(axis=0)  # (2, 32)
+    err = lane_mean - np.array(angles)[:, None]
+    se = lane_mean.std(axis=1, ddof=1) / np.sqrt(32)
+    assert np.all(np.abs(err.mean(axis=1)) < 5 * se + 1e-6), (err.mean(axis=1), se)
+
+
+# ---------------------------------------------------------------------------- the loop
+
+
+@pytest.fixture(scope="module")
+def short():
+    return load_scenario("paper").replace(duration=0.3)
+
+
+@pytest.fixture(scope="module")
+def realistic(short):
+    return short.replace(loop=realism.preset("realistic"))
+
+
+def test_ideal_preset_is_the_idealised_loop(short):
+    data = load_toml(resolve_path("paper", "scenarios"))
+    data["scenario"]["loop"] = "ideal"
+    sc = scenario_from_dict(data, "paper+ideal").replace(duration=short.duration)
+    assert sc.loop.is_ideal
+    keys = realisation_keys(0, 0, np.arange(4))
+    g = ctl.default_gains("smc")
+    a = jax.jit(make_batch_rollout(short, "smc"))(g, keys, 3.0)
+    b = jax.jit(make_batch_rollout(sc, "smc"))(g, keys, 3.0)
+    for k in a._fields:
+        np.testing.assert_array_equal(getattr(a, k), getattr(b, k), err_msg=k)
+    assert float(np.max(a.rate_limit_roll)) == 0.0
+
+
+def test_records_what_the_controller_saw_and_what_was_applied(short, realistic):
+    key = realisation_keys(0, 0, np.arange(1))[0]
+    g = ctl.default_gains("smc")
+    ideal = jax.jit(make_rollout(short, "smc", record_every=1))(g, key, 3.0).trajectory
+    real = jax.jit(make_rollout(realistic, "smc", record_every=1))(g, key, 3.0).trajectory
+    np.testing.assert_array_equal(ideal.meas_angle, ideal.state[:, 6:8])
+    np.testing.assert_array_equal(ideal.meas_rate, ideal.state[:, 9:11])
+    np.testing.assert_array_equal(ideal.torque, ideal.torque_cmd)
+    assert np.all(np.isfinite(real.meas_angle)) and np.all(np.isfinite(real.torque))
+    assert not np.allclose(real.meas_rate, real.state[:, 9:11])  # gyro noise and bias
+    assert not np.allclose(real.torque, real.torque_cmd)  # servo lag and delay
+    # the gusts do not depend on the loop: the sensor noise has its own stream
+    np.testing.assert_array_equal(ideal.wind, real.wind)
+    # delay of 2 periods: nothing reaches the plant in the first two steps but trim
+    np.testing.assert_array_equal(real.torque[:2], 0.0)
+
+
+def test_realistic_loop_every_controller_runs_and_is_order_independent(realistic):
+    keys = realisation_keys(0, 0, np.arange(64))
+    perm = np.random.default_rng(0).permutation(64)
+    for name in ctl.CONTROLLERS:
+        f = jax.jit(make_batch_rollout(realistic, name))
+        m = f(ctl.default_gains(name), keys, 3.0)
+        assert not np.any(m.failed), name
+        mp = f(ctl.default_gains(name), keys[perm], 3.0)
+        np.testing.assert_array_equal(
+            np.asarray(mp.l2_error_roll), np.asarray(m.l2_error_roll)[perm]
+        )
+
+
+def test_gradients_flow_through_lags_and_filter(realistic):
+    keys = realisation_keys(0, 0, np.arange(4))
+    batch = make_batch_rollout(realistic, "pd")
+    g0 = ctl.default_gains("pd")
+
+    def loss(scale):
+        g = jax.tree.map(lambda a: a * scale, g0)
+        m = batch(g, keys, 3.0)
+        return jnp.mean(m.l2_error_roll + m.l2_error_pitch)
+
+    grad = float(jax.jit(jax.grad(loss))(1.0))
+    h = 1e-2
+    fd = (float(jax.jit(loss)(1.0 + h)) - float(jax.jit(loss)(1.0 - h))) / (2 * h)
+    assert np.isfinite(grad) and grad != 0.0
+    # central difference of a smooth float32 loss: O(h^2) truncation plus rounding / h
+    assert abs(grad - fd) < 0.05 * abs(fd) + 1e-3, (grad, fd)
+
+
+def test_spreads_draw_per_realisation_the_same_for_every_controller():
+    spec = realism.preset("realistic")
+    spec = realism.LoopSpec(**{**spec.__dict__, "spreads": (("servo_tau", 0.2),)})
+    draw = realism.spread_draw(spec)
+    keys = realisation_keys(0, 0, np.arange(8))
+    taus = np.array([float(draw(k, "servo_tau", 0.028)) for k in keys])
+    assert np.unique(taus).size == 8 and np.all(taus > 0)
+    again = np.array([float(draw(k, "servo_tau", 0.028)) for k in keys])
+    np.testing.assert_array_equal(taus, again)
+    assert float(draw(keys[0], "rotor_tau_up", 0.1)) == 0.1  # no spread: nominal
+
+
+@pytest.mark.parametrize(
+    "tables, key",
+    [
+        ({"actuators": {"servo_lag": 0.1}}, "actuators.servo_lag"),
+        ({"actuators": {"servo_tau_spread": 0.5}}, "actuators.servo_tau_spread"),
+        ({"sensors": {"enabled": True}}, "estimator.kind"),
+        ({"scenario": {"loop": "fancy"}}, "scenario.loop"),
+        ({"delay": {"steps": -1}}, "delay.steps"),
+        ({"actuators": {"servo_tau": 0.0}}, "actuators.servo_tau"),
+    ],
+)
+def test_bad_loop_tables_name_the_key(tables, key):
+    data = load_toml(resolve_path("paper", "scenarios"))
+    for t, v in tables.items():
+        data.setdefault(t, {}).update(v)
+    with pytest.raises(ConfigError) as err:
+        scenario_from_dict(data, "x.toml")
+    assert err.value.key == key, str(err.value)
+
+
+def test_paper_realistic_scenario_is_the_realistic_preset():
+    sc = load_scenario("paper_realistic")
+    assert sc.loop == realism.preset("realistic")
+    paper = load_scenario("paper")
+    assert sc.replace(loop=paper.loop, name=paper.name, description=paper.description,
+                      source=paper.source) == paper  # fmt: skip
