@@ -59,6 +59,9 @@ TARGET_OVER_NUMPY = 10.0
 TARGET_OVER_NUMBA = 2.0
 TARGET_COMPILE_COLD_S = 10.0
 TARGET_COMPILE_CACHED_S = 2.0
+# Target of issue 17: the realistic loop's time per realisation-step over the ideal loop's
+TARGET_REALISTIC_OVER_IDEAL = 1.7
+REALISTIC_SCENARIO = "paper_realistic"
 
 
 def import_benchmarks() -> tuple[ModuleType, ModuleType, ModuleType]:
@@ -108,10 +111,10 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def _scenario(duration: float):
+def _scenario(duration: float, name: str = "paper"):
     from coaxjax.config import load_scenario
 
-    return load_scenario("paper").replace(duration=duration)
+    return load_scenario(name).replace(duration=duration)
 
 
 def _realisation_steps(scenario: Any, n: int, steps: int) -> float:
@@ -133,7 +136,7 @@ def _jax_worker(spec: dict[str, Any]) -> dict[str, Any]:
     from coaxjax import controllers as ctl
     from coaxjax.rollout import make_batch_rollout, realisation_keys
 
-    sc = _scenario(spec["duration"])
+    sc = _scenario(spec["duration"], spec.get("scenario", "paper"))
     gains = ctl.default_gains(spec["controller"], sc.settings_for(spec["controller"]).get("form"))
     from jax.sharding import NamedSharding
     from jax.sharding import PartitionSpec as P
@@ -363,9 +366,13 @@ def run_bench(
     out: str | Path = "out/bench",
     as_json: bool = False,
     repeats: int = REPEATS,
+    realistic: bool = False,
 ) -> dict[str, Any]:
     """Measure and write DIR/summary.json; returns the summary (summary["message"]: the table
-    or, with as_json, the JSON text)."""
+    or, with as_json, the JSON text). realistic: also time the JAX loop of
+    configs/scenarios/paper_realistic.toml (servos, rotor lag, IMU, estimator, delay) in the
+    same run, right after the ideal one, and report its time per realisation-step over the
+    ideal loop's."""
     from coaxjax import results
 
     names, ns, d = _validate(realisations, duration, controllers)
@@ -389,6 +396,11 @@ def run_bench(
         cold = _spawn(base | {"impl": "jax", "time": True})
         cached = _spawn(base | {"impl": "jax", "time": False})
         entry: dict[str, Any] = {"jax": cold, "jax_cached": cached}
+        if realistic:
+            spec = base | {"impl": "jax", "time": True, "scenario": REALISTIC_SCENARIO}
+            shutil.rmtree(cache_dir, ignore_errors=True)
+            cache_dir.mkdir(parents=True, exist_ok=True)
+            entry["jax_realistic"] = _spawn(spec)
         if baselines:
             entry["numpy"] = _spawn(base | {"impl": "numpy"})
             entry["numba"] = _spawn(base | {"impl": "numba"})
@@ -438,6 +450,11 @@ def _headline(entry: dict[str, Any]) -> dict[str, Any]:
             h[f"{impl}_peak_rss_mb"] = max(r["peak_rss_mb"] for r in entry[impl]["rows"])
             h[f"{impl}_cpu_per_wall"] = b["cpu_per_wall"]
             h[f"jax_over_{impl}"] = h["jax_steps_per_s"] / b["steps_per_s"]
+    if "jax_realistic" in entry:
+        r = _best(entry["jax_realistic"]["rows"])
+        h["jax_realistic_steps_per_s"] = r["steps_per_s"] if r else None
+        if r and best:  # time per realisation-step, realistic over ideal (same N, same run)
+            h["realistic_time_over_ideal"] = best["steps_per_s"] / r["steps_per_s"]
     h["details"] = entry
     return h
 
@@ -457,6 +474,10 @@ def _targets(per: dict[str, Any]) -> dict[str, Any]:
         if h.get("jax_over_numpy") is not None:
             t["jax_ge_10x_numpy"] = h["jax_over_numpy"] >= TARGET_OVER_NUMPY
             t["jax_ge_2x_numba"] = h["jax_over_numba"] >= TARGET_OVER_NUMBA
+        if h.get("realistic_time_over_ideal") is not None:
+            t["realistic_le_1.7x_ideal"] = (
+                h["realistic_time_over_ideal"] <= TARGET_REALISTIC_OVER_IDEAL
+            )
         out[name] = t
     return out
 
@@ -520,6 +541,17 @@ def _table(s: dict[str, Any]) -> str:
         by_n = {r["n"]: r for r in h["details"]["jax"]["rows"]}
         rows.append([name, *[_fmt(by_n[n].get("steps_per_s")) for n in s["realisations"]]])
     lines.append(markdown_table(per_n, rows))
+    if any("jax_realistic_steps_per_s" in h for h in s["controllers"].values()):
+        head = ["controller", "JAX ideal", "JAX realistic", "time per step, realistic / ideal"]
+        rows = [
+            [
+                name, _fmt(h["jax_steps_per_s"]), _fmt(h.get("jax_realistic_steps_per_s")),
+                _fmt(h.get("realistic_time_over_ideal"), "{:.2f}"),
+            ]
+            for name, h in s["controllers"].items()
+        ]  # fmt: skip
+        lines.append(f"Realistic loop ({REALISTIC_SCENARIO}), same run, largest N:")
+        lines.append(markdown_table(head, rows))
     return "\n".join(lines)
 
 

@@ -167,6 +167,7 @@ def _cmd_bench(a: argparse.Namespace) -> dict[str, Any]:
         baselines=not a.no_baselines,
         out=a.out,
         as_json=a.json,
+        realistic=a.realistic,
     )
 
 
@@ -232,6 +233,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--duration", type=_positive_float, default=None, help="simulated s per run")
     p.add_argument("--controller", default="all", help="controller name or 'all'")
     p.add_argument("--no-baselines", action="store_true", help="time only the JAX path")
+    p.add_argument(
+        "--realistic",
+        action="store_true",
+        help="also time the realistic loop (scenario paper_realistic) in the same run",
+    )
     p.add_argument("--json", action="store_true", help="print summary.json instead of the table")
     return parser
 
