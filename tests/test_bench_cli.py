@@ -26,6 +26,7 @@ def bench_run(tmp_path_factory):
         "--controller",
         "pd",
         "--json",
+        "--realistic",
         "--out",
         str(out),
     ]
@@ -52,6 +53,12 @@ def test_bench_writes_summary_with_three_rates(bench_run):
     # baselines never run more steps than the JAX horizon (10 control steps here)
     assert all(r["steps"] <= 10 for r in pd["details"]["numpy"]["rows"])
     assert (out / "summary.md").is_file()
+    # --realistic: the realistic loop timed in the same run, its cost relative to the ideal
+    r = pd["jax_realistic_steps_per_s"]
+    assert isinstance(r, float) and math.isfinite(r) and r > 0
+    assert pd["realistic_time_over_ideal"] == pytest.approx(pd["jax_steps_per_s"] / r)
+    assert "realistic_le_1.7x_ideal" in summary["targets"]["pd"]
+    assert "Realistic loop" in (out / "summary.md").read_text()
 
 
 def test_bench_json_flag_prints_the_summary(bench_run):

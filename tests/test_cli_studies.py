@@ -70,6 +70,19 @@ def test_paper_tables(short, tmp_path):
     assert nominal["holds"] == (nominal["ours"] == "adaptive_backstepping")
 
 
+def test_simulate_on_the_realistic_loop_records_what_the_law_saw(short, tmp_path):
+    cfg = tmp_path / "short_realistic.toml"
+    cfg.write_text(SHORT.replace('name = "short"', 'name = "short"\nloop = "realistic"'))
+    assert main(["simulate", "--config", str(cfg), "--controller", "pd", "--out",
+                 str(tmp_path)]) == 0  # fmt: skip
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["scenario"]["loop"]["preset"] == "realistic"
+    assert s["scenario"]["loop"]["delay_steps"] == 2
+    z = np.load(tmp_path / "trajectory.npz")
+    assert z["pd/meas_angle"].shape == (100, 2) and z["pd/torque_cmd"].shape == (100, 3)
+    assert not np.array_equal(z["pd/meas_angle"], z["pd/state"][:, 6:8])
+
+
 @pytest.mark.parametrize(
     "argv, fragment",
     [
