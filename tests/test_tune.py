@@ -70,10 +70,10 @@ def tuned(tiny, tmp_path_factory):
 # ------------------------------------------------------------------------------ gradients
 
 
-def _x64_problem(name):
+def _x64_problem(name, scenario="paper"):
     """J(x) of the flattened log-gain parameters x (theta = 0: default gains), 1 s, two
     moderate-Dryden realisations, boundary layer eps = 0.03 (the default first stage)."""
-    sc = load_scenario("paper").replace(duration=1.0)
+    sc = load_scenario(scenario).replace(duration=1.0)
     spec = ObjectiveSpec(lambda_effort=1.0)
     form = sc.settings_for(name).get("form")  # the paper scenario's form, with its gains
     start = ctl.default_gains(name, form)
@@ -92,20 +92,30 @@ def test_gradient_matches_central_differences(name):
         _check_gradient(name)
 
 
-_PROBLEMS = {}  # name -> (x0, J, jitted vmap of jvp(J)): one compilation per law, shared
+def test_gradient_through_the_realistic_loop_matches_central_differences():
+    # servos, rotor lag, delay, IMU and complementary filter in the loop: the derivative flows
+    # through the lags and the filter (the noise is a constant of the gains). PD: a smooth law,
+    # so any mismatch is the new stages'. (HOSM's differentiators on noisy rates make its loss
+    # rough at h = 1e-5 on this loop: AD and central differences then disagree, docs/tuning.md.)
+    with jax.enable_x64(True):
+        _check_gradient("pd", "paper_realistic")
 
 
-def _jvp_problem(name):
-    if name not in _PROBLEMS:
-        flat, J = _x64_problem(name)
-        _PROBLEMS[name] = (flat, J, jax.jit(jax.vmap(lambda x, v: jax.jvp(J, (x,), (v,)))))
-    return _PROBLEMS[name]
+_PROBLEMS = {}  # (name, scenario) -> (x0, J, jitted vmap of jvp(J)): one compilation, shared
 
 
-def _values_and_derivatives(name, h):
+def _jvp_problem(name, scenario="paper"):
+    if (name, scenario) not in _PROBLEMS:
+        flat, J = _x64_problem(name, scenario)
+        jvp = jax.jit(jax.vmap(lambda x, v: jax.jvp(J, (x,), (v,))))
+        _PROBLEMS[name, scenario] = (flat, J, jvp)
+    return _PROBLEMS[name, scenario]
+
+
+def _values_and_derivatives(name, h, scenario="paper"):
     """J(x0), J(x0 + h e_i), J(x0 - h e_i) and the forward-mode derivatives dJ/dx_i at x0 (the AD
     gradient as tuning computes it), all from one compiled program."""
-    flat, _, jvp = _jvp_problem(name)
+    flat, _, jvp = _jvp_problem(name, scenario)
     n = flat.size
     eye = jnp.eye(n, dtype=flat.dtype)
     points = jnp.concatenate([jnp.tile(flat, (n, 1)), flat + h * eye, flat - h * eye])
@@ -116,9 +126,9 @@ def _values_and_derivatives(name, h):
     return v[0], v[n : 2 * n], v[2 * n :], np.asarray(derivs[:n])
 
 
-def _check_gradient(name):
+def _check_gradient(name, scenario="paper"):
     h = 1e-5
-    _, plus, minus, ad = _values_and_derivatives(name, h)
+    _, plus, minus, ad = _values_and_derivatives(name, h, scenario)
     fd = (plus - minus) / (2 * h)
     scale = np.max(np.abs(ad))
     assert np.all(np.isfinite(ad)) and scale > 0
