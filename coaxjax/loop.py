@@ -6,6 +6,9 @@ A `Stage` is a NamedTuple of two pure functions (optax's GradientTransformation 
                                            maps it over the lanes, so its leaves get a last
                                            lane axis N)
   step(bus, state) -> (bus, state)         one control period on lane-minor signals
+  block(state) -> state                    optional: once per gust period (every
+                                           scenario.gust_every control periods, before them),
+                                           for slow processes such as a bias random walk
 
 `bus` is a dict of named signals (leaves (..., N), the lanes last) that each stage reads and
 adds to: the loop seeds it with the step index `k`, the time `t`, the true plant state `x`
@@ -33,6 +36,7 @@ class Stage(NamedTuple):
 
     init: Callable[[Any, Any, Any], Any]
     step: Callable[[Bus, Any], tuple[Bus, Any]]
+    block: Callable[[Any], Any] | None = None
 
 
 def stateless(step: Callable[[Bus], Bus]) -> Stage:
@@ -53,4 +57,9 @@ def chain(*stages: Stage) -> Stage:
             new.append(st)
         return bus, tuple(new)
 
-    return Stage(init, step)
+    def block(state: tuple) -> tuple:
+        return tuple(
+            st if s.block is None else s.block(st) for s, st in zip(stages, state, strict=True)
+        )
+
+    return Stage(init, step, block)

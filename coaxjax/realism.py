@@ -128,16 +128,17 @@ def spread_draw(spec: LoopSpec):
     return draw
 
 
-def sensing_stages(spec: LoopSpec, nominal, dt: float, velocity0) -> tuple:
+def sensing_stages(spec: LoopSpec, nominal, dt: float, velocity0, block_dt: float) -> tuple:
     """(sensors, estimator) stages, or () when the controller sees the true state.
 
-    nominal: VehicleParams (g); velocity0: (3,) initial velocity [m/s]."""
+    nominal: VehicleParams (g); velocity0: (3,) initial velocity [m/s]; block_dt: the gust
+    period [s], at which the IMU's bias random walks advance."""
     if not spec.sensors:
         if spec.estimator != "truth":
             raise ValueError("an estimator needs sensors (sensors = true)")
         return ()
     draw = spread_draw(spec)
-    imu = make_imu(spec.imu(), dt, nominal.g, velocity0, draw)
+    imu = make_imu(spec.imu(), dt, nominal.g, velocity0, block_dt, draw)
     if spec.estimator == "truth":
         raise ValueError("sensors need an estimator (estimator = 'complementary')")
     return imu, make_complementary_filter(spec.time_constant, dt, draw)

@@ -261,7 +261,9 @@ def _make_lane_loop(scenario: Scenario, controller: str, eps: float, record_ever
     guidance_stage = _guidance_stage(scenario)
     _, vel0, _ = guidance.path_derivatives(guidance.make_path(scenario.path), jnp.zeros(()))
     spec = scenario.loop or realism.LoopSpec()  # None: the ideal loop
-    sensing = realism.sensing_stages(spec, nominal, dt, vel0)  # (sensors, estimator) or ()
+    sensing = realism.sensing_stages(
+        spec, nominal, dt, vel0, gust_every * dt
+    )  # (sensors, estimator) or ()
     actuation = realism.actuation_stages(spec, nominal, dt)  # (servo, rotor, delay) or ()
     metrics_stage = _metrics_stage(scenario, nominal)
 
@@ -299,7 +301,7 @@ def _make_lane_loop(scenario: Scenario, controller: str, eps: float, record_ever
         def gust_block(s: LoopState, b):
             # one gust sample, held over gust_every control periods (sample-and-hold)
             wind, gust = gust_step(s.gust)
-            s = s._replace(gust=gust)
+            s = s._replace(gust=gust, stages=closed_loop.block(s.stages))
             ks = b * gust_every + jnp.arange(gust_every, dtype=jnp.int32)
             return jax.lax.scan(lambda c, k: control_step(c, k, wind), s, ks)
 

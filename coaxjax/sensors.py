@@ -3,8 +3,9 @@ the control rate.
 
 Noise model (Kalibr "IMU noise model", the one rotors_simulator's gazebo_imu_plugin implements):
 each axis reads the truth plus a bias plus white noise,
-  gyro   = omega + b_g + sigma_g / sqrt(dt) n,     b_g(k+1) = b_g(k) + sigma_bg sqrt(dt) n'
-  accel  = f_b   + b_a + sigma_a / sqrt(dt) n'',   b_a(k+1) = b_a(k) + sigma_ba sqrt(dt) n'''
+  gyro   = omega + b_g + sigma_g / sqrt(dt) n,     b_g(j+1) = b_g(j) + sigma_bg sqrt(T) n'
+  accel  = f_b   + b_a + sigma_a / sqrt(dt) n'',   b_a(j+1) = b_a(j) + sigma_ba sqrt(T) n'''
+(the biases step once per period T, the gust period: `make_imu`)
 with sigma_g [rad/s/sqrt(Hz)] and sigma_a [m/s^2/sqrt(Hz)] the noise densities, sigma_bg
 [rad/s^2/sqrt(Hz)] and sigma_ba [m/s^3/sqrt(Hz)] the bias random walks, the biases starting at a
 turn-on value drawn N(0, sigma_on) per realisation, and n, n', ... independent standard normals.
@@ -21,17 +22,16 @@ gusts are unchanged by switching the sensors on and every controller sees the sa
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from coaxjax import fastmath
-from coaxjax.gusts.noise import normal_at
+from coaxjax.gusts.noise import key_words, normal_at, normal_at_words
 from coaxjax.loop import Bus, Stage
 
 SENSOR_STREAM = 0x5E4501  # fold_in tag of the sensor noise stream (never a realisation index)
-BIAS_EVERY = 10  # control steps per bias random-walk step
 
 
 class ImuParams(NamedTuple):
@@ -46,8 +46,9 @@ class ImuParams(NamedTuple):
 
 
 class ImuState(NamedTuple):
-    key_white: jax.Array  # () key of the white-noise draws (one per control step)
-    key_walk: jax.Array  # () key of the bias random-walk draws (one per BIAS_EVERY steps)
+    key_white: Any  # (2,) uint32 words of the white-noise key (float32) or the typed key
+    key_walk: jax.Array  # () key of the bias random-walk draws (one per block)
+    walk_step: jnp.ndarray  # () int32, bias random-walk steps so far
     bias: jnp.ndarray  # (5,) gyro roll/pitch axes [rad/s], accelerometer x, y, z [m/s^2]
     velocity: jnp.ndarray  # (3,) inertial velocity of the previous sample [m/s]
     scales: jnp.ndarray  # (4,) per-sample sigmas: gyro white, gyro walk, accel white, walk
@@ -65,19 +66,28 @@ def specific_force(trig, accel, g: float) -> jnp.ndarray:
     return jnp.stack([fx, fy, fz])
 
 
-def make_imu(params: ImuParams, dt: float, g: float, velocity0, draw=None) -> Stage:
+def _fast(dtype) -> bool:
+    """float32 with default threefry keys: the white noise comes from the key's words."""
+    default = jax.random.key_impl(jax.random.key(0))
+    return dtype == jnp.float32 and str(default) == "threefry2x32"
+
+
+def make_imu(
+    params: ImuParams, dt: float, g: float, velocity0, block_dt: float, draw=None
+) -> Stage:
     """IMU stage. velocity0: (3,) initial inertial velocity [m/s] (the first sample sees no
-    acceleration). draw(key, name, value) -> per-realisation setting, or None.
+    acceleration); block_dt: the period of the loop's `block` hook (the gust period) [s].
+    draw(key, name, value) -> per-realisation setting, or None.
 
     Reads k, x (12, N), trig; writes gyro (2, N) [rad/s] and accel (3, N) [m/s^2].
-    White noise is drawn at every control step; the bias random walks advance every
-    BIAS_EVERY steps with increments sigma sqrt(BIAS_EVERY dt) (the walk sampled at that
-    period and held: the same Allan deviation for averaging times above BIAS_EVERY dt,
-    tests/test_realism.py), which halves the noise draws per step (docs/closed_loop.md).
+    White noise is drawn at every control step; the bias random walks advance once per
+    block_dt with increments sigma sqrt(block_dt) (the walk sampled at that period and held:
+    the same Allan deviation for averaging times above block_dt, tests/test_realism.py), which
+    keeps the per-step draws to the five white-noise normals (docs/closed_loop.md).
     """
     names = ImuParams._fields
     white = 1.0 / math.sqrt(dt)
-    walk = math.sqrt(BIAS_EVERY * dt)
+    walk = math.sqrt(block_dt)
 
     def init(gains, key, intensity):
         skey = jax.random.fold_in(key, SENSOR_STREAM)
@@ -95,22 +105,26 @@ def make_imu(params: ImuParams, dt: float, g: float, velocity0, draw=None) -> St
             p.accel_noise_density * white, p.accel_random_walk * walk,
         ])  # fmt: skip
         bias = jnp.concatenate([p.gyro_turn_on_bias * z[0:2], p.accel_turn_on_bias * z[2:5]])
-        return ImuState(k_white, k_walk, bias, v0, scales)
+        state = ImuState(k_white, k_walk, jnp.zeros((), jnp.int32), bias, v0, scales)
+        return state._replace(key_white=key_words(k_white)) if _fast(z.dtype) else state
 
     def step(bus: Bus, s: ImuState):
         x, k = bus["x"], bus["k"]
         # this step's white noise (5, N), computed once (fastmath.materialize)
-        n = fastmath.materialize(normal_at(s.key_white, k, 5, x.dtype))
+        if _fast(x.dtype):  # jax.random.normal(fold_in(key_white, k), (5,)), bit for bit
+            n = normal_at_words(s.key_white[0], s.key_white[1], k, 5)
+        else:
+            n = normal_at(s.key_white, k, 5, x.dtype)
+        n = fastmath.materialize(n)
         gyro = x[9:11] + s.bias[0:2] + s.scales[0] * n[0:2]
         vel = x[3:6]
         f = specific_force(bus["trig"], (vel - s.velocity) / dt, g)
         accel = f + s.bias[2:5] + s.scales[2] * n[2:5]
+        return bus | {"gyro": gyro, "accel": accel}, s._replace(velocity=vel)
 
-        def advance(bias):  # one step of both bias random walks
-            m = normal_at(s.key_walk, k // BIAS_EVERY, 5, x.dtype)
-            return bias + jnp.concatenate([s.scales[1] * m[0:2], s.scales[3] * m[2:5]])
+    def block(s: ImuState) -> ImuState:  # one step of both bias random walks
+        m = normal_at(s.key_walk, s.walk_step, 5, s.bias.dtype)
+        bias = s.bias + jnp.concatenate([s.scales[1] * m[0:2], s.scales[3] * m[2:5]])
+        return s._replace(bias=bias, walk_step=s.walk_step + 1)
 
-        bias = jax.lax.cond(k % BIAS_EVERY == BIAS_EVERY - 1, advance, lambda b: b, s.bias)
-        return bus | {"gyro": gyro, "accel": accel}, s._replace(bias=bias, velocity=vel)
-
-    return Stage(init, step)
+    return Stage(init, step, block)

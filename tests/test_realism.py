@@ -18,9 +18,10 @@ from coaxjax.delay import make_delay
 from coaxjax.dynamics import angle_trig
 from coaxjax.estimators import accel_tilt, complementary_update, make_complementary_filter
 from coaxjax.rollout import make_batch_rollout, make_rollout, realisation_keys
-from coaxjax.sensors import BIAS_EVERY, ImuParams, make_imu, specific_force
+from coaxjax.sensors import ImuParams, make_imu, specific_force
 
 DT = 1e-3
+BLOCK = 10  # control periods per gust period (the paper scenario's): the IMU's block hook
 
 
 def _lanes_init(stage, keys):
@@ -110,17 +111,22 @@ def test_delay_is_exact(k):
 
 
 def _imu_record(params, n_lanes, n_steps, angles=(0.0, 0.0), seed=0):
-    """gyro (n_steps, 2, N), accel (n_steps, 3, N) of an IMU at rest at the given tilt."""
-    imu = make_imu(params, DT, 9.81, jnp.zeros(3))
+    """gyro (n_steps, 2, N), accel (n_steps, 3, N) of an IMU at rest at the given tilt, driven
+    as the rollout drives it: `block` once per BLOCK control steps, before them."""
+    imu = make_imu(params, DT, 9.81, jnp.zeros(3), BLOCK * DT)
     s0 = _lanes_init(imu, realisation_keys(seed, 0, np.arange(n_lanes)))
     x = jnp.zeros((12, n_lanes)).at[6].set(angles[0]).at[7].set(angles[1])
     trig = angle_trig(x)
 
-    def body(s, k):
+    def step(s, k):
         bus, s = imu.step({"k": k, "x": x, "trig": trig}, s)
         return s, (bus["gyro"], bus["accel"])
 
-    _, (gyro, accel) = jax.jit(lambda s: jax.lax.scan(body, s, jnp.arange(n_steps)))(s0)
+    def block(s, b):
+        return jax.lax.scan(step, imu.block(s), b * BLOCK + jnp.arange(BLOCK))
+
+    run = jax.jit(lambda s: jax.lax.scan(block, s, jnp.arange(n_steps // BLOCK))[1])
+    gyro, accel = (a.reshape(n_steps, *a.shape[2:]) for a in run(s0))
     return np.asarray(gyro, np.float64), np.asarray(accel, np.float64)
 
 
@@ -156,13 +162,12 @@ def test_gyro_bias_random_walk_allan_slope():
     walk = 3.8785e-5 * 100  # rad/s^2/sqrt(Hz), scaled up: only the slope and ratio matter
     gyro, _ = _imu_record(ZERO._replace(gyro_random_walk=walk), 32, 60_000)
     y = gyro.reshape(gyro.shape[0], -1)
-    ms = np.array([200, 400, 800, 1600, 3200])  # tau = 0.2 ... 3.2 s >> BIAS_EVERY dt
+    ms = np.array([200, 400, 800, 1600, 3200])  # tau = 0.2 ... 3.2 s >> the 10 ms walk step
     adev = np.array([_allan(y, m) for m in ms])
     slope = np.polyfit(np.log(ms), np.log(adev), 1)[0]
     assert abs(slope - 0.5) < 0.08, slope  # rate random walk: +1/2 (IEEE 952 Table C.1)
     # level K sqrt(tau / 3); 64 records of 60 s: the estimate scatters by ~10 % at 3 s
     np.testing.assert_allclose(adev, walk * np.sqrt(ms * DT / 3.0), rtol=0.2)
-    assert BIAS_EVERY * DT < 0.1 * ms[0] * DT
 
 
 def test_sensor_stream_is_the_realisation_keys_own():

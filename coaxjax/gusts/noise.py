@@ -59,11 +59,25 @@ def normal_at(key: jax.Array, k: jnp.ndarray, n: int, dtype) -> jnp.ndarray:
         k = jnp.broadcast_to(k, key.shape)
         return jax.vmap(one, out_axes=-1)(key.reshape(-1), k.reshape(-1)).reshape(n, *key.shape)
     kd = jax.random.key_data(key)  # (*lanes, 2) uint32
-    zero = jnp.zeros(key.shape, jnp.uint32)
+    return normal_at_words(kd[..., 0], kd[..., 1], k, n)
+
+
+def key_words(key: jax.Array) -> jnp.ndarray:
+    """(2, *lanes) uint32: the two words of default threefry keys, component-major (lane-minor),
+    for `normal_at_words`."""
+    return jnp.moveaxis(jax.random.key_data(key), -1, 0)
+
+
+def normal_at_words(k1: jnp.ndarray, k2: jnp.ndarray, k: jnp.ndarray, n: int) -> jnp.ndarray:
+    """`normal_at` (float32) from the key's two uint32 words k1, k2 (shape lanes) rather than
+    the typed key: the same bits. A carry that stores the words as contiguous (2, N) rows
+    (`key_words`) keeps the hash in unit-stride vector code; the typed key's (N, 2) data is
+    read with stride 2 at every step."""
+    zero = jnp.zeros(jnp.shape(k1), jnp.uint32)
     # fold_in(key, k) = threefry(key, (0, k)) (the uint32 k as a 64-bit seed: high word 0)
-    f1, f2 = threefry2x32(kd[..., 0], kd[..., 1], zero, jnp.asarray(k).astype(jnp.uint32))
+    f1, f2 = threefry2x32(k1, k2, zero, jnp.asarray(k).astype(jnp.uint32))
     # random bits of shape (n,): threefry(folded key, (0, i)), the two words xor-ed
-    i = jnp.arange(n, dtype=jnp.uint32).reshape((n,) + (1,) * key.ndim)
+    i = jnp.arange(n, dtype=jnp.uint32).reshape((n,) + (1,) * jnp.ndim(k1))
     b1, b2 = threefry2x32(f1, f2, jnp.zeros_like(i), i)
     bits = b1 ^ b2
     # uniform on [lo, 1): 23 mantissa bits under the exponent of 1.0, as jax.random.uniform
