@@ -135,7 +135,7 @@ ZERO = ImuParams(0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 def test_gyro_white_noise_psd_matches_density():
     sigma = 3.3937e-4  # ADIS16448 (rotors_simulator default), rad/s/sqrt(Hz)
-    gyro, _ = _imu_record(ZERO._replace(gyro_noise_density=sigma), 16, 8192)
+    gyro, _ = _imu_record(ZERO._replace(gyro_noise_density=sigma), 16, 8000)
     f, p = scipy.signal.welch(gyro, fs=1.0 / DT, nperseg=512, axis=0)  # one-sided PSD
     band = p[1:-1]  # drop DC and Nyquist bins (half weight)
     lane_means = band.mean(axis=0).ravel() / (2.0 * sigma**2)  # one-sided = 2 x two-sided
