@@ -105,9 +105,9 @@ def test_no_import_cycles():
 # Modules not named here (new packages) are not checked until they are added.
 LAYERS = (
     ("validation", "resources", "vehicle", "fastmath", "integrators", "metrics", "stats",
-     "findings", "results", "rundir", "worker"),
+     "findings", "results", "rundir", "worker", "loop"),
     ("dynamics", "guidance"),
-    ("controllers", "gusts"),
+    ("controllers", "gusts", "actuators", "delay", "sensors", "estimators", "realism"),
     ("config",),
     ("rollout",),
     ("plots",),
