@@ -20,6 +20,13 @@ Metrics accumulate inside the scan; the trajectory is stored only when `record_e
 decimated by that many control steps. The gust is sampled every `scenario.gust_dt` (a multiple
 of the control period; the gust filters are discretised exactly at that step) and held in
 between.
+
+One control period is a chain of stages (coaxjax.loop, composed like optax.chain), each an
+(init, step) pair with its own state in the carry: guidance -> [sensors -> estimator] ->
+controller -> [servo -> rotor lag -> delay] -> plant -> metrics. The bracketed stages come from
+the scenario's `loop` (coaxjax.realism: presets `ideal`, where they are absent and the results
+are those of the idealised loop bit for bit, and `realistic`); a stage's optional `block` runs
+once per gust period. Adding a stage is adding it to the chain in `_make_lane_loop`.
 """
 
 from __future__ import annotations
