@@ -233,8 +233,10 @@ def test_resume_with_another_budget_is_refused(tuned, tiny, capsys):
 
 def _metrics(e_roll, e_pitch, u_roll, u_pitch, failed, t_fail):
     z = np.zeros_like(np.asarray(e_roll, np.float64))
-    return Metrics(*[jnp.asarray(x) for x in (e_roll, e_pitch, u_roll, u_pitch, z + 0.5, z, z,
-                                              z, z, z, z, z, failed, t_fail)])  # fmt: skip
+    given = {"l2_error_roll": e_roll, "l2_error_pitch": e_pitch, "l2_effort_roll": u_roll,
+             "l2_effort_pitch": u_pitch, "rms_position_error": z + 0.5, "failed": failed,
+             "failure_time": t_fail}  # fmt: skip
+    return Metrics(**{k: jnp.asarray(given.get(k, z)) for k in Metrics._fields})
 
 
 def test_cost_units_and_failure_penalty():
