@@ -287,9 +287,10 @@ def test_realistic_loop_every_controller_runs_and_is_order_independent(realistic
     perm = np.random.default_rng(0).permutation(64)
     for name in ctl.CONTROLLERS:
         f = jax.jit(make_batch_rollout(realistic, name))
-        m = f(ctl.default_gains(name), keys, 3.0)
+        g = ctl.default_gains(name, realistic.settings_for(name).get("form"))
+        m = f(g, keys, 3.0)
         assert not np.any(m.failed), name
-        mp = f(ctl.default_gains(name), keys[perm], 3.0)
+        mp = f(g, keys[perm], 3.0)
         np.testing.assert_array_equal(
             np.asarray(mp.l2_error_roll), np.asarray(m.l2_error_roll)[perm]
         )
