@@ -180,15 +180,20 @@ def test_resume_refuses_edited_input_files(edited, tmp_path, capsys):
 # ---------------------------------------------- 2 and 5. lock, and Ctrl-C, with real processes
 
 
-def test_second_run_is_refused_and_ctrl_c_stops_at_once(tmp_path):
+def test_second_run_is_refused_and_ctrl_c_stops_at_once(tmp_path, capsys):
     long = tmp_path / "long.toml"
     long.write_text(LONG_SWEEP)
     out = tmp_path / "o"
     with _background("sweep", long, "--out", out) as first:
         _wait_for(lambda: any((out / "chunks").glob("*/manifest.json")), first)
         before = _snapshot(out)
-        for flags in ([], ["--resume"], ["--overwrite"]):
-            rc, err = _run("sweep", long, "--out", out, *flags)
+        # a second process (`python -m coaxjax`), then the test's own process, which is also
+        # not the lock holder: the flock must refuse both, with every flag
+        rc, err = _run("sweep", long, "--out", out)
+        assert rc == 2, err
+        _one_line(err, "--out", str(out), "in use by another coaxjax run")
+        for flags in (["--resume"], ["--overwrite"]):
+            rc, err = _cli(capsys, "sweep", long, "--out", out, *flags)
             assert rc == 2, err
             _one_line(err, "--out", str(out), "in use by another coaxjax run")
         assert _snapshot(out) == before and first.poll() is None  # the first one goes on
@@ -363,14 +368,18 @@ def _damage(path: Path, how: str) -> None:
 
 @pytest.mark.parametrize("what,how", [("chunk", "truncate"), ("chunk", "flip"),
                                       ("manifest", "garbage")])  # fmt: skip
-def test_damaged_sweep_files_are_named_and_recomputed(what, how, finished, sweep_file, tmp_path):
+def test_damaged_sweep_files_are_named_and_recomputed(what, how, finished, sweep_file, tmp_path,
+                                                       capsys):  # fmt: skip
     out = tmp_path / "o"
     shutil.copytree(finished, out)
     cache = _cache(out)
     target = sorted(cache.rglob("*.npz"))[1] if what == "chunk" else cache / "manifest.json"
     _damage(target, how)
-    rc, err = _run("sweep", sweep_file, "--out", out)  # without --resume: refused, untouched
+    before = _snapshot(out)
+    rc, err = _cli(capsys, "sweep", sweep_file, "--out", out)  # without --resume: refused
     assert rc == 2, err
+    _one_line(err, str(out))
+    assert _snapshot(out) == before  # untouched
     rc, err = _run("sweep", sweep_file, "--out", out, "--resume")
     assert rc == 0, err
     warn = [ln for ln in err.splitlines() if "warning" in ln]
@@ -389,14 +398,17 @@ def tuned(tmp_path_factory) -> tuple[Path, list[str]]:
     return base / "ref", argv
 
 
-def test_damaged_tuning_checkpoint_is_named_and_recomputed(tuned, tmp_path):
+def test_damaged_tuning_checkpoint_is_named_and_recomputed(tuned, tmp_path, capsys):
     ref, argv = tuned
     out = tmp_path / "o"
     shutil.copytree(ref, out)
     ck = out / "checkpoints" / "pd.npz"
     _damage(ck, "truncate")
-    rc, err = _run(*argv, "--out", out)  # without --resume: refused, untouched
+    before = _snapshot(out)
+    rc, err = _cli(capsys, *argv, "--out", out)  # without --resume: refused
     assert rc == 2, err
+    _one_line(err, str(out))
+    assert _snapshot(out) == before  # untouched
     rc, err = _run(*argv, "--out", out, "--resume")
     assert rc == 0, err
     warn = [ln for ln in err.splitlines() if "warning" in ln]
@@ -492,7 +504,7 @@ def test_out_must_be_a_directory(command, kind, sweep_file, tmp_path, capsys, mo
 
 
 def test_sigkill_during_a_write_leaves_no_temporaries_after_resume(finished, sweep_file,
-                                                                   tmp_path):  # fmt: skip
+                                                                   tmp_path, capsys):  # fmt: skip
     """SIGKILL while a chunk is being written (np.savez made slow to catch the moment): the
     .tmp file is left, no chunk is half-written, --resume removes it and ends bit-identical."""
     out = tmp_path / "o"
@@ -510,7 +522,7 @@ def test_sigkill_during_a_write_leaves_no_temporaries_after_resume(finished, swe
         proc.wait()
     tmps = list(out.rglob(".*.tmp"))
     assert tmps and not list(out.rglob("*.npz"))  # killed inside the first chunk's write
-    rc, err = _run("sweep", sweep_file, "--out", out, "--resume")
+    rc, err = _cli(capsys, "sweep", sweep_file, "--out", out, "--resume")
     assert rc == 0, err
     assert not list(out.rglob(".*.tmp"))
     _same(out, finished)
@@ -531,10 +543,11 @@ def test_tiny_dt_message_is_short(dt, tmp_path, capsys):
     assert len(line) < 200 and not re.search(r"\d{20}", line), line
 
 
-def test_stale_lock_of_a_dead_process_does_not_block(finished, sweep_file, tmp_path):
+def test_stale_lock_of_a_dead_process_does_not_block(finished, sweep_file, tmp_path, capsys):
     """The lock is a flock: a run killed with SIGKILL leaves the file but not the lock."""
     out = tmp_path / "o"
     shutil.copytree(finished, out)
     (out / LOCK_NAME).write_text("99999999\n")
-    rc, err = _run("sweep", sweep_file, "--out", out, "--resume")
+    rc, err = _cli(capsys, "sweep", sweep_file, "--out", out, "--resume")
     assert rc == 0, err
+    _same(out, finished)
