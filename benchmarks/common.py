@@ -300,7 +300,7 @@ def dryden_lengths(altitude_m: float, scales: str = "mil") -> tuple[np.ndarray, 
 
 
 def dryden_filter(scenario: Any, intensity: float) -> GustFilter:
-    """Dryden bank (MIL-F-8785C) for the scenario's altitude, hover airspeed floor, dt.
+    """Dryden bank (MIL-F-8785C) for the scenario's altitude, air-relative speed and dt.
 
     H_u = sigma_u sqrt(2 L_u / (pi V)) / (1 + (L_u/V) s),
     H_v,w = sigma sqrt(L / (pi V)) (1 + sqrt(3) (L/V) s) / (1 + (L/V) s)^2, white noise of
@@ -313,8 +313,11 @@ def dryden_filter(scenario: Any, intensity: float) -> GustFilter:
             f"in-loop reference gusts implement Dryden only, not {scenario.gust}"
         )
     opts = dict(scenario.gust_options)
-    mean = np.asarray(opts.get("mean_wind", (0.0, 0.0, 0.0)), np.float64)
-    V = max(float(np.hypot.reduce(mean)), float(opts.get("airspeed_floor", 2.0)))
+    mean = np.asarray(scenario.mean_wind, np.float64)  # the rollout adds it to the gust
+    # Taylor's air-relative speed as the JAX model resolves it: airspeed, else |mean wind|
+    V = float(opts["airspeed"]) if "airspeed" in opts else float(np.hypot.reduce(mean))
+    if V <= 0.0:
+        raise ValueError("Dryden reference gusts need a mean wind or airspeed (no floor)")
     L, ratio = dryden_lengths(scenario.path.altitude, opts.get("scales", "mil"))
     sigma = intensity * ratio
     blocks = []

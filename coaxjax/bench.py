@@ -111,7 +111,9 @@ def _peak_rss_mb() -> float:
 def _scenario(duration: float):
     from coaxjax.config import load_scenario
 
-    return load_scenario("paper").replace(duration=duration)
+    # throughput of the loop itself: no burn-in (the NumPy / Numba references have none, and
+    # every step counted is a step of the window); the paper scenario's wind stays on
+    return load_scenario("paper").replace(duration=duration, burn_in=0.0)
 
 
 def _realisation_steps(scenario: Any, n: int, steps: int) -> float:

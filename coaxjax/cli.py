@@ -103,6 +103,7 @@ def _cmd_gust(a: argparse.Namespace) -> dict[str, Any]:
         intensity=a.intensity,
         airspeed=a.airspeed,
         altitude=a.altitude,
+        mean_wind=a.mean_wind,
         duration=a.duration,
         dt=a.dt,
         seed=a.seed,
@@ -192,6 +193,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", required=True, help="gust model name (dryden, von_karman, ...)")
     p.add_argument("--intensity", default="light", help="number [m/s] or preset name")
     p.add_argument("--airspeed", type=_nonnegative_float, default=None, help="m/s")
+    p.add_argument(
+        "--mean-wind",
+        type=_nonnegative_float,
+        default=None,
+        metavar="SPEED",
+        help="mean wind at the flight altitude [m/s], along +x: added to the turbulence and "
+        "its air-relative speed (Taylor) unless --airspeed is given",
+    )
     p.add_argument("--altitude", type=_positive_float, default=None, help="m")
     p.add_argument("--duration", type=_positive_float, required=True, help="s")
     p.add_argument("--dt", type=_positive_float, required=True, help="s")

@@ -9,13 +9,22 @@ lookup in `coaxjax.resources`; both are re-exported here for existing callers
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 from coaxjax import guidance
+from coaxjax import wind as wind_mod
 from coaxjax.controllers import CONTROLLERS, check_settings
-from coaxjax.gusts import gust_from_dict
+from coaxjax.gusts import (
+    OPTIONS,
+    TURBULENCE,
+    check_taylor,
+    gust_from_dict,
+    gust_parameters,
+    turbulence_report,
+)
 from coaxjax.resources import REPO_ROOT, resolve_path
 from coaxjax.validation import (
     ConfigError,
@@ -84,6 +93,7 @@ SCENARIO_KEYS = {
         "description",
         "duration",
         "t0",
+        "burn_in",
         "control_dt",
         "gust_dt",
         "plant_substeps",
@@ -125,6 +135,7 @@ class Scenario:
     description: str = ""
     duration: float = 30.0
     t0: float = 0.0
+    burn_in: float = 0.0  # s before t = 0 holding the path start, metrics off (rollout.py)
     control_dt: float = 1e-3
     gust_dt: float = 1e-2
     plant_substeps: int = 1
@@ -136,6 +147,8 @@ class Scenario:
     intensity: float = 0.0
     gust_options: tuple[tuple[str, Any], ...] = ()
     gust_drag: bool = True
+    mean_wind: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s, inertial, from [wind]
+    wind: Any = None  # wind.WindSpec of the [wind] table (None: no mean wind)
     outer_loop: Any = None  # guidance.OuterLoopGains
     altitude_loop: Any = None  # guidance.AltitudeGains
     yaw_loop: Any = None  # guidance.YawGains
@@ -151,6 +164,11 @@ class Scenario:
         return int(round(self.duration / self.control_dt))
 
     @property
+    def n_burn_steps(self) -> int:
+        """Control steps of the burn-in before t = 0."""
+        return int(round(self.burn_in / self.control_dt))
+
+    @property
     def gust_every(self) -> int:
         """Control periods per gust sample."""
         return max(1, int(round(self.gust_dt / self.control_dt)))
@@ -161,13 +179,48 @@ class Scenario:
     def replace(self, **fields: Any) -> Scenario:
         return dataclasses.replace(self, **fields)
 
+    def with_gust(self, gust: str) -> Scenario:
+        """The scenario with gust model `gust`: options of the old model it lacks are dropped."""
+        if gust == self.gust:
+            return self
+        keep = set(OPTIONS[gust]) | {"airspeed", "altitude"}
+        opts = tuple((k, v) for k, v in self.gust_options if k in keep)
+        return self.replace(gust=gust, gust_options=opts)
+
+    def with_burn_in(self, value: Any, source: Any, key: str) -> Scenario:
+        """The scenario with burn-in `value` [s] (>= 0, a whole multiple of gust_dt)."""
+        value = as_float(value, source, key, nonnegative=True)
+        blocks = value / self.gust_dt
+        if abs(blocks - round(blocks)) > 1e-6:
+            raise ConfigError(
+                source, key, f"must be a whole multiple of gust_dt ({self.gust_dt} s)"
+            )
+        return self.replace(burn_in=value)
+
+    def check_intensity(self, intensity: float, source: Any, key: str) -> None:
+        """Refuse an intensity at which the scenario's turbulence violates Taylor (3 sigma_u)."""
+        opts = {"altitude": self.path.altitude, **dict(self.gust_options)}
+        check_taylor(self.gust, intensity, source, key, **opts)
+
+    def turbulence(self, intensity: float | None = None) -> dict[str, Any]:
+        """The summary.json `turbulence` block at `intensity` (default: the scenario's)."""
+        opts = {"altitude": self.path.altitude, **dict(self.gust_options)}
+        x = self.intensity if intensity is None else intensity
+        rep = turbulence_report(self.gust, x, opts, self.t0, self.burn_in)
+        rep["mean_wind"] = list(self.mean_wind)  # the rollout adds the scenario's mean wind
+        return rep
+
     def to_dict(self) -> dict[str, Any]:
         """A plain (TOML/JSON-able) record of every resolved setting."""
         d = {
             f.name: getattr(self, f.name)
             for f in dataclasses.fields(self)
-            if f.name not in ("vehicle", "path", "outer_loop", "altitude_loop", "yaw_loop")
+            if f.name not in ("vehicle", "path", "outer_loop", "altitude_loop", "yaw_loop", "wind")
         }
+        d["wind"] = self.wind._asdict() if self.wind is not None else {}
+        if d["wind"].get("speed", 0.0) is None:
+            d["wind"]["speed"] = "from_intensity"
+        d["mean_wind"] = list(self.mean_wind)
         d["vehicle"] = {k: float(v) for k, v in dataclasses.asdict(self.vehicle).items()}
         d["path"] = dataclasses.asdict(self.path)
         d["outer_loop"] = self.outer_loop._asdict()
@@ -216,7 +269,7 @@ def _floats(table, keys, source, prefix, positive=False):
 
 def scenario_from_dict(data: Mapping[str, Any], source: Any) -> Scenario:
     """Validate a scenario TOML document and resolve it into a `Scenario`."""
-    check_keys(data, [*SCENARIO_KEYS, "gust", "controllers"], source)
+    check_keys(data, [*SCENARIO_KEYS, "gust", "wind", "controllers"], source)
     sc = get_table(data, "scenario", source)
     check_keys(sc, SCENARIO_KEYS["scenario"], source, "scenario.")
     fields: dict[str, Any] = {"source": str(source)}
@@ -232,6 +285,8 @@ def scenario_from_dict(data: Mapping[str, Any], source: Any) -> Scenario:
     )
     if "t0" in sc:
         fields["t0"] = as_float(sc["t0"], source, "scenario.t0", nonnegative=True)
+    if "burn_in" in sc:
+        fields["burn_in"] = as_float(sc["burn_in"], source, "scenario.burn_in", nonnegative=True)
     if "plant_substeps" in sc:
         fields["plant_substeps"] = as_int(
             sc["plant_substeps"], source, "scenario.plant_substeps", minimum=1
@@ -266,6 +321,9 @@ def scenario_from_dict(data: Mapping[str, Any], source: Any) -> Scenario:
         fields["gust_dt"] = gdt
     gdt = fields.get("gust_dt", Scenario.gust_dt)
     check_duration(duration, dt, gdt, fields.get("t0", 0.0), source, "scenario.duration")
+    if "burn_in" in fields:
+        burn = Scenario(gust_dt=gdt).with_burn_in(fields["burn_in"], source, "scenario.burn_in")
+        fields["burn_in"] = burn.burn_in
 
     path = get_table(data, "path", source)
     check_keys(path, SCENARIO_KEYS["path"], source, "path.")
@@ -296,9 +354,14 @@ def scenario_from_dict(data: Mapping[str, Any], source: Any) -> Scenario:
     if "drag" in gust:
         fields["gust_drag"] = as_bool(gust.pop("drag"), source, "gust.drag")
     if gust:
-        name, intensity, options = gust_from_dict(gust, source, "gust.")
+        name, intensity, options = gust_from_dict(gust, source, "gust.", check=False)
         fields["gust"], fields["intensity"] = name, float(intensity)
-        fields["gust_options"] = tuple(sorted(options.items()))
+    else:  # no [gust] table: no gust (turbulence needs a mean wind to exist at all)
+        name, intensity, options = "none", 0.0, {}
+        fields["gust"], fields["intensity"] = name, intensity
+    fields |= resolve_wind(
+        data, source, name, intensity, gust.get("intensity"), options, fields["path"].altitude
+    )
 
     for table, cls, key in (
         ("outer_loop", guidance.OuterLoopGains, "outer_loop"),
@@ -327,6 +390,50 @@ def scenario_from_dict(data: Mapping[str, Any], source: Any) -> Scenario:
         settings.append((name, tuple(sorted(table.items()))))
     fields["controller_settings"] = tuple(settings)
     return default_scenario().replace(**fields)
+
+
+def resolve_wind(
+    data: Mapping[str, Any],
+    source: Any,
+    gust: str,
+    intensity: float,
+    preset: Any,
+    options: dict[str, Any],
+    altitude: float,
+) -> dict[str, Any]:
+    """Scenario fields from the `[wind]` table: mean_wind, wind, gust_options.
+
+    The gust model gets the mean air-relative speed |W| as its airspeed (Taylor; unless the
+    [gust] table sets one) and, for turbulence, its u axis along the wind; the rollout adds W
+    itself. Then the gust settings are checked at the scenario's intensity, Taylor included
+    (a too-low speed is reported on wind.speed). docs/gusts.md, "Mean wind".
+    """
+    if "mean_wind" in options:
+        raise ConfigError(source, "gust.mean_wind", "set the mean wind in the [wind] table")
+    out: dict[str, Any] = {}
+    options = dict(options)
+    if "wind" in data:
+        spec = wind_mod.wind_from_dict(get_table(data, "wind", source), source)
+        wind_mod.check_consistent(spec, preset, source)
+        alt = options.get("altitude", altitude)
+        W = wind_mod.mean_wind_vector(spec, intensity, alt)
+        out["wind"], out["mean_wind"] = spec, W
+        if math.hypot(*W) > 0.0:
+            options.setdefault("airspeed", math.hypot(*W))
+        if gust in TURBULENCE:
+            options.setdefault("axis_azimuth", spec.direction)
+    out["gust_options"] = tuple(sorted(options.items()))
+    if gust == "none":
+        return out
+    key = "wind.speed" if "wind" in data else "gust.airspeed"
+    opts = {"altitude": altitude, **options}
+    try:
+        gust_parameters(gust, intensity, **opts)
+    except ConfigError as err:
+        k = key if err.key == "airspeed" else "gust." + err.key if err.key else "gust"
+        raise ConfigError(source, k, err.message) from None
+    check_taylor(gust, intensity, source, key, **opts)
+    return out
 
 
 def default_scenario() -> Scenario:

@@ -169,6 +169,7 @@ def run_paper(
     summary = {
         "command": "paper",
         "scenario": scenario.to_dict(),
+        "turbulence": scenario.turbulence(),
         "realisations": realisations,
         "controllers": nominal,
         "rows": {

@@ -19,7 +19,15 @@ semi-implicit Euler) sub-steps per control period with the torque, thrust and gu
 Metrics accumulate inside the scan; the trajectory is stored only when `record_every > 0`,
 decimated by that many control steps. The gust is sampled every `scenario.gust_dt` (a multiple
 of the control period; the gust filters are discretised exactly at that step) and held in
-between.
+between; the scenario's mean wind (`[wind]`, docs/gusts.md) is added to it, so drag and k_* w
+see mean plus turbulence.
+
+Burn-in (`scenario.burn_in` > 0, docs/closed_loop.md "Metric window"): the scan starts at
+t = -burn_in on the lead-in p_d(t) = p_d(0) + t p_d'(0) (the path's tangent, constant velocity:
+for a path that starts at rest, holding its start point), in the same wind and turbulence with
+every controller, filter and integrator state running, so the vehicle reaches p_d(0) with the
+path's velocity, as it used to start; metrics accumulate only from t0 >= 0, so no law is judged
+on the transient from its zero-initialised states.
 """
 
 from __future__ import annotations
@@ -98,11 +106,12 @@ def _make_lane_loop(scenario: Scenario, controller: str, eps: float, record_ever
     duration = n_steps * dt
     t0 = scenario.t0
     gust_every = scenario.gust_every
+    n_burn = scenario.n_burn_steps  # control steps before t = 0 (burn-in), metrics off
     if record_every < 0:
         raise ValueError(f"record_every={record_every} must be >= 0")
-    if n_steps % gust_every:
-        raise ValueError(f"gust_dt must divide the duration ({n_steps} control steps)")
-    n_blocks = n_steps // gust_every
+    if n_steps % gust_every or n_burn % gust_every:
+        raise ValueError(f"gust_dt must divide the duration and burn-in ({n_steps} steps)")
+    n_blocks = (n_burn + n_steps) // gust_every
 
     nominal = scenario.vehicle
     settings = scenario.settings_for(controller)
@@ -112,7 +121,10 @@ def _make_lane_loop(scenario: Scenario, controller: str, eps: float, record_ever
     law = CONTROLLERS[controller](model, eps=eps, **settings)
     gust_options = {"altitude": scenario.path.altitude, **dict(scenario.gust_options)}
     gust_model = make_gust(scenario.gust, dt=gust_every * dt, **gust_options)
+    has_mean_wind = any(v != 0.0 for v in scenario.mean_wind)  # static: no cost without wind
+    mean_wind = jnp.asarray(scenario.mean_wind)[:, None]  # (3, 1) [m/s], inertial
     path = guidance.make_path(scenario.path)
+    pos_start, vel_start = (c[:, None] for c in guidance.path_derivatives(path, jnp.zeros(()))[:2])
     filt_init, filt_step = guidance.make_command_filter(
         scenario.filter_omega, scenario.filter_zeta, dt
     )
@@ -125,9 +137,10 @@ def _make_lane_loop(scenario: Scenario, controller: str, eps: float, record_ever
     gust_step = gust_model.step if gust_model.lane_minor else lanes_step(gust_model.step)
 
     def init_one(gains, key, intensity):
-        # start on the path with its velocity, level, at rest in rotation
+        # start on the path (or its lead-in at t = -burn_in) with its velocity, level, at rest
+        # in rotation
         pos0, vel0, _ = guidance.path_derivatives(path, jnp.zeros(()))
-        x0 = jnp.zeros(12).at[0:3].set(pos0).at[3:6].set(vel0)
+        x0 = jnp.zeros(12).at[0:3].set(pos0 - n_burn * dt * vel0).at[3:6].set(vel0)
         return LoopState(
             x=x0,
             ctrl=law_one.init(gains),
@@ -160,6 +173,11 @@ def _make_lane_loop(scenario: Scenario, controller: str, eps: float, record_ever
             t = k * dt
             # the path does not depend on the realisation: once per step, (3, 1) columns
             pos_d, vel_d, acc_d = (c[:, None] for c in guidance.path_derivatives(path, t))
+            if n_burn:  # burn-in (t < 0): the tangent lead-in p_d(0) + t p_d'(0)
+                lead = t < 0
+                pos_d = jnp.where(lead, pos_start + t * vel_start, pos_d)
+                vel_d = jnp.where(lead, vel_start, vel_d)
+                acc_d = jnp.where(lead, 0.0, acc_d)
             pos_err = pos_d - x[0:3]
             vel_err = vel_d - x[3:6]
             # outer position loop -> desired roll/pitch, then the command filter (section 5)
@@ -210,14 +228,18 @@ def _make_lane_loop(scenario: Scenario, controller: str, eps: float, record_ever
         def gust_block(s: LoopState, b):
             # one gust sample, held over gust_every control periods (sample-and-hold)
             wind, gust = gust_step(s.gust)
+            if has_mean_wind:  # mean wind + turbulence (docs/gusts.md, "Mean wind")
+                wind = wind + mean_wind
             s = s._replace(gust=gust)
-            ks = b * gust_every + jnp.arange(gust_every, dtype=jnp.int32)
+            ks = b * gust_every + jnp.arange(gust_every, dtype=jnp.int32) - n_burn
             return jax.lax.scan(lambda c, k: control_step(c, k, wind), s, ks)
 
         s, traj = jax.lax.scan(gust_block, s0, jnp.arange(n_blocks, dtype=jnp.int32))
         metrics = finalize_metrics(s.metrics, duration, t0, dt)
-        if record_every:  # (n_blocks, gust_every, ...) -> every record_every-th control step
-            traj = jax.tree.map(lambda r: r.reshape((n_steps, *r.shape[2:]))[::record_every], traj)
+        if record_every:  # (n_blocks, gust_every, ...) -> every record_every-th step from t = 0
+            traj = jax.tree.map(
+                lambda r: r.reshape((n_burn + n_steps, *r.shape[2:]))[n_burn::record_every], traj
+            )
         return metrics, s.x, traj
 
     return loop

@@ -63,7 +63,11 @@ def override_gust(scenario: Scenario, gust: str | None, intensity: str | None) -
                               + ", ".join(GUSTS) + ")")  # fmt: skip
         name = gust
     value = scenario.intensity if intensity is None else intensity
-    return scenario.replace(gust=name, intensity=resolve_intensity(name, value, "--intensity"))
+    value = resolve_intensity(name, value, "--intensity")
+    scenario = scenario.with_gust(name).replace(intensity=value)
+    flag = "--intensity" if intensity is not None else "--gust"
+    scenario.check_intensity(value, flag, "")  # Taylor's hypothesis at the scenario's wind
+    return scenario
 
 
 def metrics_dict(metrics: Any) -> dict[str, Any]:
@@ -114,6 +118,7 @@ def run_simulate(
     summary = {
         "command": "simulate",
         "scenario": scenario.to_dict(),
+        "turbulence": scenario.turbulence(),
         "seed": seed,
         "units": UNITS,
         "controllers": per,

@@ -58,6 +58,7 @@ SWEEP_KEYS = {
         "intensities",
         "realisations",
         "duration",
+        "burn_in",
         "scenario",
         "seed",
         "chunk_size",
@@ -169,11 +170,15 @@ def load_sweep(path: str | Path, realisations: int | None = None) -> SweepSpec:
     if realisations is not None:
         n = realisations
     scenario = load_scenario(as_str(sw.get("scenario", "paper"), path, "sweep.scenario"))
-    scenario = scenario.replace(gust=gust)
+    scenario = scenario.with_gust(gust)
+    for i, value in enumerate(intensities):  # Taylor's hypothesis at the scenario's mean wind
+        scenario.check_intensity(value, path, f"sweep.intensities[{i}]")
     if "duration" in sw:
         duration = check_duration(sw["duration"], scenario.control_dt, scenario.gust_dt,
                                   scenario.t0, path, "sweep.duration")  # fmt: skip
         scenario = scenario.replace(duration=duration)
+    if "burn_in" in sw:  # default: the scenario's (docs/closed_loop.md, "Metric window")
+        scenario = scenario.with_burn_in(sw["burn_in"], path, "sweep.burn_in")
     seed = as_seed(sw.get("seed", 0), path, "sweep.seed")
     chunk = as_int(sw.get("chunk_size", DEFAULT_CHUNK), path, "sweep.chunk_size", minimum=1)
 
@@ -701,6 +706,9 @@ def write_outputs(spec: SweepSpec, ds, out: Path) -> dict[str, Any]:
     figures = sweep_plots.sweep_figures(ds, rows, env, spec, out)
     return {
         "sweep": spec.to_dict(),
+        # the scenario's own intensity, and per swept intensity (the same mean wind for all)
+        "turbulence": spec.scenario.turbulence()
+        | {"per_intensity": [spec.scenario.turbulence(x) for x in spec.intensities]},
         "cells": rows,
         "envelope": {
             "metric": spec.envelope_metric,

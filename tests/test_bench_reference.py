@@ -46,7 +46,8 @@ VALUE_KEYS = [k for k in METRIC_KEYS if k not in ("failed", "failure_time")]
 
 @pytest.fixture(scope="module")
 def scenario():
-    return load_scenario("paper").replace(duration=DURATION)
+    # no burn-in: the references implement the window [0, T) only (the wind stays on)
+    return load_scenario("paper").replace(duration=DURATION, burn_in=0.0)
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +57,7 @@ def keys():
 
 @pytest.fixture(scope="module")
 def wind(scenario, keys):
-    """(N, n_steps, 3) gust sequence of the JAX gust model, exactly as the rollout draws it."""
+    """(N, n_steps, 3) wind of the JAX gust model plus the mean wind, as the rollout has it."""
     sc = scenario
     gust = make_gust(sc.gust, dt=sc.gust_dt, altitude=sc.path.altitude, **dict(sc.gust_options))
 
@@ -73,7 +74,7 @@ def wind(scenario, keys):
         )[1]
 
     # one sample every gust_dt, held for gust_every control periods (as in the rollout)
-    w = np.asarray(jax.jit(jax.vmap(one))(keys), np.float64)
+    w = np.asarray(jax.jit(jax.vmap(one))(keys), np.float64) + np.asarray(sc.mean_wind)
     return np.repeat(w, sc.gust_every, axis=1)
 
 
@@ -158,7 +159,8 @@ def test_reference_dryden_stand_in_matches_the_gust_model(scenario):
     sc = scenario
     intensity = 1.5
     gf = common.dryden_filter(sc, intensity)
-    par = gust_parameters(sc.gust, intensity, None, sc.path.altitude, **dict(sc.gust_options))
+    opts = {"altitude": sc.path.altitude, **dict(sc.gust_options)}
+    par = gust_parameters(sc.gust, intensity, **opts)
     P = gf.P0 @ gf.P0.T
     # the stationary variance of C x is sigma^2 per axis (analytic, from the Lyapunov equation)
     np.testing.assert_allclose(np.diag(gf.C @ P @ gf.C.T), np.square(par["sigma"]), rtol=1e-9)

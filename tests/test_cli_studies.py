@@ -20,6 +20,8 @@ kind = "paper"
 [gust]
 model = "dryden"
 intensity = "moderate"
+[wind]
+speed = "from_intensity"    # the preset's own W20 = 30 kt
 """
 
 

@@ -1,6 +1,6 @@
 """The closed loop (paper sections 3-4): every controller follows the path, none fails under
-moderate Dryden turbulence, divergence is flagged per realisation, and the streaming metrics
-(54)-(55) agree with an independent computation from the stored trajectory."""
+the paper scenario's Dryden turbulence, divergence is flagged per realisation, and the
+streaming metrics (54)-(55) agree with an independent computation from the stored trajectory."""
 
 import jax
 import jax.numpy as jnp
@@ -19,7 +19,9 @@ N = 4
 
 @pytest.fixture(scope="module")
 def scenario():
-    return load_scenario("paper").replace(duration=10.0)
+    # the paper scenario's turbulence (swept at its 5.39 m/s, burn-in kept) without the mean
+    # wind itself, whose drag offsets the position by D W / (m kp) = 0.9 m (tests/test_wind.py)
+    return load_scenario("paper").replace(duration=10.0, mean_wind=(0.0, 0.0, 0.0))
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +30,7 @@ def batches(scenario):
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_follows_path_calm_and_survives_moderate_dryden(name, scenario, batches):
+def test_follows_path_calm_and_survives_dryden(name, scenario, batches):
     keys = realisation_keys(0, 0, np.arange(N))
     gains = ctl.default_gains(name, scenario.settings_for(name).get("form"))  # the form's gains
     calm = batches[name](gains, keys, 0.0)
@@ -37,8 +39,8 @@ def test_follows_path_calm_and_survives_moderate_dryden(name, scenario, batches)
     # it by centimetres. 0.15 m is a loose bound for "follows" that a broken law cannot meet.
     assert np.all(calm.rms_position_error < 0.15), calm.rms_position_error
     assert np.all(calm.l2_error_roll < 2.0) and np.all(calm.l2_error_pitch < 2.0)
-    moderate = resolve_intensity(scenario.gust, "moderate")
-    gust = batches[name](gains, keys, moderate)
+    light = resolve_intensity(scenario.gust, "light")  # the scenario's own (Taylor-valid)
+    gust = batches[name](gains, keys, light)
     assert not np.any(gust.failed), name
     assert np.all(np.isfinite(gust.l2_error_roll))
 
@@ -51,7 +53,8 @@ def test_divergence_flagged_and_isolated(scenario):
     keys = realisation_keys(0, 0, np.arange(2))
     m = batch(both, keys, 1.0)
     assert not bool(m.failed[0]) and bool(m.failed[1])
-    assert 0.0 < float(m.failure_time[1]) < scenario.duration
+    # a failure in the burn-in counts, at its (negative) time
+    assert -scenario.burn_in < float(m.failure_time[1]) < scenario.duration
     # the failed lane's state is frozen (nothing non-finite propagates to its neighbour) and
     # its metrics are reported as NaN (finalize_metrics); the healthy lane's are finite
     assert np.isfinite(float(m.l2_error_roll[0])) and np.isnan(float(m.l2_error_roll[1]))

@@ -19,6 +19,7 @@ def _run(tmp_path, name, *args):
 
 def test_dryden_record_files_and_summary(tmp_path, capsys):
     args = ["--model", "dryden", "--intensity", "moderate", "--duration", "30", "--dt", "0.01"]
+    args += ["--mean-wind", "18.75"]  # the moderate preset's own mean wind at 10 m
     out, rc = _run(tmp_path, "a", *args, "--seed", "3")
     assert rc == 0
     assert "gust.npz" in capsys.readouterr().out
@@ -28,13 +29,18 @@ def test_dryden_record_files_and_summary(tmp_path, capsys):
     assert all(data[k].shape == (3000,) for k in data.files)
     np.testing.assert_allclose(np.diff(data["t"]), 0.01, rtol=1e-12)
     summary = json.loads((out / "summary.json").read_text())
-    expected = gust_parameters("dryden", resolve_intensity("dryden", "moderate"))
+    expected = gust_parameters(
+        "dryden", resolve_intensity("dryden", "moderate"), mean_wind=(18.75, 0.0, 0.0)
+    )
+    assert summary["turbulence"]["airspeed"] == pytest.approx(18.75, rel=1e-12)
+    assert summary["turbulence"]["mean_wind"] == [18.75, 0.0, 0.0]
+    assert summary["turbulence"]["sigma_u"] == pytest.approx(expected["sigma"][0], rel=1e-12)
     assert summary["model"] == "dryden" and summary["seed"] == 3
     assert summary["intensity"] == pytest.approx(0.1 * 30 * 1852 / 3600, rel=1e-12)
     assert summary["intensity_preset"] == "moderate"
     np.testing.assert_allclose(summary["sigma"], expected["sigma"], rtol=1e-12)
     np.testing.assert_allclose(summary["length_scale"], expected["length_scale"], rtol=1e-12)
-    assert summary["airspeed"] == 2.0 and summary["dt"] == 0.01 and summary["duration"] == 30.0
+    assert summary["airspeed"] == 18.75 and summary["dt"] == 0.01 and summary["duration"] == 30.0
     # same seed -> bitwise the same record; another seed -> another record
     out_b, rc = _run(tmp_path, "b", *args, "--seed", "3")
     out_c, rc_c = _run(tmp_path, "c", *args, "--seed", "4")
@@ -48,7 +54,16 @@ def test_dryden_record_files_and_summary(tmp_path, capsys):
     "args",
     [
         ["--model", "one_minus_cosine", "--intensity", "2.5", "--airspeed", "4"],
-        ["--model", "von_karman", "--intensity", "uav_light", "--altitude", "50"],
+        [
+            "--model",
+            "von_karman",
+            "--intensity",
+            "uav_light",
+            "--altitude",
+            "50",
+            "--airspeed",
+            "10",
+        ],
     ],
 )
 def test_other_models_run(tmp_path, args):
@@ -71,10 +86,13 @@ def test_other_models_run(tmp_path, args):
         (["--model", "dryden", "--duration", "-5"], "--duration"),
         (["--model", "dryden", "--altitude", "400"], "low-altitude"),
         (["--model", "sinusoid", "--dt", "0.5"], "dt must be <="),
+        # Taylor: 4 m/s is below 3 sigma_u = 8.7 m/s of moderate turbulence at 10 m
+        (["--model", "dryden", "--intensity", "moderate", "--airspeed", "4"], "Taylor"),
+        (["--model", "dryden", "--airspeed", "0"], "0 m/s"),
     ],
 )
 def test_bad_input_exits_2_one_line_nothing_written(tmp_path, capsys, args, fragment):
-    full = {"--duration": "10", "--dt": "0.01"}
+    full = {"--duration": "10", "--dt": "0.01", "--airspeed": "10"}
     for flag, value in zip(args[::2], args[1::2], strict=True):
         full[flag] = value
     argv = [x for kv in full.items() for x in kv]

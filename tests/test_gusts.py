@@ -54,9 +54,12 @@ REC_STEPS = 2**14  # 819.2 s per key, 1.05e5 s per case
 NPERSEG = 2**12  # 204.8 s Welch segments: df = 4.9 mHz
 BAND_EDGES = (0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0)  # Hz
 INTENSITY = 1.3  # sigma_w [m/s]; any value: the filters are linear in it
+# "hover" cases: the filter mathematics at a low air-relative speed (long time constants), given
+# explicitly (there is no floor any more); not a physical set-up (the Taylor check is elsewhere)
+LOW_SPEED = {"airspeed": 2.0}
 CASES = {
-    "dryden_hover": ("dryden", {}),
-    "von_karman_hover": ("von_karman", {}),
+    "dryden_hover": ("dryden", LOW_SPEED),
+    "von_karman_hover": ("von_karman", LOW_SPEED),
     "dryden_1797_cruise": ("dryden_1797", {"airspeed": 15.0, "altitude": 50.0}),
 }
 
@@ -69,7 +72,12 @@ def _frozen(v):
 
 @cache
 def _gust_cached(name, dt, items):
-    return make_gust(name, dt=dt, **dict(items))
+    opts = dict(items)
+    if name not in ("none", "constant", "sinusoid", "step") and not {"airspeed", "mean_wind"} & set(
+        opts
+    ):
+        opts.update(LOW_SPEED)  # the filter / profile mathematics, given an explicit speed
+    return make_gust(name, dt=dt, **opts)
 
 
 def _gust(name, dt, **options):
@@ -214,7 +222,7 @@ def test_vmap_over_keys_and_intensities():
     states, (winds, _) = jax.jit(
         jax.vmap(lambda k, i: (gust.init(k, i), gust.step(gust.init(k, i))))
     )(keys, intens)
-    ratio = gust_parameters("dryden", 1.0)["sigma"]
+    ratio = gust_parameters("dryden", 1.0, **LOW_SPEED)["sigma"]
     np.testing.assert_allclose(np.asarray(states.sigma), np.outer(intens, ratio), rtol=1e-6)
     assert winds.shape == (3, 3) and np.all(np.asarray(winds[0]) == 0.0)
 
@@ -263,7 +271,7 @@ def test_stationary_from_first_step_at_1khz():
     gust = _gust("dryden", 1e-3)
     keys = jax.random.split(jax.random.key(11), 2048)
     x = _batch(gust, keys, 1.0, 256)
-    var = np.asarray(gust_parameters("dryden", 1.0)["sigma"]) ** 2
+    var = np.asarray(gust_parameters("dryden", 1.0, **LOW_SPEED)["sigma"]) ** 2
     for k in (0, -1):
         got = np.mean(x[:, k, :] ** 2, axis=0)
         assert np.all(np.abs(got / var - 1) < 4 * math.sqrt(2 / 2048)), (k, got, var)
@@ -398,24 +406,26 @@ def test_mil_scales_published_values():
     """MIL-F-8785C: at 1000 ft the low-altitude formulas give L_u = L_v = L_w = 1000 ft and
     sigma_u = sigma_w; MIL-HDBK-1797 reports 2 L_v = L_u, 2 L_w = h; above 2000 ft L_u = 1750 ft
     (Dryden) and 2500 ft (von Karman); the 10 ft floor."""
-    p = gust_parameters("dryden", 1.0, altitude=999.999 * FT)
+    p = gust_parameters("dryden", 1.0, altitude=999.999 * FT, **LOW_SPEED)
     np.testing.assert_allclose(p["length_scale"], [1000 * FT] * 3, rtol=1e-5)
     np.testing.assert_allclose(p["sigma"], [1.0] * 3, rtol=1e-5)
-    p = gust_parameters("dryden_1797", 1.0, altitude=999.999 * FT)
+    p = gust_parameters("dryden_1797", 1.0, altitude=999.999 * FT, **LOW_SPEED)
     np.testing.assert_allclose(p["length_scale"], np.array([1000, 500, 500]) * FT, rtol=1e-5)
-    p = gust_parameters("dryden_1797", 1.0, altitude=3000 * FT)
+    p = gust_parameters("dryden_1797", 1.0, altitude=3000 * FT, **LOW_SPEED)
     np.testing.assert_allclose(p["length_scale"], np.array([1750, 875, 875]) * FT, rtol=1e-12)
-    p = gust_parameters("von_karman", 1.0, altitude=2000 * FT)
+    p = gust_parameters("von_karman", 1.0, altitude=2000 * FT, **LOW_SPEED)
     np.testing.assert_allclose(p["length_scale"], np.array([2500, 1250, 1250]) * FT, rtol=1e-12)
-    low = gust_parameters("dryden", 1.0, altitude=1.0)
-    floor = gust_parameters("dryden", 1.0, altitude=10 * FT)
+    low = gust_parameters("dryden", 1.0, altitude=1.0, **LOW_SPEED)
+    floor = gust_parameters("dryden", 1.0, altitude=10 * FT, **LOW_SPEED)
     assert low["length_scale"] == pytest.approx(floor["length_scale"], rel=1e-12)
     assert floor["length_scale"][2] == pytest.approx(10 * FT, rel=1e-12)  # L_w = h
 
 
 def test_uav_scales_are_beard_mclain_table():
     for preset, sig in [("uav_light", (1.06, 1.06, 0.7)), ("uav_moderate", (2.12, 2.12, 1.4))]:
-        p = gust_parameters("dryden", resolve_intensity("dryden", preset), scales="uav")
+        p = gust_parameters(
+            "dryden", resolve_intensity("dryden", preset), scales="uav", **LOW_SPEED
+        )
         np.testing.assert_allclose(p["sigma"], sig, rtol=1e-12)
         np.testing.assert_allclose(p["length_scale"], (200.0, 200.0, 50.0), rtol=1e-12)
 
@@ -433,12 +443,14 @@ def test_dryden_forms_agree_below_1000_ft():
     np.testing.assert_allclose(ra, rb, rtol=1e-4, atol=1e-5)
 
 
-def test_hover_airspeed_floor_and_mean_wind():
-    assert gust_parameters("dryden", 1.0)["airspeed"] == 2.0
-    assert gust_parameters("dryden", 1.0, airspeed=0.5)["airspeed"] == 2.0
+def test_no_airspeed_floor_and_mean_wind():
+    """V = airspeed, else |mean_wind|; never floored: V = 0 is refused for every swept model."""
+    for name in ("dryden", "von_karman", "one_minus_cosine"):
+        with pytest.raises(ConfigError, match="0 m/s"):
+            gust_parameters(name, 1.0)
+    assert gust_parameters("dryden", 1.0, airspeed=0.5)["airspeed"] == 0.5
     assert gust_parameters("dryden", 1.0, airspeed=7.0)["airspeed"] == 7.0
     assert gust_parameters("dryden", 1.0, mean_wind=[3.0, 4.0, 0.0])["airspeed"] == 5.0
-    assert gust_parameters("dryden", 1.0, airspeed_floor=0.5, airspeed=1.0)["airspeed"] == 1.0
     gust = make_gust("dryden", dt=0.01, mean_wind=[3.0, 4.0, 0.0])
     w = _batch(gust, jax.random.split(jax.random.key(0), 1), 0.0, 10)
     np.testing.assert_array_equal(w[0], np.tile([3.0, 4.0, 0.0], (10, 1)))
@@ -452,7 +464,7 @@ def test_dt_rule():
     with pytest.raises(ConfigError, match="dt must be <="):
         make_gust("dryden", dt=1.01 * p["max_dt"], airspeed=10.0)
     with pytest.raises(ConfigError, match="dt"):
-        make_gust("one_minus_cosine", dt=1.0)
+        make_gust("one_minus_cosine", dt=1.0, airspeed=2.0)
     with pytest.raises(ConfigError, match="dt"):
         make_gust("sinusoid", dt=0.5, frequency=1.0)
 

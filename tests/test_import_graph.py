@@ -107,7 +107,7 @@ LAYERS = (
     ("validation", "resources", "vehicle", "fastmath", "integrators", "metrics", "stats",
      "findings", "results", "rundir", "worker"),
     ("dynamics", "guidance"),
-    ("controllers", "gusts"),
+    ("controllers", "gusts", "wind"),
     ("config",),
     ("rollout",),
     ("plots",),

@@ -36,9 +36,10 @@ SWEEP = """
 name = "tiny"
 controllers = ["pd"]
 gust = "dryden"
-intensities = [0.0, "moderate"]
+intensities = [0.0, "light"]
 realisations = 4
 duration = 0.5
+burn_in = 0.5
 scenario = "paper"
 seed = 0
 """

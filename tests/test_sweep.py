@@ -17,9 +17,10 @@ SWEEP = """
 name = "t"
 controllers = ["pd", "smc"]
 gust = "dryden"
-intensities = [0.0, "moderate"]
+intensities = [0.0, "light"]
 realisations = 6
 duration = 0.5
+burn_in = 0.5
 scenario = "paper"
 seed = 3
 chunk_size = 6
@@ -119,7 +120,10 @@ def test_summary_md_headers_carry_units_and_efforts_are_in_mNm(reference):
 
 def test_failures_flagged_and_excluded(tmp_path):
     path = tmp_path / "f.toml"
-    path.write_text(SWEEP.replace('[0.0, "moderate"]', "[0.0, 30.0]").replace('"smc"', '"pid"'))
+    # 30 m/s sigma_w is far beyond Taylor in any wind this vehicle survives: the 2019 set-up
+    # (no Taylor check) is the one that can still produce it
+    sweep = SWEEP.replace('[0.0, "light"]', "[0.0, 30.0]").replace('"smc"', '"pid"')
+    path.write_text(sweep.replace('scenario = "paper"', 'scenario = "paper_2019_hover"'))
     run_sweep(path, tmp_path / "o", progress=False)
     ds = load_results(tmp_path / "o")
     f = ds["failed"].values.astype(bool)
@@ -151,9 +155,12 @@ def test_failures_flagged_and_excluded(tmp_path):
         (('gust = "dryden"', 'gust = "hurricane"'), "sweep.gust"),
         (("realisations = 6", "realisations = -6"), "sweep.realisations"),
         (("realisations = 6", "realisations = 6.5"), "sweep.realisations"),
-        (('[0.0, "moderate"]', "[0.0, 100.0]"), "sweep.intensities[1]"),
-        (('[0.0, "moderate"]', "[0.0, -1.0]"), "sweep.intensities[1]"),
-        (('[0.0, "moderate"]', '[0.0, "hurricane"]'), "sweep.intensities[1]"),
+        (('[0.0, "light"]', "[0.0, 100.0]"), "sweep.intensities[1]"),
+        (('[0.0, "light"]', "[0.0, -1.0]"), "sweep.intensities[1]"),
+        (('[0.0, "light"]', '[0.0, "hurricane"]'), "sweep.intensities[1]"),
+        # Taylor: moderate turbulence in the paper scenario's light wind (5.39 < 9.1 m/s)
+        (('[0.0, "light"]', '[0.0, "moderate"]'), "sweep.intensities[1]"),
+        (("burn_in = 0.5", "burn_in = 0.555"), "sweep.burn_in"),
     ],
 )
 def test_bad_sweep_files_exit_2_and_touch_nothing(tmp_path, capsys, edit, key):

@@ -38,7 +38,8 @@ TINY = """
 [tuning]
 scenario = "paper"
 duration = 1.0
-intensities = ["moderate"]
+burn_in = 0.5
+intensities = ["light"]
 iterations = 4
 realisations = 8
 seed = 5
@@ -72,8 +73,9 @@ def tuned(tiny, tmp_path_factory):
 
 def _x64_problem(name):
     """J(x) of the flattened log-gain parameters x (theta = 0: default gains), 1 s, two
-    moderate-Dryden realisations, boundary layer eps = 0.03 (the default first stage)."""
-    sc = load_scenario("paper").replace(duration=1.0)
+    light-Dryden realisations in the paper wind after a 0.2 s burn-in, boundary layer eps =
+    0.03 (the default first stage)."""
+    sc = load_scenario("paper").replace(duration=1.0, burn_in=0.2)
     spec = ObjectiveSpec(lambda_effort=1.0)
     form = sc.settings_for(name).get("form")  # the paper scenario's form, with its gains
     start = ctl.default_gains(name, form)
@@ -82,7 +84,7 @@ def _x64_problem(name):
     theta0 = {k: jnp.zeros(np.shape(v), jnp.float64) for k, v in param.init(start).items()}
     flat, unravel = jax.flatten_util.ravel_pytree(theta0)
     keys = realisation_keys(3, 0, np.arange(2))[None]
-    intens = jnp.asarray([resolve_intensity(sc.gust, "moderate")], jnp.float64)
+    intens = jnp.asarray([resolve_intensity(sc.gust, "light")], jnp.float64)
     return flat, lambda x: cost(param.gains(unravel(x)), keys, intens).objective
 
 
@@ -185,8 +187,8 @@ def test_outputs_are_written_and_loadable(tuned, tmp_path):
 
     sweep = tmp_path / "hvt.toml"
     sweep.write_text(
-        '[sweep]\ncontrollers = ["pd"]\ngust = "dryden"\nintensities = ["moderate"]\n'
-        'realisations = 2\nduration = 0.5\n[gains]\nsets = [{name = "hand"}, '
+        '[sweep]\ncontrollers = ["pd"]\ngust = "dryden"\nintensities = ["light"]\n'
+        'realisations = 2\nduration = 0.5\nburn_in = 0.5\n[gains]\nsets = [{name = "hand"}, '
         f'{{name = "tuned", file = "{out / "gains.toml"}"}}]\n'
     )
     spec = load_sweep(sweep)

@@ -11,31 +11,33 @@ one_minus_cosine, the amplitude for constant / sinusoid / step (see docs/gusts.m
 from __future__ import annotations
 
 import inspect
+import math
 from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from coaxjax.gusts import deterministic, discrete, turbulence
+from coaxjax.gusts import deterministic, discrete, mil, turbulence
 from coaxjax.gusts.base import GustModel
 from coaxjax.gusts.presets import PRESETS
-from coaxjax.gusts.turbulence import DEFAULT_AIRSPEED_FLOOR, DEFAULT_ALTITUDE
+from coaxjax.gusts.turbulence import DEFAULT_ALTITUDE
 from coaxjax.validation import ConfigError, as_float, check_keys, get_table, load_toml
 
 __all__ = [
-    "DEFAULT_AIRSPEED_FLOOR",
     "DEFAULT_ALTITUDE",
     "GUSTS",
     "GustModel",
     "MAX_INTENSITY",
     "PRESETS",
     "analytic_psd",
+    "check_taylor",
     "gust_from_dict",
     "gust_parameters",
     "load_gust",
     "make_gust",
     "resolve_intensity",
+    "turbulence_report",
 ]
 
 GUSTS: dict[str, Callable[..., GustModel]] = {
@@ -80,8 +82,8 @@ def make_gust(
 ) -> GustModel:
     """Build gust model `name` (a key of GUSTS) for step dt [s].
 
-    airspeed: mean air-relative speed [m/s]; None = hover (|mean_wind| for turbulence), floored
-    at `airspeed_floor` (default 2 m/s) where the model converts distance to time.
+    airspeed: mean air-relative speed [m/s]; None = hover (|mean_wind| for turbulence); where the
+    model converts distance to time (turbulence, 1-cosine) it must be > 0 (no floor).
     altitude: [m] above ground (default 10 m). options: the model's keyword options (see its
     factory). Bad values raise ConfigError(source, prefix + key, ...).
     """
@@ -165,6 +167,65 @@ def gust_parameters(
     return out
 
 
+def check_taylor(
+    name: str,
+    intensity: float,
+    source: Any,
+    key: str,
+    airspeed: float | None = None,
+    altitude: float | None = None,
+    **options: Any,
+) -> None:
+    """Refuse a turbulence model whose mean air-relative speed is below 3 sigma_u at `intensity`.
+
+    Raises ConfigError(source, key, ...) (docs/gusts.md, "Taylor's hypothesis"); other models
+    pass. Called wherever an intensity meets a fixed airspeed: configs, sweeps, CLI overrides.
+    """
+    if name not in TURBULENCE:
+        return
+    try:
+        s = turbulence.settings(name, airspeed, altitude, **options)
+    except ConfigError as err:
+        raise ConfigError(source, key, err.message) from None
+    turbulence.check_taylor(s, intensity, source, key)
+
+
+def turbulence_report(
+    gust: str,
+    intensity: float,
+    options: Mapping[str, Any],
+    t0: float,
+    burn_in: float = 0.0,
+) -> dict[str, Any]:
+    """The summary.json `turbulence` block: what the gust model actually uses.
+
+    sigma_u, sigma_v, sigma_w [m/s], L_u, L_v, L_w [m] (the model's own MIL convention),
+    airspeed [m/s] (the mean air-relative speed the filters use), altitude [m] (after the
+    10 ft floor of the formulas), mean_wind [m/s, (3,)], t0 [s] (start of the metric window)
+    and burn_in [s]; None where a model has no such parameter.
+    """
+    opts = dict(options)
+    p = gust_parameters(gust, intensity, **opts)
+    fin = lambda v: float(v) if v is not None and math.isfinite(float(v)) else None  # noqa: E731
+    mean = opts.get("mean_wind", (0.0, 0.0, 0.0))
+    formula_alt = mil.altitude_ft(p["altitude"]) * mil.FT
+    out = {
+        "model": gust,
+        "intensity": float(intensity),
+        **{f"sigma_{a}": fin(p["sigma"][i]) for i, a in enumerate("uvw")},
+        **{f"L_{a}": fin(p["length_scale"][i]) for i, a in enumerate("uvw")},
+        "airspeed": fin(p.get("airspeed")),
+        "altitude": formula_alt,
+        "mean_wind": [float(v) for v in mean],
+        "t0": float(t0),
+        "burn_in": float(burn_in),
+    }
+    if "time_constant" in p:
+        out["T_u"], out["T_v"], out["T_w"] = (float(v) for v in p["time_constant"])
+        out["taylor_ratio"] = fin(p["taylor_ratio"])
+    return out
+
+
 def analytic_psd(
     name: str,
     freqs_hz: Any,
@@ -197,7 +258,7 @@ def analytic_psd(
 
 
 def gust_from_dict(
-    table: Mapping[str, Any], source: Any, prefix: str = ""
+    table: Mapping[str, Any], source: Any, prefix: str = "", check: bool = True
 ) -> tuple[str, float, dict[str, Any]]:
     """Parse a `[gust]` table: keys model (required), intensity (number or preset, default
     "light"), airspeed [m/s], altitude [m], plus the model's options.
@@ -227,11 +288,14 @@ def gust_from_dict(
     for key in spec:
         if key in table:
             options[key] = spec[key](table[key], source, prefix + key)
-    # settings that need no dt (e.g. the MIL-F-8785C altitude range) are checked now
-    try:
-        gust_parameters(name, intensity, **options)
-    except ConfigError as err:
-        raise _resourced(err, source, prefix) from None
+    # settings that need no dt (e.g. the MIL-F-8785C altitude range) are checked now; a
+    # scenario supplies the airspeed from its [wind] table and checks itself (check=False)
+    if check:
+        try:
+            gust_parameters(name, intensity, **options)
+        except ConfigError as err:
+            raise _resourced(err, source, prefix) from None
+        check_taylor(name, intensity, source, prefix + "intensity", **options)
     return name, intensity, options
 
 

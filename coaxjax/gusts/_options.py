@@ -91,6 +91,17 @@ def interval(
     return check
 
 
+def boolean() -> Validator:
+    """true or false."""
+
+    def check(value: Any, source: Any, key: str) -> bool:
+        if not isinstance(value, bool | np.bool_):
+            raise ConfigError(source, key, f"must be true or false, got {value!r}")
+        return bool(value)
+
+    return check
+
+
 def choice(*choices: str) -> Validator:
     """One of the given strings."""
 

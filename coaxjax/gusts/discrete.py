@@ -1,7 +1,7 @@
 """Discrete "1-cosine" gust (MIL-F-8785C 3.7.3.2), random per realisation, as a `GustModel`.
 
-Profile in the distance x = V (t - t_0) travelled into the gust (V: air-relative speed, floored
-as for the turbulence models):
+Profile in the distance x = V (t - t_0) travelled into the gust (V: mean air-relative speed, as
+for the turbulence models; no floor):
   V_g(x) = (V_m/2) (1 - cos(pi x / d_m))                    0 <= x <= d_m        (rise)
          = V_m                                               d_m <= x <= d_m + h  (steady)
          = (V_m/2) (1 - cos(pi (2 d_m + h - x) / d_m))       d_m + h <= x <= 2 d_m + h (mirror)
@@ -22,12 +22,7 @@ import numpy as np
 
 from coaxjax.gusts import _options as opt
 from coaxjax.gusts.base import GustModel
-from coaxjax.gusts.turbulence import (
-    DEFAULT_AIRSPEED_FLOOR,
-    DEFAULT_ALTITUDE,
-    DT_FRACTION,
-    air_relative_speed,
-)
+from coaxjax.gusts.turbulence import DEFAULT_ALTITUDE, DT_FRACTION, air_relative_speed
 from coaxjax.validation import ConfigError
 
 DEFAULTS = {
@@ -36,7 +31,6 @@ DEFAULTS = {
     "hold": (0.0, 10.0),  # m
     "amplitude": (0.5, 1.0),  # fraction of intensity V_m
     "direction": "sphere",
-    "airspeed_floor": DEFAULT_AIRSPEED_FLOOR,
 }
 
 OPTIONS = {
@@ -45,7 +39,6 @@ OPTIONS = {
     "hold": opt.interval(nonnegative=True),
     "amplitude": opt.interval(nonnegative=True, high=1.0),
     "direction": opt.direction_or_choice("sphere", "horizontal", "vertical"),
-    "airspeed_floor": opt.number(positive=True),
 }
 
 
@@ -75,7 +68,8 @@ def settings(airspeed: Any = None, altitude: Any = None, **options: Any) -> dict
         airspeed = opt.number(nonnegative=True)(airspeed, "gust", "airspeed")
     if altitude is not None:  # accepted for a uniform interface; unused
         opt.number(positive=True)(altitude, "gust", "altitude")
-    o["airspeed"] = air_relative_speed(airspeed, (0.0, 0.0, 0.0), o["airspeed_floor"])
+    # the gust is a frozen spatial profile swept past at the mean air-relative speed: no floor
+    o["airspeed"] = air_relative_speed(airspeed, (0.0, 0.0, 0.0))
     return o
 
 
@@ -89,15 +83,15 @@ def one_minus_cosine(
     hold: Any = DEFAULTS["hold"],
     amplitude: Any = DEFAULTS["amplitude"],
     direction: Any = DEFAULTS["direction"],
-    airspeed_floor: float = DEFAULT_AIRSPEED_FLOOR,
 ) -> GustModel:
     """Random 1-cosine gust: intensity = V_m,max [m/s].
 
     dt: step [s] (<= shortest rise time d_m,min / V / 5); airspeed [m/s] converts distance to
-    time (None: hover, the floor); altitude is accepted for a uniform interface and unused;
-    onset [s], length d_m [m], hold [m], amplitude (fraction of intensity): [low, high] ranges
-    drawn uniformly per realisation; direction: 'sphere' (uniform on the unit sphere),
-    'horizontal' (uniform azimuth, z = 0), 'vertical' (+z or -z) or a fixed [x, y, z].
+    time (required, > 0: the mean wind at hover); altitude is accepted for a uniform interface
+    and unused; onset [s], length d_m [m], hold [m], amplitude (fraction of intensity):
+    [low, high] ranges drawn uniformly per realisation; direction: 'sphere' (uniform on the
+    unit sphere), 'horizontal' (uniform azimuth, z = 0), 'vertical' (+z or -z) or a fixed
+    [x, y, z].
     init(key, intensity) -> OneMinusCosineState; step -> ((3,) wind [m/s], state).
     """
     o = settings(
@@ -108,7 +102,6 @@ def one_minus_cosine(
         hold=hold,
         amplitude=amplitude,
         direction=direction,
-        airspeed_floor=airspeed_floor,
     )
     V = o["airspeed"]
     dt = opt.number(positive=True)(dt, "gust", "dt")

@@ -36,6 +36,16 @@ UAV_LENGTHS_M = (200.0, 200.0, 50.0)
 UAV_SIGMAS = {"uav_light": (1.06, 1.06, 0.7), "uav_moderate": (2.12, 2.12, 1.4)}
 UAV_RATIO = 1.06 / 0.7  # sigma_u / sigma_w = sigma_v / sigma_w (same for both presets)
 
+# MIL-F-8785C 3.7.2.3 (wind shear): W(h) = W20 ln(h/z0) / ln(20/z0), h and z0 in ft, with
+# z0 = 0.15 ft for Category C (terminal) flight phases and 2.0 ft for all others
+W20_REFERENCE_FT = 20.0
+Z0_FT = {"C": 0.15, "other": 2.0}
+# Taylor's frozen-turbulence hypothesis needs the mean air-relative speed V large against the
+# turbulence: V >= TAYLOR_MIN_RATIO sigma_u (docs/gusts.md, "Taylor's hypothesis": with V = 3
+# sigma_u the advection speed V + u' reverses with probability Phi(-3) = 0.13 %, and Lumley's
+# (1965) correction to the converted spectrum, of order (sigma_u/V)^2, is at most 11 %)
+TAYLOR_MIN_RATIO = 3.0
+
 VON_KARMAN_A = 1.339  # von Karman spectrum constant (MIL-F-8785C 3.7.2.1)
 
 
@@ -52,6 +62,16 @@ class TurbulenceScales(NamedTuple):
 def altitude_ft(altitude_m: float) -> float:
     """Altitude in ft with the 10 ft floor of the low-altitude model."""
     return max(altitude_m / FT, H_FLOOR_FT)
+
+
+def mean_wind_profile(w20: float, altitude_m: float, flight_phase: str = "other") -> float:
+    """Mean wind speed [m/s] at `altitude_m` from the speed at 20 ft, W20 [m/s].
+
+    MIL-F-8785C 3.7.2.3 logarithmic profile W(h) = W20 ln(h/z0) / ln(20/z0), h in ft after the
+    10 ft floor of the low-altitude model (`altitude_ft`), z0 from `Z0_FT[flight_phase]`.
+    """
+    z0 = Z0_FT[flight_phase]
+    return w20 * math.log(altitude_ft(altitude_m) / z0) / math.log(W20_REFERENCE_FT / z0)
 
 
 def _low_altitude(h_ft: float) -> tuple[np.ndarray, np.ndarray]:

@@ -19,9 +19,11 @@ from coaxjax.gusts import (
     TURBULENCE,
     GustModel,
     analytic_psd,
+    check_taylor,
     gust_parameters,
     make_gust,
     resolve_intensity,
+    turbulence_report,
 )
 from coaxjax.gusts.presets import PRESETS
 from coaxjax.validation import ConfigError, as_float, as_seed
@@ -69,11 +71,14 @@ def run_gust(
     dt: float,
     seed: int,
     out: str | Path,
+    mean_wind: float | None = None,
 ) -> dict[str, Any]:
     """Generate `duration` s of gust `model` at step `dt` [s] from PRNG seed `seed`.
 
-    intensity: number [m/s] or preset name; airspeed [m/s] (None: hover) and altitude [m]
-    (None: 10 m). Writes OUT/gust.npz, OUT/gust.png, OUT/summary.json and returns the summary:
+    intensity: number [m/s] or preset name; airspeed [m/s] (None: hover, the mean wind) and
+    altitude [m] (None: 10 m); mean_wind [m/s] along +x at the flight altitude (turbulence:
+    added to the output; 1-cosine: the air-relative speed when airspeed is None). Writes
+    OUT/gust.npz, OUT/gust.png, OUT/summary.json and returns the summary:
     model, intensity, intensity_preset, sigma (3) [m/s], length_scale (3) [m], airspeed [m/s],
     altitude [m], dt, duration, n_samples, seed, sample_mean, sample_std (3) and parameters.
     """
@@ -88,11 +93,25 @@ def run_gust(
     duration = as_float(duration, "--duration", "", positive=True)
     dt = as_float(dt, "--dt", "", positive=True)
     seed = as_seed(seed, "--seed", "")
+    options: dict[str, Any] = {}
+    if mean_wind is not None:
+        mean_wind = as_float(mean_wind, "--mean-wind", "", nonnegative=True)
+        if model in TURBULENCE:
+            options["mean_wind"] = (mean_wind, 0.0, 0.0)
+        elif airspeed is None and model == "one_minus_cosine":
+            airspeed = mean_wind
     try:
-        gust = make_gust(model, dt=dt, airspeed=airspeed, altitude=altitude)
-        params = gust_parameters(model, value, airspeed, altitude)
+        gust = make_gust(model, dt=dt, airspeed=airspeed, altitude=altitude, **options)
+        params = gust_parameters(model, value, airspeed, altitude, **options)
     except ConfigError as err:
+        if err.key == "airspeed" and mean_wind is None:  # no mean flow: name the flag to add
+            raise ConfigError("--mean-wind", "", err.message) from None
         raise _flag_error(err) from None
+    taylor_flag = "--airspeed" if airspeed is not None else "--mean-wind"
+    check_taylor(model, value, taylor_flag, "", airspeed, altitude, **options)
+    turb = turbulence_report(
+        model, value, {"airspeed": airspeed, "altitude": altitude, **options}, 0.0
+    )
     steps = duration / dt  # a float: 1e12 / 1e-300 is inf, not an int with 300 digits
     if steps > MAX_SAMPLES:
         raise ConfigError(
@@ -121,10 +140,18 @@ def run_gust(
     analytic = reference = None
     if model in TURBULENCE:
         fpos = np.where(freqs > 0, freqs, freqs[1] if len(freqs) > 1 else 1.0)
-        analytic = analytic_psd(model, fpos, intensity=value, airspeed=airspeed, altitude=altitude)
+        analytic = analytic_psd(
+            model, fpos, intensity=value, airspeed=airspeed, altitude=altitude, **options
+        )
         if model == "von_karman":
             reference = analytic_psd(
-                model, fpos, intensity=value, airspeed=airspeed, altitude=altitude, exact=True
+                model,
+                fpos,
+                intensity=value,
+                airspeed=airspeed,
+                altitude=altitude,
+                exact=True,
+                **options,
             )
 
     # --- write (atomic files)
@@ -161,6 +188,7 @@ def run_gust(
         "sample_mean": [float(x) for x in wind.mean(axis=1)],
         "sample_std": [float(x) for x in wind.std(axis=1)],
         "parameters": params,
+        "turbulence": turb,
         "files": ["gust.npz", "gust.png", "summary.json"],
         "message": f"coaxjax gust: {label}: wrote {out}/gust.npz, gust.png, summary.json",
     }

@@ -32,7 +32,6 @@ from coaxjax.gusts.noise import normal_at
 from coaxjax.validation import ConfigError
 
 DEFAULT_ALTITUDE = 10.0  # m: a hovering MAV at low altitude (32.8 ft)
-DEFAULT_AIRSPEED_FLOOR = 2.0  # m/s: air-relative speed floor for hover (docs/gusts.md)
 DT_FRACTION = 5.0  # dt must be <= (fastest shaping-filter time constant) / DT_FRACTION
 NOISE_INTENSITY = math.pi  # white-noise intensity of the MIL shaping filters
 
@@ -44,9 +43,11 @@ MODELS = {
 }
 
 OPTIONS = {
-    "airspeed_floor": opt.number(positive=True),
     "scales": opt.choice("mil", "uav"),
     "mean_wind": opt.vector3(),
+    "axis_azimuth": opt.number(low=-360.0, high=360.0),
+    "taylor_check": opt.boolean(),
+    "stationary_start": opt.boolean(),
 }
 
 
@@ -69,24 +70,36 @@ class TurbulenceSettings(NamedTuple):
     name: str
     family: str
     form: str
-    airspeed: float  # m/s, air-relative speed actually used (floored)
+    airspeed: float  # m/s, mean air-relative speed the filters use (Taylor), no floor
     altitude: float  # m
     scales: str  # "mil" or "uav"
     lengths: tuple[float, float, float]  # m, MIL-F-8785C convention
     ratios: tuple[float, float, float]  # sigma_i / sigma_w
     mean_wind: tuple[float, float, float]  # m/s
+    axis_azimuth: float  # deg, azimuth of the longitudinal (u) axis from +x towards +y
+    taylor_check: bool  # refuse V < TAYLOR_MIN_RATIO sigma_u (check_taylor)
+    stationary_start: bool  # x_0 ~ N(0, I) (stationary); False: x_0 = 0 (start-up test)
 
 
 def air_relative_speed(
-    airspeed: float | None, mean_wind: tuple[float, float, float], floor: float
+    airspeed: float | None, mean_wind: tuple[float, float, float], source: Any = "gust"
 ) -> float:
-    """Speed V at which turbulence is swept past the vehicle (Taylor's hypothesis), floored.
+    """Speed V at which the frozen field is swept past the vehicle (Taylor's hypothesis).
 
-    airspeed given: V = max(airspeed, floor) (airspeed is already relative to the mean air).
-    airspeed None (hover, position held): V = max(|mean_wind|, floor).
+    airspeed given: V = airspeed (already relative to the mean air). airspeed None (hover,
+    position held): V = |mean_wind|. No floor: V = 0 raises ConfigError (the time-domain forms
+    do not exist without a mean flow; docs/gusts.md).
     """
-    base = math.hypot(*mean_wind) if airspeed is None else airspeed
-    return max(base, floor)
+    V = math.hypot(*mean_wind) if airspeed is None else airspeed
+    if V <= 0.0:
+        raise ConfigError(
+            source,
+            "airspeed",
+            "mean air-relative speed is 0 m/s: turbulence and 1-cosine gusts are frozen spatial "
+            "fields swept past at that speed (Taylor) and need a mean wind or airspeed (a "
+            "scenario's [wind] table, --mean-wind, or airspeed); no floor is applied",
+        )
+    return V
 
 
 def settings(
@@ -94,11 +107,16 @@ def settings(
     airspeed: float | None = None,
     altitude: float | None = None,
     *,
-    airspeed_floor: float = DEFAULT_AIRSPEED_FLOOR,
     scales: str = "mil",
     mean_wind: Any = (0.0, 0.0, 0.0),
+    axis_azimuth: float | None = None,
+    taylor_check: bool = True,
+    stationary_start: bool = True,
 ) -> TurbulenceSettings:
-    """Validate and resolve the fixed settings (ConfigError with source 'gust')."""
+    """Validate and resolve the fixed settings (ConfigError with source 'gust').
+
+    axis_azimuth None: the u axis points along the horizontal mean wind (x if there is none).
+    """
     src = "gust"
     family, form = MODELS[name]
     if airspeed is not None:
@@ -106,8 +124,19 @@ def settings(
     altitude = DEFAULT_ALTITUDE if altitude is None else altitude
     altitude = opt.number(positive=True)(altitude, src, "altitude")
     o = opt.validate(
-        OPTIONS, {"airspeed_floor": airspeed_floor, "scales": scales, "mean_wind": mean_wind}, src
+        OPTIONS,
+        {
+            "scales": scales,
+            "mean_wind": mean_wind,
+            "taylor_check": taylor_check,
+            "stationary_start": stationary_start,
+        },
+        src,
     )
+    if axis_azimuth is None:
+        mx, my = o["mean_wind"][0], o["mean_wind"][1]
+        axis_azimuth = math.degrees(math.atan2(my, mx)) if (mx or my) else 0.0
+    axis_azimuth = opt.number(low=-360.0, high=360.0)(axis_azimuth, src, "axis_azimuth")
     limit = mil.LOW_ALTITUDE_FT * mil.FT
     if name == "dryden" and o["scales"] == "mil" and altitude >= limit:
         raise ConfigError(
@@ -117,10 +146,40 @@ def settings(
             "use dryden_1797 or von_karman",
         )
     sc = mil.mil_scales(altitude, family) if o["scales"] == "mil" else mil.uav_scales()
-    V = air_relative_speed(airspeed, o["mean_wind"], o["airspeed_floor"])
+    V = air_relative_speed(airspeed, o["mean_wind"], src)
     return TurbulenceSettings(
-        name, family, form, V, altitude, o["scales"], sc.lengths, sc.ratios, o["mean_wind"]
-    )
+        name, family, form, V, altitude, o["scales"], sc.lengths, sc.ratios, o["mean_wind"],
+        axis_azimuth, o["taylor_check"], o["stationary_start"],
+    )  # fmt: skip
+
+
+def check_taylor(s: TurbulenceSettings, intensity: float, source: Any, key: str) -> None:
+    """Refuse V < TAYLOR_MIN_RATIO sigma_u: Taylor's frozen-turbulence hypothesis fails there.
+
+    The factor (3) and its reasons are in docs/gusts.md ("Taylor's hypothesis"); a model with
+    `taylor_check = false` (kept only to reproduce the 2019 hover set-up) is not checked.
+    """
+    sigma_u = s.ratios[0] * float(intensity)
+    need = mil.TAYLOR_MIN_RATIO * sigma_u
+    if s.taylor_check and s.airspeed < need:
+        raise ConfigError(
+            source,
+            key,
+            f"mean air-relative speed {s.airspeed:.3g} m/s is below {mil.TAYLOR_MIN_RATIO:g} "
+            f"sigma_u = {need:.3g} m/s ({s.name}, sigma_w = {float(intensity):.3g} m/s at "
+            f"{s.altitude:.3g} m): Taylor's frozen-turbulence hypothesis does not hold "
+            "(docs/gusts.md); raise the mean wind or lower the intensity",
+        )
+
+
+def axis_rotation(s: TurbulenceSettings) -> np.ndarray:
+    """(3, 3) rotation of the (u, v, w) turbulence axes onto the inertial (x, y, z) axes.
+
+    u is along the mean flow, v lateral, w vertical (MIL-F-8785C); azimuth about z.
+    """
+    a = math.radians(s.axis_azimuth)
+    c, si = math.cos(a), math.sin(a)
+    return np.array([[c, -si, 0.0], [si, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def _check_dt(s: TurbulenceSettings, dt: Any, A: np.ndarray) -> float:
@@ -143,7 +202,11 @@ def _build(name: str, dt: Any, airspeed: Any, altitude: Any, **options: Any) -> 
     dt = _check_dt(s, dt, system.A)
     dtype = jax.dtypes.canonicalize_dtype(np.float64)
     nf = filters.noise_filter(system, dt, NOISE_INTENSITY, dtype)
-    Ad, Lq, C = (jnp.asarray(M, dtype=dtype) for M in nf)
+    Ad, Lq, C = nf
+    # u, v axes along / across the mean flow: wind = R (sigma * C x) = sigma * (R C x), since
+    # sigma_u = sigma_v for every scale set (MIL-F-8785C, Beard & McLain), so R is folded into C
+    assert s.ratios[0] == s.ratios[1], "axis rotation needs sigma_u = sigma_v"
+    Ad, Lq, C = (jnp.asarray(M, dtype=dtype) for M in (Ad, Lq, axis_rotation(s) @ C))
     ratios = jnp.asarray(s.ratios, dtype=dtype)
     mean = jnp.asarray(s.mean_wind, dtype=dtype)
     has_mean = any(v != 0.0 for v in s.mean_wind)  # fixed setting, not per realisation
@@ -152,6 +215,8 @@ def _build(name: str, dt: Any, airspeed: Any, altitude: Any, **options: Any) -> 
     def init(key: jax.Array, intensity: Any) -> TurbulenceState:
         k0, kn = jax.random.split(key)
         x0 = jax.random.normal(k0, (n,), dtype)  # stationary start: whitened covariance I
+        if not s.stationary_start:  # filters at rest: the start-up test of docs/closed_loop.md
+            x0 = jnp.zeros_like(x0)
         sigma = jnp.asarray(intensity, dtype) * ratios  # MIL-F-8785C sigma_u, sigma_v, sigma_w
         return TurbulenceState(kn, jnp.zeros((), jnp.int32), x0, sigma)
 
@@ -173,16 +238,21 @@ def dryden(
     dt: float,
     airspeed: float | None = None,
     altitude: float | None = None,
-    airspeed_floor: float = DEFAULT_AIRSPEED_FLOOR,
     scales: str = "mil",
     mean_wind: Any = (0.0, 0.0, 0.0),
+    axis_azimuth: float | None = None,
+    taylor_check: bool = True,
+    stationary_start: bool = True,
 ) -> GustModel:
     """Dryden turbulence, MIL-F-8785C low-altitude form (altitude < 304.8 m with scales='mil').
 
-    dt: step [s] (<= fastest filter time constant / 5); airspeed: air-relative speed [m/s]
-    (None: hover, |mean_wind|), floored at airspeed_floor [m/s]; altitude [m] (default 10);
+    dt: step [s] (<= fastest filter time constant / 5); airspeed: mean air-relative speed [m/s]
+    (None: hover, |mean_wind|; 0 raises, no floor); altitude [m] (default 10);
     scales: 'mil' (MIL-F-8785C altitude formulas) or 'uav' (Beard & McLain L_u = L_v = 200 m,
-    L_w = 50 m); mean_wind: (3,) steady wind [m/s] added to the output (not scaled by intensity).
+    L_w = 50 m); mean_wind: (3,) steady wind [m/s] added to the output (not scaled by intensity);
+    axis_azimuth [deg]: direction of the u axis (None: along the mean wind); taylor_check:
+    whether `check_taylor` refuses V < 3 sigma_u (set false only to reproduce old set-ups);
+    stationary_start: x_0 drawn from the stationary distribution (default) or at rest (False).
     init(key, intensity = sigma_w [m/s]) -> TurbulenceState; step -> ((3,) wind [m/s], state).
     """
     return _build(
@@ -190,9 +260,11 @@ def dryden(
         dt,
         airspeed,
         altitude,
-        airspeed_floor=airspeed_floor,
         scales=scales,
         mean_wind=mean_wind,
+        axis_azimuth=axis_azimuth,
+        taylor_check=taylor_check,
+        stationary_start=stationary_start,
     )
 
 
@@ -201,9 +273,11 @@ def dryden_1797(
     dt: float,
     airspeed: float | None = None,
     altitude: float | None = None,
-    airspeed_floor: float = DEFAULT_AIRSPEED_FLOOR,
     scales: str = "mil",
     mean_wind: Any = (0.0, 0.0, 0.0),
+    axis_azimuth: float | None = None,
+    taylor_check: bool = True,
+    stationary_start: bool = True,
 ) -> GustModel:
     """Dryden turbulence, MIL-HDBK-1797 form: half lateral and vertical lengths (2 L_v = L_u,
     2 L_w = h at low altitude; the same spectra as MIL-F-8785C below 1000 ft), valid at all
@@ -214,9 +288,11 @@ def dryden_1797(
         dt,
         airspeed,
         altitude,
-        airspeed_floor=airspeed_floor,
         scales=scales,
         mean_wind=mean_wind,
+        axis_azimuth=axis_azimuth,
+        taylor_check=taylor_check,
+        stationary_start=stationary_start,
     )
 
 
@@ -225,9 +301,11 @@ def von_karman(
     dt: float,
     airspeed: float | None = None,
     altitude: float | None = None,
-    airspeed_floor: float = DEFAULT_AIRSPEED_FLOOR,
     scales: str = "mil",
     mean_wind: Any = (0.0, 0.0, 0.0),
+    axis_azimuth: float | None = None,
+    taylor_check: bool = True,
+    stationary_start: bool = True,
 ) -> GustModel:
     """von Karman turbulence through the MIL-HDBK-1797 rational shaping filters (orders 2, 3, 3;
     2500 ft lengths above 2000 ft). Arguments as `dryden`."""
@@ -236,9 +314,11 @@ def von_karman(
         dt,
         airspeed,
         altitude,
-        airspeed_floor=airspeed_floor,
         scales=scales,
         mean_wind=mean_wind,
+        axis_azimuth=axis_azimuth,
+        taylor_check=taylor_check,
+        stationary_start=stationary_start,
     )
 
 
@@ -264,6 +344,10 @@ def parameters(
         "airspeed": s.airspeed,
         "altitude": s.altitude,
         "mean_wind": list(s.mean_wind),
+        "axis_azimuth": s.axis_azimuth,
+        # Taylor: V / sigma_u (must be >= TAYLOR_MIN_RATIO where taylor_check is on)
+        "taylor_ratio": float(s.airspeed / sigma[0]) if sigma[0] > 0 else math.inf,
+        "taylor_min_ratio": mil.TAYLOR_MIN_RATIO if s.taylor_check else 0.0,
         "min_time_constant": tau,
         "max_dt": tau / DT_FRACTION,
     }

@@ -38,6 +38,7 @@ TUNE_KEYS = {
     "tuning": (
         "scenario",
         "duration",
+        "burn_in",
         "gust",
         "intensities",
         "iterations",
@@ -174,11 +175,13 @@ def load_tune_config(
     tu = t["tuning"]
     scenario = load_scenario(as_str(tu.get("scenario", "paper"), path, "tuning.scenario"))
     if "gust" in tu:
-        scenario = scenario.replace(gust=as_str(tu["gust"], path, "tuning.gust", list(GUSTS)))
+        scenario = scenario.with_gust(as_str(tu["gust"], path, "tuning.gust", list(GUSTS)))
     if "duration" in tu:
         duration = check_duration(tu["duration"], scenario.control_dt, scenario.gust_dt,
                                   scenario.t0, path, "tuning.duration")  # fmt: skip
         scenario = scenario.replace(duration=duration)
+    if "burn_in" in tu:  # default: the scenario's, so the horizon starts after the start-up
+        scenario = scenario.with_burn_in(tu["burn_in"], path, "tuning.burn_in")
     raw = tu.get("intensities", [scenario.intensity])
     if not isinstance(raw, list) or not raw:
         raise ConfigError(
@@ -190,6 +193,7 @@ def load_tune_config(
         if not isinstance(v, str):
             as_float(v, path, key)
         value = float(resolve_intensity(scenario.gust, v, path, key))  # capped: MAX_INTENSITY
+        scenario.check_intensity(value, path, key)  # Taylor at the scenario's mean wind
         intensities.append(value)
         labels.append(v if isinstance(v, str) else f"{value:g}")
 

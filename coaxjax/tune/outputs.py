@@ -90,6 +90,9 @@ def write_outputs(cfg: TuneConfig, per: Mapping[str, dict], out: Path, wall: flo
         "command": "tune",
         "complete": True,
         "config": cfg.to_dict(),
+        # the scenario's own intensity, and per training intensity (the same mean wind for all)
+        "turbulence": cfg.scenario.turbulence()
+        | {"per_intensity": [cfg.scenario.turbulence(x) for x in cfg.intensities]},
         "units": {"objective": "deg^2 (docs/tuning.md)", "gains": "as in configs/gains"},
         "controllers": {n: {k: v for k, v in r.items() if k != "history"} for n, r in per.items()},
         "table_markdown": results.markdown_table(
