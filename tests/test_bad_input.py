@@ -28,9 +28,10 @@ SWEEP = """
 name = "t"
 controllers = ["pd"]
 gust = "dryden"
-intensities = [0.0, "moderate"]
+intensities = [0.0, "light"]   # the paper scenario's wind (Taylor: sigma_w <= 0.915 m/s)
 realisations = 4
 duration = 0.5
+burn_in = 0.5
 seed = 3
 chunk_size = 2
 """
@@ -44,7 +45,8 @@ TUNE = """
 [tuning]
 scenario = "paper"
 duration = 0.5
-intensities = ["moderate"]
+burn_in = 0.5
+intensities = ["light"]
 iterations = 3
 realisations = 8
 seed = 5
@@ -155,7 +157,10 @@ def test_resume_refuses_edited_input_files(edited, tmp_path, capsys):
     veh = tmp_path / "v.toml"
     veh.write_text("[vehicle]\nmass = 0.302\n")
     scen = tmp_path / "s.toml"
-    scen.write_text(f'[scenario]\nname = "s"\nvehicle = "{veh}"\n[path]\nkind = "paper"\n')
+    scen.write_text(
+        f'[scenario]\nname = "s"\nvehicle = "{veh}"\n[path]\nkind = "paper"\n'
+        "[wind]\nspeed = 7.716\n"  # W20 = 15 kt: the turbulence needs a mean wind (Taylor)
+    )
     gains = tmp_path / "g.toml"
     results.write_toml(gains, ctl.gains_to_dict("pd", ctl.default_gains("pd")))
     sweep = tmp_path / "e.toml"
@@ -305,7 +310,8 @@ def test_seed_out_of_range(command, old, new, key, tmp_path, capsys):
 
 
 def test_largest_seed_is_accepted_without_aliasing(tmp_path, capsys):
-    args = ["gust", "--model", "dryden", "--duration", "1", "--dt", "0.01", "--out"]
+    args = ["gust", "--model", "dryden", "--mean-wind", "10", "--duration", "1", "--dt", "0.01"]
+    args += ["--out"]
     assert main([*args, str(tmp_path / "a"), "--seed", str(2**31 - 1)]) == 0
     assert main([*args, str(tmp_path / "b"), "--seed", "0"]) == 0
     a, b = np.load(tmp_path / "a" / "gust.npz"), np.load(tmp_path / "b" / "gust.npz")
@@ -471,7 +477,7 @@ def test_gains_file_without_the_controller(tmp_path, capsys):
 def test_intensity_has_one_ceiling(argv, key, tmp_path, capsys):
     if argv[-1] == "INTENSITY":
         path = tmp_path / "s.toml"
-        path.write_text(SWEEP.replace('"moderate"', "31.0"))
+        path.write_text(SWEEP.replace('"light"', "31.0"))
         argv = ["sweep", str(path)]
     out = tmp_path / "o"
     rc, err = _cli(capsys, *argv, "--out", out)
@@ -536,8 +542,8 @@ def test_directory_given_as_sweep_file(tmp_path, capsys):
 
 @pytest.mark.parametrize("dt", ["1e-300", "5e-324"])
 def test_tiny_dt_message_is_short(dt, tmp_path, capsys):
-    rc, err = _cli(capsys, "gust", "--model", "dryden", "--duration", "1", "--dt", dt,
-                   "--out", tmp_path / "o")  # fmt: skip
+    rc, err = _cli(capsys, "gust", "--model", "dryden", "--mean-wind", "10", "--duration", "1",
+                   "--dt", dt, "--out", tmp_path / "o")  # fmt: skip
     assert rc == 2
     line = _one_line(err, "--duration", "steps")
     assert len(line) < 200 and not re.search(r"\d{20}", line), line
