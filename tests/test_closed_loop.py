@@ -152,7 +152,8 @@ def test_failed_lanes_report_nan_in_batch_rollout():
     from coaxjax.metrics import METRIC_KEYS
     from coaxjax.rollout import make_batch_rollout, realisation_keys
 
-    sc = load_scenario("paper").replace(duration=0.5, max_attitude_deg=8.0)
+    # the 2019 set-up (moderate turbulence, no wind, no burn-in): only the NaN reporting matters
+    sc = load_scenario("paper_2019_hover").replace(duration=0.5, max_attitude_deg=8.0)
     run = jax.jit(make_batch_rollout(sc, "pd"))
     m = run(controllers.default_gains("pd"), realisation_keys(0, 0, np.arange(16)), sc.intensity)
     failed = np.asarray(m.failed, bool)
