@@ -28,9 +28,10 @@ SWEEP = """
 name = "t"
 controllers = ["pd"]
 gust = "dryden"
-intensities = [0.0, "moderate"]
+intensities = [0.0, "light"]   # the paper scenario's wind (Taylor: sigma_w <= 0.915 m/s)
 realisations = 4
 duration = 0.5
+burn_in = 0.5
 seed = 3
 chunk_size = 2
 """
@@ -44,7 +45,8 @@ TUNE = """
 [tuning]
 scenario = "paper"
 duration = 0.5
-intensities = ["moderate"]
+burn_in = 0.5
+intensities = ["light"]
 iterations = 3
 realisations = 8
 seed = 5
@@ -155,7 +157,10 @@ def test_resume_refuses_edited_input_files(edited, tmp_path, capsys):
     veh = tmp_path / "v.toml"
     veh.write_text("[vehicle]\nmass = 0.302\n")
     scen = tmp_path / "s.toml"
-    scen.write_text(f'[scenario]\nname = "s"\nvehicle = "{veh}"\n[path]\nkind = "paper"\n')
+    scen.write_text(
+        f'[scenario]\nname = "s"\nvehicle = "{veh}"\n[path]\nkind = "paper"\n'
+        "[wind]\nspeed = 7.716\n"  # W20 = 15 kt: the turbulence needs a mean wind (Taylor)
+    )
     gains = tmp_path / "g.toml"
     results.write_toml(gains, ctl.gains_to_dict("pd", ctl.default_gains("pd")))
     sweep = tmp_path / "e.toml"
@@ -180,15 +185,20 @@ def test_resume_refuses_edited_input_files(edited, tmp_path, capsys):
 # ---------------------------------------------- 2 and 5. lock, and Ctrl-C, with real processes
 
 
-def test_second_run_is_refused_and_ctrl_c_stops_at_once(tmp_path):
+def test_second_run_is_refused_and_ctrl_c_stops_at_once(tmp_path, capsys):
     long = tmp_path / "long.toml"
     long.write_text(LONG_SWEEP)
     out = tmp_path / "o"
     with _background("sweep", long, "--out", out) as first:
         _wait_for(lambda: any((out / "chunks").glob("*/manifest.json")), first)
         before = _snapshot(out)
-        for flags in ([], ["--resume"], ["--overwrite"]):
-            rc, err = _run("sweep", long, "--out", out, *flags)
+        # a second process (`python -m coaxjax`), then the test's own process, which is also
+        # not the lock holder: the flock must refuse both, with every flag
+        rc, err = _run("sweep", long, "--out", out)
+        assert rc == 2, err
+        _one_line(err, "--out", str(out), "in use by another coaxjax run")
+        for flags in (["--resume"], ["--overwrite"]):
+            rc, err = _cli(capsys, "sweep", long, "--out", out, *flags)
             assert rc == 2, err
             _one_line(err, "--out", str(out), "in use by another coaxjax run")
         assert _snapshot(out) == before and first.poll() is None  # the first one goes on
@@ -300,7 +310,8 @@ def test_seed_out_of_range(command, old, new, key, tmp_path, capsys):
 
 
 def test_largest_seed_is_accepted_without_aliasing(tmp_path, capsys):
-    args = ["gust", "--model", "dryden", "--duration", "1", "--dt", "0.01", "--out"]
+    args = ["gust", "--model", "dryden", "--mean-wind", "10", "--duration", "1", "--dt", "0.01"]
+    args += ["--out"]
     assert main([*args, str(tmp_path / "a"), "--seed", str(2**31 - 1)]) == 0
     assert main([*args, str(tmp_path / "b"), "--seed", "0"]) == 0
     a, b = np.load(tmp_path / "a" / "gust.npz"), np.load(tmp_path / "b" / "gust.npz")
@@ -363,14 +374,18 @@ def _damage(path: Path, how: str) -> None:
 
 @pytest.mark.parametrize("what,how", [("chunk", "truncate"), ("chunk", "flip"),
                                       ("manifest", "garbage")])  # fmt: skip
-def test_damaged_sweep_files_are_named_and_recomputed(what, how, finished, sweep_file, tmp_path):
+def test_damaged_sweep_files_are_named_and_recomputed(what, how, finished, sweep_file, tmp_path,
+                                                       capsys):  # fmt: skip
     out = tmp_path / "o"
     shutil.copytree(finished, out)
     cache = _cache(out)
     target = sorted(cache.rglob("*.npz"))[1] if what == "chunk" else cache / "manifest.json"
     _damage(target, how)
-    rc, err = _run("sweep", sweep_file, "--out", out)  # without --resume: refused, untouched
+    before = _snapshot(out)
+    rc, err = _cli(capsys, "sweep", sweep_file, "--out", out)  # without --resume: refused
     assert rc == 2, err
+    _one_line(err, str(out))
+    assert _snapshot(out) == before  # untouched
     rc, err = _run("sweep", sweep_file, "--out", out, "--resume")
     assert rc == 0, err
     warn = [ln for ln in err.splitlines() if "warning" in ln]
@@ -389,14 +404,17 @@ def tuned(tmp_path_factory) -> tuple[Path, list[str]]:
     return base / "ref", argv
 
 
-def test_damaged_tuning_checkpoint_is_named_and_recomputed(tuned, tmp_path):
+def test_damaged_tuning_checkpoint_is_named_and_recomputed(tuned, tmp_path, capsys):
     ref, argv = tuned
     out = tmp_path / "o"
     shutil.copytree(ref, out)
     ck = out / "checkpoints" / "pd.npz"
     _damage(ck, "truncate")
-    rc, err = _run(*argv, "--out", out)  # without --resume: refused, untouched
+    before = _snapshot(out)
+    rc, err = _cli(capsys, *argv, "--out", out)  # without --resume: refused
     assert rc == 2, err
+    _one_line(err, str(out))
+    assert _snapshot(out) == before  # untouched
     rc, err = _run(*argv, "--out", out, "--resume")
     assert rc == 0, err
     warn = [ln for ln in err.splitlines() if "warning" in ln]
@@ -459,7 +477,7 @@ def test_gains_file_without_the_controller(tmp_path, capsys):
 def test_intensity_has_one_ceiling(argv, key, tmp_path, capsys):
     if argv[-1] == "INTENSITY":
         path = tmp_path / "s.toml"
-        path.write_text(SWEEP.replace('"moderate"', "31.0"))
+        path.write_text(SWEEP.replace('"light"', "31.0"))
         argv = ["sweep", str(path)]
     out = tmp_path / "o"
     rc, err = _cli(capsys, *argv, "--out", out)
@@ -492,7 +510,7 @@ def test_out_must_be_a_directory(command, kind, sweep_file, tmp_path, capsys, mo
 
 
 def test_sigkill_during_a_write_leaves_no_temporaries_after_resume(finished, sweep_file,
-                                                                   tmp_path):  # fmt: skip
+                                                                   tmp_path, capsys):  # fmt: skip
     """SIGKILL while a chunk is being written (np.savez made slow to catch the moment): the
     .tmp file is left, no chunk is half-written, --resume removes it and ends bit-identical."""
     out = tmp_path / "o"
@@ -510,7 +528,7 @@ def test_sigkill_during_a_write_leaves_no_temporaries_after_resume(finished, swe
         proc.wait()
     tmps = list(out.rglob(".*.tmp"))
     assert tmps and not list(out.rglob("*.npz"))  # killed inside the first chunk's write
-    rc, err = _run("sweep", sweep_file, "--out", out, "--resume")
+    rc, err = _cli(capsys, "sweep", sweep_file, "--out", out, "--resume")
     assert rc == 0, err
     assert not list(out.rglob(".*.tmp"))
     _same(out, finished)
@@ -524,17 +542,18 @@ def test_directory_given_as_sweep_file(tmp_path, capsys):
 
 @pytest.mark.parametrize("dt", ["1e-300", "5e-324"])
 def test_tiny_dt_message_is_short(dt, tmp_path, capsys):
-    rc, err = _cli(capsys, "gust", "--model", "dryden", "--duration", "1", "--dt", dt,
-                   "--out", tmp_path / "o")  # fmt: skip
+    rc, err = _cli(capsys, "gust", "--model", "dryden", "--mean-wind", "10", "--duration", "1",
+                   "--dt", dt, "--out", tmp_path / "o")  # fmt: skip
     assert rc == 2
     line = _one_line(err, "--duration", "steps")
     assert len(line) < 200 and not re.search(r"\d{20}", line), line
 
 
-def test_stale_lock_of_a_dead_process_does_not_block(finished, sweep_file, tmp_path):
+def test_stale_lock_of_a_dead_process_does_not_block(finished, sweep_file, tmp_path, capsys):
     """The lock is a flock: a run killed with SIGKILL leaves the file but not the lock."""
     out = tmp_path / "o"
     shutil.copytree(finished, out)
     (out / LOCK_NAME).write_text("99999999\n")
-    rc, err = _run("sweep", sweep_file, "--out", out, "--resume")
+    rc, err = _cli(capsys, "sweep", sweep_file, "--out", out, "--resume")
     assert rc == 0, err
+    _same(out, finished)

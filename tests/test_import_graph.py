@@ -107,7 +107,7 @@ LAYERS = (
     ("validation", "resources", "vehicle", "fastmath", "integrators", "metrics", "stats",
      "findings", "results", "rundir", "worker", "loop"),
     ("dynamics", "guidance"),
-    ("controllers", "gusts", "actuators", "delay", "sensors", "estimators", "realism"),
+    ("controllers", "gusts", "wind", "actuators", "delay", "sensors", "estimators", "realism"),
     ("config",),
     ("rollout",),
     ("plots",),
