@@ -28,6 +28,8 @@ import numpy as np
 from coaxjax import stats
 
 ALPHA = 0.05
+# a law failing in more than this fraction of the realisations leaves a finding's comparison
+MAX_FAILURE_RATE = 0.5
 
 
 class Finding(NamedTuple):
@@ -72,7 +74,8 @@ def decide_finding(
     values: law -> (n,) metric values on the same n realisations (every law of the comparison,
     winners included); failed: law -> (n,) bool (NaN values count as failed too).
     Returns {claim, metric, winners, direction, holds, p_value, effect_size, ci, friedman_p,
-    ours (the laws ranked best by mean rank, as many as the winners), weakest_pair, pairs}.
+    ours (the laws ranked best by mean rank, as many as the winners), weakest_pair, pairs,
+    excluded (law -> failure rate, for laws failing in more than MAX_FAILURE_RATE)}.
     """
     if finding.direction not in ("smallest", "largest"):
         raise ValueError(f"direction must be 'smallest' or 'largest', not {finding.direction!r}")
@@ -83,12 +86,22 @@ def decide_finding(
     v = np.stack([np.asarray(values[n], float).ravel() for n in names])
     bad = stats.failure_mask(v, None if failed is None else np.stack(
         [np.asarray(failed[n], bool).ravel() for n in names]))  # fmt: skip
+    # A law that fails in most realisations has no value to rank there, and dropping every
+    # block it failed in would drop (nearly) all blocks of the others: such a law leaves the
+    # comparison (listed in `excluded`, with its failure rate); a claim whose winner is
+    # excluded does not hold.
+    rate = bad.mean(axis=1)
+    excluded = {n: float(r) for n, r in zip(names, rate, strict=True) if r > MAX_FAILURE_RATE}
+    keep = [i for i, n in enumerate(names) if n not in excluded]
+    names, v, bad = [names[i] for i in keep], v[keep], bad[keep]
+    winner_out = any(w in excluded for w in finding.winners)
     sgn = 1.0 if finding.direction == "smallest" else -1.0
     fr = stats.friedman(sgn * v, bad, on_failed="drop")
-    order = np.argsort(fr["mean_ranks"], kind="stable")
-    ours = [names[i] for i in order[: len(finding.winners)]]
+    ranks = np.asarray(fr["mean_ranks"], float)
+    order = np.argsort(ranks, kind="stable")  # no usable block: every rank NaN, no ours
+    ours = [names[i] for i in order[: len(finding.winners)] if np.isfinite(ranks[i])]
     pairs = []
-    for w in finding.winners:
+    for w in () if winner_out else finding.winners:
         i = names.index(w)
         for j, other in enumerate(names):
             if other in finding.winners:
@@ -125,6 +138,7 @@ def decide_finding(
         "ours": ours,
         "weakest_pair": None if weakest is None else [weakest["winner"], weakest["other"]],
         "pairs": [p | {"ci": [_nan_to_none(c) for c in p["ci"]]} for p in pairs],
+        "excluded": excluded,
     }
 
 
@@ -188,6 +202,10 @@ def render_findings_markdown(
                 f"; weakest pair {labels.get(a, a)} - {labels.get(b, b)}: Holm p = "
                 f"{_p(f['p_value'])}, r = {_fmt(f['effect_size'], '+.2f')}, mean difference "
                 f"95 % CI [{_fmt(lo)}, {_fmt(hi)}] {unit}".rstrip()
+            )
+        if f.get("excluded"):
+            text += "; left out, failed in most realisations: " + ", ".join(
+                f"{labels.get(n, n)} ({100 * r:.0f} %)" for n, r in f["excluded"].items()
             )
         lines.append(text + ")")
     return "\n".join(lines) + "\n"

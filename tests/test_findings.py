@@ -124,3 +124,22 @@ def test_splice_findings_replaces_only_the_marked_block():
         splice_findings("no markers", "x")
     readme = (Path(__file__).parents[1] / "README.md").read_text()
     assert README_BEGIN in readme and README_END in readme  # the README carries the markers
+
+
+def test_law_failing_in_most_realisations_leaves_the_comparison():
+    # hosm fails on every gust (NaN metrics): the six others are still decided on all blocks
+    order = ["adaptive_backstepping", "pid", "hosm", "smc", "smc2", "nested_saturation", "pd"]
+    vals = _ordered(order)
+    vals["hosm"] = np.full(N, np.nan)
+    f = Finding("smallest roll error: adaptive backstepping", "m", ("adaptive_backstepping",),
+                "smallest")  # fmt: skip
+    r = decide_finding(f, vals)
+    assert r["excluded"] == {"hosm": 1.0}
+    assert r["holds"] is True and r["ours"] == ["adaptive_backstepping"]
+    assert len(r["pairs"]) == 5  # against the five laws left
+    assert r["p_value"] == pytest.approx(5 * 2.0**-N, rel=1e-12)
+    assert "left out, failed in most realisations: hosm (100 %)" in render_findings_markdown([r])
+    # a claim whose winner is the excluded law does not hold, and no pair is tested for it
+    g = Finding("smallest roll error: hosm", "m", ("hosm",), "smallest")
+    r = decide_finding(g, vals)
+    assert r["holds"] is False and r["pairs"] == [] and r["ours"] == ["adaptive_backstepping"]

@@ -241,9 +241,15 @@ def test_complementary_filter_unbiased_at_rest():
 # ---------------------------------------------------------------------------- the loop
 
 
+# sigma_w of MIL-F-8785C light turbulence [m/s]: the paper scenario's own, inside the Taylor
+# limit of its 5.39 m/s mean wind (docs/gusts.md)
+LIGHT = 0.77
+
+
 @pytest.fixture(scope="module")
 def short():
-    return load_scenario("paper").replace(duration=0.3)
+    # no burn-in: the records start at the first control step (the delay check below)
+    return load_scenario("paper").replace(duration=0.3, burn_in=0.0)
 
 
 @pytest.fixture(scope="module")
@@ -254,12 +260,12 @@ def realistic(short):
 def test_ideal_preset_is_the_idealised_loop(short):
     data = load_toml(resolve_path("paper", "scenarios"))
     data["scenario"]["loop"] = "ideal"
-    sc = scenario_from_dict(data, "paper+ideal").replace(duration=short.duration)
+    sc = scenario_from_dict(data, "paper+ideal").replace(duration=short.duration, burn_in=0.0)
     assert sc.loop.is_ideal
     keys = realisation_keys(0, 0, np.arange(4))
     g = ctl.default_gains("smc")
-    a = jax.jit(make_batch_rollout(short, "smc"))(g, keys, 3.0)
-    b = jax.jit(make_batch_rollout(sc, "smc"))(g, keys, 3.0)
+    a = jax.jit(make_batch_rollout(short, "smc"))(g, keys, LIGHT)
+    b = jax.jit(make_batch_rollout(sc, "smc"))(g, keys, LIGHT)
     for k in a._fields:
         np.testing.assert_array_equal(getattr(a, k), getattr(b, k), err_msg=k)
     assert float(np.max(a.rate_limit_roll)) == 0.0
@@ -268,8 +274,8 @@ def test_ideal_preset_is_the_idealised_loop(short):
 def test_records_what_the_controller_saw_and_what_was_applied(short, realistic):
     key = realisation_keys(0, 0, np.arange(1))[0]
     g = ctl.default_gains("smc")
-    ideal = jax.jit(make_rollout(short, "smc", record_every=1))(g, key, 3.0).trajectory
-    real = jax.jit(make_rollout(realistic, "smc", record_every=1))(g, key, 3.0).trajectory
+    ideal = jax.jit(make_rollout(short, "smc", record_every=1))(g, key, LIGHT).trajectory
+    real = jax.jit(make_rollout(realistic, "smc", record_every=1))(g, key, LIGHT).trajectory
     np.testing.assert_array_equal(ideal.meas_angle, ideal.state[:, 6:8])
     np.testing.assert_array_equal(ideal.meas_rate, ideal.state[:, 9:11])
     np.testing.assert_array_equal(ideal.torque, ideal.torque_cmd)
@@ -288,9 +294,9 @@ def test_realistic_loop_every_controller_runs_and_is_order_independent(realistic
     for name in ctl.CONTROLLERS:
         f = jax.jit(make_batch_rollout(realistic, name))
         g = ctl.default_gains(name, realistic.settings_for(name).get("form"))
-        m = f(g, keys, 3.0)
+        m = f(g, keys, LIGHT)
         assert not np.any(m.failed), name
-        mp = f(g, keys[perm], 3.0)
+        mp = f(g, keys[perm], LIGHT)
         np.testing.assert_array_equal(
             np.asarray(mp.l2_error_roll), np.asarray(m.l2_error_roll)[perm]
         )
@@ -303,7 +309,7 @@ def test_gradients_flow_through_lags_and_filter(realistic):
 
     def loss(scale):
         g = jax.tree.map(lambda a: a * scale, g0)
-        m = batch(g, keys, 3.0)
+        m = batch(g, keys, LIGHT)
         return jnp.mean(m.l2_error_roll + m.l2_error_pitch)
 
     grad = float(jax.jit(jax.grad(loss))(1.0))
