@@ -23,6 +23,7 @@ from coaxjax.gusts import (
     check_taylor,
     gust_from_dict,
     gust_parameters,
+    resolve_intensity,
     turbulence_report,
 )
 from coaxjax.resources import REPO_ROOT, resolve_path
@@ -55,6 +56,7 @@ __all__ = [
     "load_scenario",
     "load_toml",
     "load_vehicle",
+    "parse_intensities",
     "resolve_path",
     "scenario_from_dict",
     "vehicle_from_dict",
@@ -238,6 +240,25 @@ class Scenario:
 
 
 MAX_CONTROL_STEPS = 10_000_000  # one rollout: beyond ~10 min of compute per realisation batch
+
+
+def parse_intensities(
+    raw: Any, gust: str, path: str | Path, key: str
+) -> tuple[list[float], list[str]]:
+    """A study file's list of gust intensities (numbers [m/s] or preset names of `gust`) ->
+    (values [m/s], labels: the preset name or the number as written). Each entry is checked
+    and capped by `gusts.resolve_intensity`; Taylor's hypothesis at the scenario's mean wind
+    is the caller's (`Scenario.check_intensity`). ConfigError names `key[i]`."""
+    if not isinstance(raw, list) or not raw:
+        raise ConfigError(path, key, "must be a non-empty list of numbers [m/s] or preset names")
+    values, labels = [], []
+    for i, v in enumerate(raw):
+        if not isinstance(v, str):
+            as_float(v, path, f"{key}[{i}]")  # a number or a preset name, nothing else
+        value = float(resolve_intensity(gust, v, path, f"{key}[{i}]"))  # capped: MAX_INTENSITY
+        values.append(value)
+        labels.append(v if isinstance(v, str) else f"{value:g}")
+    return values, labels
 
 
 def check_duration(

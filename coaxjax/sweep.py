@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from coaxjax import controllers as ctl
-from coaxjax.config import Scenario, check_duration, load_scenario
+from coaxjax.config import Scenario, check_duration, load_scenario, parse_intensities
 from coaxjax.gusts import MAX_INTENSITY  # noqa: F401 - re-exported (sweep.MAX_INTENSITY)
 from coaxjax.metrics import METRIC_KEYS, SUMMARY_METRICS, UNITS, display_unit
 from coaxjax.resources import resolve_sweep
@@ -132,7 +132,7 @@ class SweepSpec:
 
 def load_sweep(path: str | Path, realisations: int | None = None) -> SweepSpec:
     """Validate a sweep TOML (sweeps/*.toml); `realisations` overrides the file's count."""
-    from coaxjax.gusts import GUSTS, resolve_intensity
+    from coaxjax.gusts import GUSTS
     from coaxjax.simulate import resolve_controllers, resolve_gains
 
     path = resolve_sweep(path)  # a user path against the current directory, or a built-in name
@@ -153,19 +153,7 @@ def load_sweep(path: str | Path, realisations: int | None = None) -> SweepSpec:
         as_str(names, path, "sweep.controllers", ["all", *ctl.CONTROLLERS])
     controllers = tuple(resolve_controllers(names, str(path)))
     gust = as_str(sw["gust"], path, "sweep.gust", list(GUSTS))
-    raw = sw["intensities"]
-    if not isinstance(raw, list) or not raw:
-        raise ConfigError(
-            path, "sweep.intensities", "must be a non-empty list of numbers or presets"
-        )
-    intensities, labels = [], []
-    for i, v in enumerate(raw):
-        key = f"sweep.intensities[{i}]"
-        if not isinstance(v, str):
-            as_float(v, path, key)  # a number or a preset name, nothing else
-        value = resolve_intensity(gust, v, path, key)  # capped at gusts.MAX_INTENSITY
-        intensities.append(float(value))
-        labels.append(v if isinstance(v, str) else f"{value:g}")
+    intensities, labels = parse_intensities(sw["intensities"], gust, path, "sweep.intensities")
     n = as_int(sw["realisations"], path, "sweep.realisations", minimum=1)
     if realisations is not None:
         n = realisations

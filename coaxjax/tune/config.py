@@ -24,6 +24,7 @@ from coaxjax.config import (
     get_table,
     load_scenario,
     load_toml,
+    parse_intensities,
     resolve_path,
 )
 from coaxjax.gusts import MAX_INTENSITY  # noqa: F401 - re-exported (tune.MAX_INTENSITY)
@@ -147,7 +148,7 @@ def load_tune_config(
     Every problem raises ConfigError naming the file and the key.
     """
     from coaxjax import controllers as ctl
-    from coaxjax.gusts import GUSTS, resolve_intensity
+    from coaxjax.gusts import GUSTS
 
     path = resolve_path(config or DEFAULT_CONFIG, "tuning")
     data = load_toml(path)
@@ -183,19 +184,9 @@ def load_tune_config(
     if "burn_in" in tu:  # default: the scenario's, so the horizon starts after the start-up
         scenario = scenario.with_burn_in(tu["burn_in"], path, "tuning.burn_in")
     raw = tu.get("intensities", [scenario.intensity])
-    if not isinstance(raw, list) or not raw:
-        raise ConfigError(
-            path, "tuning.intensities", "must be a non-empty list of numbers [m/s] or preset names"
-        )
-    intensities, labels = [], []
-    for i, v in enumerate(raw):
-        key = f"tuning.intensities[{i}]"
-        if not isinstance(v, str):
-            as_float(v, path, key)
-        value = float(resolve_intensity(scenario.gust, v, path, key))  # capped: MAX_INTENSITY
-        scenario.check_intensity(value, path, key)  # Taylor at the scenario's mean wind
-        intensities.append(value)
-        labels.append(v if isinstance(v, str) else f"{value:g}")
+    intensities, labels = parse_intensities(raw, scenario.gust, path, "tuning.intensities")
+    for i, value in enumerate(intensities):  # Taylor's hypothesis at the scenario's mean wind
+        scenario.check_intensity(value, path, f"tuning.intensities[{i}]")
 
     iters = integer("tuning", "iterations")
     if iterations is not None:
