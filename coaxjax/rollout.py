@@ -5,11 +5,18 @@ function `batch(gains, keys (N,), intensity, vehicles=None) -> Metrics` with (N,
   gains      the attitude law's gain pytree, leaves (2,) = (roll, pitch), or (N, 2) with
              gains_axis=0 (one gain set per realisation)
   keys       PRNG keys of the gust realisations (`realisation_keys`)
-  intensity  () gust intensity (m/s, see docs/gusts.md)
+  intensity  () gust intensity (m/s, see docs/gusts.md), or (N,): one per realisation (lane), so
+             several intensities can share one batch
   vehicles   VehicleParams of the plant with (N,) leaves (defaults to the scenario's; the
              controllers keep the nominal design model, so perturbations are model uncertainty)
 `make_rollout(scenario, controller)` is the same loop with one lane, `rollout(gains, key,
 intensity, vehicle) -> RolloutOutput`, which can also record the trajectory.
+
+Gust override (worst-case search, rare events): both factories take `gust_model=` (a
+`GustModel` sampled at `scenario.gust_dt`, e.g. a noise-driven or explicitly parameterised gust)
+in place of the scenario's; its `init(lane_input, intensity)` then receives the per-lane
+`gust_inputs` argument (a pytree with leading axis N, or one lane's for `rollout`) instead of
+the PRNG key. The keys still seed everything else (sensor noise, stage initialisation).
 
 The realisations are the lanes of one loop, not a vmap of a one-realisation loop: every signal
 is component-major and lane-minor (state (12, N), roll/pitch signals (2, N)), so each step is a
@@ -50,6 +57,7 @@ from coaxjax.config import Scenario
 from coaxjax.controllers import CONTROLLERS, make_axis_model, make_controller
 from coaxjax.controllers.base import AxisMeasurement, AxisReference
 from coaxjax.gusts import make_gust
+from coaxjax.gusts.base import GustModel
 from coaxjax.loop import Bus, Stage, chain, stateless
 from coaxjax.metrics import Metrics, MetricState, finalize_metrics, init_metrics, update_metrics
 from coaxjax.vehicle import VehicleParams
@@ -243,9 +251,17 @@ def _record(bus: Bus) -> Trajectory:
     )  # fmt: skip
 
 
-def _make_lane_loop(scenario: Scenario, controller: str, eps: float, record_every: int):
-    """loop(gains, keys (N,), intensity, vehicles, gains_axis) -> (Metrics (N,), x (12, N),
-    Trajectory with (n, ..., N) leaves or None), the closed loop on N lanes at once.
+def _make_lane_loop(
+    scenario: Scenario,
+    controller: str,
+    eps: float,
+    record_every: int,
+    gust_model: GustModel | None = None,
+):
+    """loop(gains, keys (N,), intensity () or (N,), vehicles, gains_axis, gust_inputs=None) ->
+    (Metrics (N,), x (12, N), Trajectory with (n, ..., N) leaves or None), the closed loop on N
+    lanes at once. gust_model (optional) replaces the scenario's gust; its init then takes the
+    per-lane gust_inputs (leading axis N) in place of the keys.
 
     Layout (the point of this function, docs/performance.md): every signal is component-major,
     lane-minor, e.g. the state is (12, N) and the roll/pitch signals (2, N), so each step is a
@@ -279,7 +295,9 @@ def _make_lane_loop(scenario: Scenario, controller: str, eps: float, record_ever
     model = jax.tree.map(lambda a: a[:, None], make_axis_model(nominal))
     law = CONTROLLERS[controller](model, eps=eps, **settings)
     gust_options = {"altitude": scenario.path.altitude, **dict(scenario.gust_options)}
-    gust_model = make_gust(scenario.gust, dt=gust_every * dt, **gust_options)
+    override = gust_model is not None
+    if not override:
+        gust_model = make_gust(scenario.gust, dt=gust_every * dt, **gust_options)
     lanes_step = lambda f: jax.vmap(f, in_axes=-1, out_axes=-1)  # noqa: E731
     gust_step = gust_model.step if gust_model.lane_minor else lanes_step(gust_model.step)
     guidance_stage = _guidance_stage(scenario)
@@ -293,7 +311,10 @@ def _make_lane_loop(scenario: Scenario, controller: str, eps: float, record_ever
     has_mean_wind = any(v != 0.0 for v in scenario.mean_wind)  # static: no cost without wind
     mean_wind = jnp.asarray(scenario.mean_wind)[:, None]  # (3, 1) [m/s], inertial
 
-    def loop(gains, keys, intensity, vehicles, gains_axis):
+    def loop(gains, keys, intensity, vehicles, gains_axis, gust_inputs=None):
+        if override == (gust_inputs is None):
+            raise ValueError("gust_inputs must be given exactly when a gust_model override is")
+        int_axis = None if jnp.ndim(intensity) == 0 else 0  # one intensity, or one per lane
         plant = plant_vehicle(scenario) if vehicles is None else vehicles  # leaves () or (N,)
         # gains as (2, 1) (shared) or (2, N) (one set per lane)
         g = jax.tree.map(lambda a: a[:, None], gains) if gains_axis is None else _lanes_last(gains)
@@ -305,7 +326,7 @@ def _make_lane_loop(scenario: Scenario, controller: str, eps: float, record_ever
             _plant_stage(scenario, plant),
             metrics_stage,
         )
-        init = jax.vmap(closed_loop.init, in_axes=(gains_axis, 0, None), out_axes=-1)
+        init = jax.vmap(closed_loop.init, in_axes=(gains_axis, 0, int_axis), out_axes=-1)
         pos0, vel0, _ = guidance.path_derivatives(guidance.make_path(scenario.path), jnp.zeros(()))
         # start on the path (or its lead-in at t = -burn_in) with its velocity, level, at rest
         # in rotation
@@ -314,7 +335,9 @@ def _make_lane_loop(scenario: Scenario, controller: str, eps: float, record_ever
         s0 = LoopState(
             x=jnp.broadcast_to(x0[:, None], (12, n)),
             stages=init(gains, keys, intensity),
-            gust=jax.vmap(gust_model.init, in_axes=(0, None), out_axes=-1)(keys, intensity),
+            gust=jax.vmap(gust_model.init, in_axes=(0, int_axis), out_axes=-1)(
+                keys if gust_inputs is None else gust_inputs, intensity
+            ),
         )
 
         def control_step(s: LoopState, k, wind):
@@ -351,17 +374,24 @@ def make_rollout(
     *,
     eps: float = 0.0,
     record_every: int = 0,
+    gust_model: GustModel | None = None,
 ) -> Callable[..., RolloutOutput]:
     """Build the one-realisation closed loop (see module docstring).
 
     eps > 0 smooths the sliding-mode sign functions (tuning only); record_every > 0 stores the
     trajectory every that many control steps. It is the lane loop of `make_batch_rollout` with
-    one lane (the same code, so the same numbers up to float32 rounding).
+    one lane (the same code, so the same numbers up to float32 rounding). With gust_model,
+    `rollout(gains, key, intensity, vehicle, gust_input)` takes that gust's one-lane input.
     """
-    loop = _make_lane_loop(scenario, controller, eps, record_every)
+    loop = _make_lane_loop(scenario, controller, eps, record_every, gust_model)
 
-    def rollout(gains, key, intensity, vehicle: VehicleParams | None = None) -> RolloutOutput:
-        m, x, traj = loop(gains, jnp.asarray(key)[None], intensity, vehicle, None)
+    def rollout(
+        gains, key, intensity, vehicle: VehicleParams | None = None, gust_input: Any = None
+    ) -> RolloutOutput:
+        lane = (
+            None if gust_input is None else jax.tree.map(lambda a: jnp.asarray(a)[None], gust_input)
+        )
+        m, x, traj = loop(gains, jnp.asarray(key)[None], intensity, vehicle, None, lane)
         one = lambda a: a[..., 0]  # noqa: E731  drop the lane axis (of size 1)
         if traj is not None:
             traj = traj._replace(**{f: one(getattr(traj, f)) for f in TRAJECTORY_FIELDS[1:]})
@@ -382,13 +412,21 @@ LANE_BLOCK = 64
 
 
 def make_batch_rollout(
-    scenario: Scenario, controller: str, *, eps: float = 0.0, gains_axis: int | None = None
+    scenario: Scenario,
+    controller: str,
+    *,
+    eps: float = 0.0,
+    gains_axis: int | None = None,
+    gust_model: GustModel | None = None,
 ) -> Callable[..., Metrics]:
-    """Vectorised metrics over realisations: f(gains, keys (N,), intensity, vehicles=None).
+    """Vectorised metrics over realisations: f(gains, keys (N,), intensity, vehicles=None,
+    gust_inputs=None).
 
     gains_axis=0 maps a leading gain-set axis alongside the keys; vehicles (if given) carry a
-    leading axis N too. Returns Metrics with (N,) leaves. The N realisations are lanes of one
-    loop (`_make_lane_loop`), not a vmap of the one-realisation rollout: see its docstring.
+    leading axis N too; intensity is () or (N,) (one per realisation); gust_inputs (leading axis
+    N) feed a gust_model override (module docstring). Returns Metrics with (N,) leaves. The N
+    realisations are lanes of one loop (`_make_lane_loop`), not a vmap of the one-realisation
+    rollout: see its docstring.
     N > LANE_CHUNK runs as n = ceil(N / LANE_CHUNK) sequential passes (`lax.map`) of
     ceil(N / n) lanes rounded up to a multiple of LANE_BLOCK (padded by repeating
     realisations whose results are dropped): memory and cache use stay those of one pass.
@@ -397,21 +435,24 @@ def make_batch_rollout(
     """
     if gains_axis not in (None, 0):
         raise ValueError(f"gains_axis must be None or 0, got {gains_axis}")
-    loop = _make_lane_loop(scenario, controller, eps, 0)
+    loop = _make_lane_loop(scenario, controller, eps, 0, gust_model)
 
-    def batch(gains, keys, intensity, vehicles=None):
+    def batch(gains, keys, intensity, vehicles=None, gust_inputs=None):
         n = keys.shape[0]
         if n <= LANE_CHUNK:
-            return loop(gains, keys, intensity, vehicles, gains_axis)[0]
+            return loop(gains, keys, intensity, vehicles, gains_axis, gust_inputs)[0]
         n_pass = -(-n // LANE_CHUNK)
         width = -(-n // (n_pass * LANE_BLOCK)) * LANE_BLOCK  # <= LANE_CHUNK, little padding
         lane = jnp.arange(n_pass * width) % n  # padding repeats the first realisations
-        per_lane = (keys, vehicles, gains if gains_axis == 0 else None)
+        per_lane_intensity = intensity if jnp.ndim(intensity) else None
+        per_lane = (keys, vehicles, gains if gains_axis == 0 else None, per_lane_intensity)
+        per_lane = per_lane + (gust_inputs,)
         blocks = jax.tree.map(lambda a: a[lane].reshape(n_pass, width, *a.shape[1:]), per_lane)
 
         def one_pass(b):
-            k, v, g = b
-            return loop(gains if gains_axis is None else g, k, intensity, v, gains_axis)[0]
+            k, v, g, i, gi = b
+            g = gains if gains_axis is None else g
+            return loop(g, k, intensity if i is None else i, v, gains_axis, gi)[0]
 
         out = jax.lax.map(one_pass, blocks)
         return jax.tree.map(lambda a: a.reshape(-1)[:n], out)

@@ -167,3 +167,52 @@ def test_failed_lanes_report_nan_in_batch_rollout():
     t_fail = np.asarray(m.failure_time)
     assert np.all((t_fail[failed] > 0) & (t_fail[failed] < sc.duration))
     assert np.all(np.isnan(t_fail[~failed]))
+
+
+def test_intensity_per_lane_equals_one_batch_per_intensity(scenario, monkeypatch):
+    """intensity (N,): one intensity per realisation in one batch gives each realisation the
+    numbers of a batch at that intensity alone, bit for bit (each lane's arithmetic is the same;
+    lane counts multiples of LANE_BLOCK), also across sequential passes (LANE_CHUNK)."""
+    from coaxjax import rollout
+
+    sc = scenario.replace(duration=0.2)
+    keys = realisation_keys(2, 0, np.arange(128))
+    gains = ctl.default_gains("pd")
+    levels = jnp.repeat(jnp.asarray([0.5, 2.0], jnp.float32), 64)
+    f = jax.jit(make_batch_rollout(sc, "pd"))
+    mixed = f(gains, keys, levels)
+    low, high = f(gains, keys[:64], 0.5), f(gains, keys[64:], 2.0)
+    monkeypatch.setattr(rollout, "LANE_CHUNK", 64)  # 2 passes of 64 lanes
+    passes = jax.jit(make_batch_rollout(sc, "pd"))(gains, keys, levels)
+    for name in ("l2_error_roll", "l2_effort_pitch", "rms_position_error"):
+        both = np.concatenate([getattr(low, name), getattr(high, name)])
+        np.testing.assert_array_equal(getattr(mixed, name), both, err_msg=name)
+        np.testing.assert_array_equal(getattr(passes, name), both, err_msg=name)
+    assert not np.array_equal(low.l2_error_roll, high.l2_error_roll[:64])
+
+
+def test_gust_model_override_takes_per_lane_inputs(scenario):
+    """gust_model= replaces the scenario's gust and its init receives gust_inputs: the
+    scenario's own model fed the keys as inputs reproduces the default batch bit for bit, and a
+    model that holds a per-lane constant wind gives the scenario's `constant` gust numbers."""
+    from coaxjax.gusts import make_gust
+    from coaxjax.gusts.base import GustModel
+
+    sc = scenario.replace(duration=0.2)
+    keys = realisation_keys(3, 0, np.arange(64))
+    gains = ctl.default_gains("smc")
+    own = make_gust(sc.gust, dt=sc.gust_every * sc.control_dt, altitude=sc.path.altitude,
+                    **dict(sc.gust_options))  # fmt: skip
+    default = jax.jit(make_batch_rollout(sc, "smc"))(gains, keys, 1.0)
+    fed = jax.jit(make_batch_rollout(sc, "smc", gust_model=own))(gains, keys, 1.0, None, keys)
+    np.testing.assert_array_equal(fed.l2_error_roll, default.l2_error_roll)
+
+    held = GustModel(init=lambda w, intensity: intensity * w, step=lambda w: (w, w))
+    direction = jnp.tile(jnp.asarray([[0.0, 1.0, 0.0]]), (64, 1))  # unit wind along +y
+    custom = jax.jit(make_batch_rollout(sc, "smc", gust_model=held))
+    out = custom(gains, keys, 1.5, None, direction)
+    const = sc.with_gust("constant").replace(gust_options=(("direction", (0.0, 1.0, 0.0)),))
+    ref = jax.jit(make_batch_rollout(const, "smc"))(gains, keys, 1.5)
+    np.testing.assert_allclose(out.l2_error_roll, ref.l2_error_roll, rtol=1e-6)
+    with pytest.raises(ValueError, match="gust_inputs"):
+        custom(gains, keys, 1.5)
