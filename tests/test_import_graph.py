@@ -109,7 +109,7 @@ LAYERS = (
     ("dynamics", "guidance"),
     ("controllers", "gusts", "wind", "actuators", "delay", "sensors", "estimators", "realism"),
     ("config",),
-    ("rollout",),
+    ("rollout", "noise_space"),
     ("plots",),
     ("simulate", "sweep", "paper", "bench", "tune", "gusts.record"),
     ("cli", "__main__", "notebooks"),

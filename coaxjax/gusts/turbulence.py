@@ -196,7 +196,20 @@ def _check_dt(s: TurbulenceSettings, dt: Any, A: np.ndarray) -> float:
     return dt
 
 
-def _build(name: str, dt: Any, airspeed: Any, altitude: Any, **options: Any) -> GustModel:
+class _Filter(NamedTuple):
+    """The discretised unit-sigma shaping filter of one model (built once, at factory time)."""
+
+    settings: TurbulenceSettings
+    Ad: jax.Array  # (n, n) state transition over one gust step
+    Lq: jax.Array  # (n, n) noise input: x_{k+1} = Ad x_k + Lq n_k, n_k ~ N(0, I)
+    C: jax.Array  # (3, n) output (axis rotation folded in)
+    ratios: jax.Array  # (3,) sigma_i / sigma_w
+    mean: jax.Array  # (3,) mean wind [m/s]
+    has_mean: bool
+    dtype: Any
+
+
+def _filter(name: str, dt: Any, airspeed: Any, altitude: Any, **options: Any) -> _Filter:
     s = settings(name, airspeed, altitude, **options)
     system = mil.unit_system(s.family, s.lengths, s.airspeed)
     dt = _check_dt(s, dt, system.A)
@@ -210,27 +223,112 @@ def _build(name: str, dt: Any, airspeed: Any, altitude: Any, **options: Any) -> 
     ratios = jnp.asarray(s.ratios, dtype=dtype)
     mean = jnp.asarray(s.mean_wind, dtype=dtype)
     has_mean = any(v != 0.0 for v in s.mean_wind)  # fixed setting, not per realisation
-    n = Ad.shape[0]
+    return _Filter(s, Ad, Lq, C, ratios, mean, has_mean, dtype)
+
+
+def _start(f: _Filter, x0: jax.Array, intensity: Any) -> tuple[jax.Array, jax.Array]:
+    """(x_0, sigma): the drawn whitened start (or 0 at rest) and sigma = intensity * ratios."""
+    if not f.settings.stationary_start:  # filters at rest: the start-up test of docs/closed_loop.md
+        x0 = jnp.zeros_like(x0)
+    sigma = jnp.asarray(intensity, f.dtype) * f.ratios  # MIL-F-8785C sigma_u, sigma_v, sigma_w
+    return x0, sigma
+
+
+def _advance(f: _Filter, x: jax.Array, sigma: jax.Array, noise: jax.Array):
+    """(wind, x_next) of one gust step from x (n,) or (n, N) and its white noise (same shape)."""
+    wind = sigma * (f.C @ x)  # unit-sigma filter output scaled per axis
+    if f.has_mean:
+        wind = wind + f.mean.reshape((3,) + (1,) * (x.ndim - 1))
+    return wind, f.Ad @ x + f.Lq @ noise  # exact discretisation (Van Loan), docs/gusts.md
+
+
+def _build(name: str, dt: Any, airspeed: Any, altitude: Any, **options: Any) -> GustModel:
+    f = _filter(name, dt, airspeed, altitude, **options)
+    n, dtype = f.Ad.shape[0], f.dtype
 
     def init(key: jax.Array, intensity: Any) -> TurbulenceState:
         k0, kn = jax.random.split(key)
         x0 = jax.random.normal(k0, (n,), dtype)  # stationary start: whitened covariance I
-        if not s.stationary_start:  # filters at rest: the start-up test of docs/closed_loop.md
-            x0 = jnp.zeros_like(x0)
-        sigma = jnp.asarray(intensity, dtype) * ratios  # MIL-F-8785C sigma_u, sigma_v, sigma_w
+        x0, sigma = _start(f, x0, intensity)
         return TurbulenceState(kn, jnp.zeros((), jnp.int32), x0, sigma)
 
     def step(state: TurbulenceState) -> tuple[jax.Array, TurbulenceState]:
         # one realisation (x (n,)) or N lanes (x (n, N), sigma (3, N), key and step (N,))
-        wind = state.sigma * (C @ state.x)  # unit-sigma filter output scaled per axis
-        if has_mean:
-            wind = wind + mean.reshape((3,) + (1,) * (state.x.ndim - 1))
         # = jax.random.normal(jax.random.fold_in(key, step), (n,)), bit for bit (noise.py)
         noise = normal_at(state.key, state.step, n, dtype)
-        x = Ad @ state.x + Lq @ noise  # exact discretisation (Van Loan), docs/gusts.md
+        wind, x = _advance(f, state.x, state.sigma, noise)
         return wind, TurbulenceState(state.key, state.step + 1, x, state.sigma)
 
     return GustModel(init, step, lane_minor=True)
+
+
+# --- noise-driven form: the same filters fed an explicit standard-normal array -------------
+
+
+class DrivenTurbulenceState(NamedTuple):
+    """State of one noise-driven turbulence realisation.
+
+    xi: (n_steps + 1, n) its standard normals (row 0: x_0's, row k + 1: step k's), or
+    (n_steps + 1, n, N) for N lanes; step: () int32 step index k (or (N,)); x: (n,) whitened
+    filter state; sigma: (3,) [m/s].
+    """
+
+    xi: jax.Array
+    step: jax.Array
+    x: jax.Array
+    sigma: jax.Array
+
+
+def noise_size(name: str) -> int:
+    """n: the number of standard normals per gust step (and in x_0) of model `name` (the filter
+    order: 5 for Dryden, 8 for von Karman)."""
+    family = MODELS[name][0]
+    return 5 if family == "dryden" else 8
+
+
+def noise_driven(name: str, *, dt: float, airspeed: Any = None, altitude: Any = None, **options):
+    """Turbulence model `name` driven by an explicit standard-normal array (searches in the
+    noise space: rare events, worst cases).
+
+    init(xi, intensity) with xi (n_steps + 1, n) float: row 0 is x_0's normals (ignored when
+    stationary_start is false), row k + 1 the white noise n_k of step k, n = `noise_size(name)`;
+    step(state) -> (wind (3,), state) reads row step + 1 (rows past the end are clamped, so
+    give at least as many rows as steps + 1). Given the normals the key-driven model draws
+    (`key_normals`), the winds are the key-driven model's bit for bit: the same filter
+    matrices and the same arithmetic (`_advance`). Arguments otherwise as `dryden`.
+    """
+    f = _filter(name, dt, airspeed, altitude, **options)
+    n = f.Ad.shape[0]
+
+    def init(xi: jax.Array, intensity: Any) -> DrivenTurbulenceState:
+        xi = jnp.asarray(xi, f.dtype)
+        if xi.ndim != 2 or xi.shape[1] != n:
+            raise ValueError(f"xi must have shape (n_steps + 1, {n}) for {name}, got {xi.shape}")
+        x0, sigma = _start(f, xi[0], intensity)
+        return DrivenTurbulenceState(xi, jnp.zeros((), jnp.int32), x0, sigma)
+
+    def step(state: DrivenTurbulenceState) -> tuple[jax.Array, DrivenTurbulenceState]:
+        if state.x.ndim == 1:  # one realisation: xi (S, n)
+            noise = jax.lax.dynamic_index_in_dim(state.xi, state.step + 1, 0, keepdims=False)
+        else:  # N lanes: xi (S, n, N), step (N,)
+            idx = (state.step + 1)[None, None, :]
+            noise = jnp.take_along_axis(state.xi, idx, axis=0, mode="clip")[0]
+        wind, x = _advance(f, state.x, state.sigma, noise)
+        return wind, DrivenTurbulenceState(state.xi, state.step + 1, x, state.sigma)
+
+    return GustModel(init, step, lane_minor=True)
+
+
+def key_normals(key: jax.Array, n_steps: int, n: int, dtype: Any = None) -> jax.Array:
+    """(n_steps + 1, n) the standard normals the key-driven model draws from `key` over n_steps
+    gust steps: row 0 = x_0 = normal(split(key)[0], (n,)), row k + 1 = normal_at(split(key)[1],
+    k) (`init` and `step` above). One key; vmap for many.
+    """
+    dtype = jax.dtypes.canonicalize_dtype(np.float64) if dtype is None else dtype
+    k0, kn = jax.random.split(key)
+    x0 = jax.random.normal(k0, (n,), dtype)
+    steps = jax.vmap(lambda k: normal_at(kn, k, n, dtype))(jnp.arange(n_steps, dtype=jnp.int32))
+    return jnp.concatenate([x0[None], steps.reshape(n_steps, n)], axis=0)
 
 
 def dryden(
