@@ -62,6 +62,7 @@ def make_complementary_filter(time_constant: float, dt: float, draw=None) -> Sta
 
     def step(bus: Bus, s: ComplementaryState):
         angle = complementary_update(s.angle, bus["gyro"], accel_tilt(bus["accel"]), s.a, dt)
+        angle = fastmath.materialize(angle)
         meas = AxisMeasurement(angle=angle, rate=bus["gyro"])
         return bus | {"meas": meas}, s._replace(angle=angle)
 

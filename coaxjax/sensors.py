@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from coaxjax import fastmath
-from coaxjax.gusts.noise import key_words, normal_at, normal_at_words
+from coaxjax.gusts.noise import box_muller_at, box_muller_at_words, key_words, normal_at
 from coaxjax.loop import Bus, Stage
 
 SENSOR_STREAM = 0x5E4501  # fold_in tag of the sensor noise stream (never a realisation index)
@@ -67,7 +67,8 @@ def specific_force(trig, accel, g: float) -> jnp.ndarray:
 
 
 def _fast(dtype) -> bool:
-    """float32 with default threefry keys: the white noise comes from the key's words."""
+    """float32 with default threefry keys: the white noise comes from the key's words,
+    stored as contiguous (2, N) rows (`key_words`)."""
     default = jax.random.key_impl(jax.random.key(0))
     return dtype == jnp.float32 and str(default) == "threefry2x32"
 
@@ -110,16 +111,15 @@ def make_imu(
 
     def step(bus: Bus, s: ImuState):
         x, k = bus["x"], bus["k"]
-        # this step's white noise (5, N), computed once (fastmath.materialize)
-        if _fast(x.dtype):  # jax.random.normal(fold_in(key_white, k), (5,)), bit for bit
-            n = normal_at_words(s.key_white[0], s.key_white[1], k, 5)
+        # this step's white noise (5, N): Box-Muller pairs of the counter (key, k), computed once
+        if _fast(x.dtype):
+            n = box_muller_at_words(s.key_white[0], s.key_white[1], k, 5)
         else:
-            n = normal_at(s.key_white, k, 5, x.dtype)
-        n = fastmath.materialize(n)
+            n = box_muller_at(s.key_white, k, 5, x.dtype)
         gyro = x[9:11] + s.bias[0:2] + s.scales[0] * n[0:2]
         vel = x[3:6]
         f = specific_force(bus["trig"], (vel - s.velocity) / dt, g)
-        accel = f + s.bias[2:5] + s.scales[2] * n[2:5]
+        accel = fastmath.materialize(f + s.bias[2:5] + s.scales[2] * n[2:5])
         return bus | {"gyro": gyro, "accel": accel}, s._replace(velocity=vel)
 
     def block(s: ImuState) -> ImuState:  # one step of both bias random walks

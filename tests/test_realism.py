@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 import scipy.signal
+import scipy.stats
 
 from coaxjax import controllers as ctl
 from coaxjax import realism
@@ -17,6 +18,7 @@ from coaxjax.config import ConfigError, load_scenario, load_toml, resolve_path, 
 from coaxjax.delay import make_delay
 from coaxjax.dynamics import angle_trig
 from coaxjax.estimators import accel_tilt, complementary_update, make_complementary_filter
+from coaxjax.gusts.noise import box_muller_at, box_muller_at_words, key_words
 from coaxjax.rollout import make_batch_rollout, make_rollout, realisation_keys
 from coaxjax.sensors import ImuParams, make_imu, specific_force
 
@@ -178,6 +180,79 @@ def test_sensor_stream_is_the_realisation_keys_own():
     np.testing.assert_array_equal(a, b)  # a pure function of the keys
     assert not np.allclose(a, c)
     assert not np.allclose(a[:, :, 0], a[:, :, 1])  # lanes independent
+
+
+@pytest.fixture(scope="module")
+def sensor_normals():
+    """(steps, 5, lanes) float64: the IMU's white-noise normals of 512 realisation keys over
+    200 control steps (5.1e5 draws), as the rollout draws them (float32)."""
+    keys = realisation_keys(3, 0, np.arange(512))
+    kw = key_words(keys)
+    draw = jax.jit(lambda k: box_muller_at_words(kw[0], kw[1], k, 5))
+    return np.stack([np.asarray(draw(jnp.int32(k)), np.float64) for k in range(-20, 180)])
+
+
+def test_sensor_normals_are_standard_normal_against_scipy(sensor_normals):
+    z = sensor_normals
+    n = z.size
+    # Kolmogorov-Smirnov against scipy's N(0, 1): critical value at alpha = 1e-3 is
+    # 1.95 / sqrt(n) (Smirnov's asymptotic distribution); the same per row (n / 5 draws each)
+    ks = scipy.stats.kstest(z.ravel(), "norm")
+    assert ks.statistic < 1.95 / np.sqrt(n), ks
+    for row in range(5):
+        d = scipy.stats.kstest(z[:, row].ravel(), "norm").statistic
+        assert d < 1.95 / np.sqrt(n / 5), (row, d)
+    # moments: mean within 5 standard errors (1 / sqrt(n)), variance within 5 of sqrt(2 / n),
+    # kurtosis 3 within 5 of sqrt(24 / n) (normal-theory standard errors)
+    assert abs(z.mean()) < 5 / np.sqrt(n)
+    assert abs(z.var() - 1.0) < 5 * np.sqrt(2 / n)
+    assert abs(scipy.stats.kurtosis(z.ravel(), fisher=False) - 3.0) < 5 * np.sqrt(24 / n)
+    # the tail is not cut short: u1 >= 2^-24 bounds |z| by sqrt(48 ln 2) = 5.77
+    assert np.abs(z).max() <= np.sqrt(48 * np.log(2)) + 1e-6
+    assert np.abs(z).max() > 4.0  # P(max |z| of 5e5 < 4) = (1 - 6.3e-5)^5e5 = 2e-14
+
+
+def test_sensor_normals_are_independent(sensor_normals):
+    z = sensor_normals
+    # sample correlations of independent series scatter by 1 / sqrt(n): bound at 5 of them
+    lag = z[1:] * z[:-1]  # lag-1 in time, per row and lane
+    n = lag.size
+    assert abs(lag.mean()) < 5 / np.sqrt(n), lag.mean()
+    flat = z.transpose(1, 0, 2).reshape(5, -1)  # (5 rows, steps x lanes)
+    c = np.corrcoef(flat)
+    m = flat.shape[1]
+    off = c[~np.eye(5, dtype=bool)]
+    assert np.all(np.abs(off) < 5 / np.sqrt(m)), c
+    # the two normals of one Box-Muller pair (rows 0 and 1 share a threefry block): their
+    # squares are uncorrelated too (dependence that a linear correlation would not see)
+    c2 = np.corrcoef(flat[0] ** 2, flat[1] ** 2)[0, 1]
+    assert abs(c2) < 5 / np.sqrt(m), c2
+    # neighbouring lanes (consecutive realisation indices) are independent
+    lanes = z[:, :, 1:] * z[:, :, :-1]
+    assert abs(lanes.mean()) < 5 / np.sqrt(lanes.size)
+
+
+def test_sensor_normals_hash_is_jax_threefry():
+    """The counter blocks are jax's own threefry2x32 of (key, (k, j)): the hash is checked
+    against the implementation nobody here wrote, the transform against numpy float64."""
+    from jax.extend.random import threefry_2x32
+
+    keys = realisation_keys(0, 0, np.arange(8))
+    kw = key_words(keys)
+    k = 37
+    z = np.asarray(box_muller_at_words(kw[0], kw[1], jnp.int32(k), 4), np.float64)
+    for lane in range(8):
+        key = jnp.stack([kw[0][lane], kw[1][lane]])
+        bits = np.asarray(threefry_2x32(key, jnp.array([k, k, 0, 1], jnp.uint32)))
+        b1, b2 = bits[:2], bits[2:]  # threefry_2x32 splits its count into the two words
+        u1 = 1.0 - (b1 >> 8).astype(np.float64) * 2.0**-24
+        u2 = (b2 >> 8).astype(np.float64) * 2.0**-24
+        r = np.sqrt(-2.0 * np.log(u1))
+        ref = np.stack([r * np.cos(2 * np.pi * u2), r * np.sin(2 * np.pi * u2)], 1).ravel()
+        # float32 log, sqrt and the Cephes sincos: a few ulps of values of order 1-5
+        np.testing.assert_allclose(z[:, lane], ref, rtol=0, atol=3e-6)
+    # the typed-key entry point gives the same draws
+    np.testing.assert_array_equal(box_muller_at(keys, jnp.int32(k), 4, jnp.float32), z)
 
 
 # ---------------------------------------------------------------------------- estimator
