@@ -28,7 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from coaxjax import fastmath
-from coaxjax.gusts.noise import box_muller_at, box_muller_at_words, key_words, normal_at
+from coaxjax.gusts.noise import box_muller_at, box_muller_at_words, key_words
 from coaxjax.loop import Bus, Stage
 
 SENSOR_STREAM = 0x5E4501  # fold_in tag of the sensor noise stream (never a realisation index)
@@ -123,7 +123,7 @@ def make_imu(
         return bus | {"gyro": gyro, "accel": accel}, s._replace(velocity=vel)
 
     def block(s: ImuState) -> ImuState:  # one step of both bias random walks
-        m = normal_at(s.key_walk, s.walk_step, 5, s.bias.dtype)
+        m = box_muller_at(s.key_walk, s.walk_step, 5, s.bias.dtype)  # the same generator
         bias = s.bias + jnp.concatenate([s.scales[1] * m[0:2], s.scales[3] * m[2:5]])
         return s._replace(bias=bias, walk_step=s.walk_step + 1)
 

@@ -112,7 +112,8 @@ def _unit(bits: jnp.ndarray) -> jnp.ndarray:
 
 def box_muller_at_words(k1: jnp.ndarray, k2: jnp.ndarray, k: jnp.ndarray, n: int) -> jnp.ndarray:
     """(n, *lanes) float32 standard normals of step k from the key's two uint32 words k1, k2
-    (shape lanes, `key_words`): row i is one of the Box-Muller pair of block i // 2.
+    (shape lanes, `key_words`); k: integer step, () or lanes. Row i is one of the Box-Muller
+    pair of block i // 2.
 
     Counter-based (Salmon et al. 2011): block j of step k is threefry2x32(key, (k, j)), so the
     draws are a pure function of (key, k) for every chunk size and order, with no fold_in.
@@ -129,7 +130,9 @@ def box_muller_at_words(k1: jnp.ndarray, k2: jnp.ndarray, k: jnp.ndarray, n: int
     """
     i = jnp.arange(n, dtype=jnp.uint32).reshape((n,) + (1,) * jnp.ndim(k1))
     step = jnp.asarray(k).astype(jnp.uint32)  # a negative step (burn-in) wraps: still unique
-    b1, b2 = threefry2x32(k1, k2, jnp.broadcast_to(step, i.shape), i >> np.uint32(1))
+    b1, b2 = threefry2x32(
+        k1, k2, jnp.broadcast_to(step, jnp.broadcast_shapes(i.shape, step.shape)), i >> np.uint32(1)
+    )
     r = jnp.sqrt(np.float32(-2.0) * jnp.log(_unit_open_low(b1)))
     sin, cos = fastmath.sincos(_TWO_PI * _unit(b2))
     return fastmath.materialize(r * jnp.where((i & np.uint32(1)) == 1, sin, cos))
@@ -152,7 +155,12 @@ def box_muller_at(key: jax.Array, k: jnp.ndarray, n: int, dtype) -> jnp.ndarray:
         return box_muller_at_words(kd[0], kd[1], k, n)
     i = jnp.arange(n, dtype=jnp.uint32).reshape((n,) + (1,) * key.ndim)
     step = jnp.asarray(k).astype(jnp.uint32)
-    b1, b2 = threefry2x32(kd[0], kd[1], jnp.broadcast_to(step, i.shape), i >> np.uint32(1))
+    b1, b2 = threefry2x32(
+        kd[0],
+        kd[1],
+        jnp.broadcast_to(step, jnp.broadcast_shapes(i.shape, step.shape)),
+        i >> np.uint32(1),
+    )
     u1 = 1.0 - lax.shift_right_logical(b1, np.uint32(8)).astype(dtype) * 2.0**-24
     u2 = lax.shift_right_logical(b2, np.uint32(8)).astype(dtype) * 2.0**-24
     r = jnp.sqrt(-2.0 * jnp.log(u1))
