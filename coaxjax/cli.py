@@ -172,6 +172,59 @@ def _cmd_bench(a: argparse.Namespace) -> dict[str, Any]:
     )
 
 
+def _cmd_rare_event(a: argparse.Namespace) -> dict[str, Any]:
+    from coaxjax.rare_study import run_rare_event
+
+    return run_rare_event(
+        a.controller,
+        a.intensity,
+        a.event,
+        a.out,
+        method=a.method,
+        budget=a.budget,
+        samples_per_level=a.samples_per_level,
+        config=a.config,
+        duration=a.duration,
+        burn_in=a.burn_in,
+        seed=a.seed,
+        gains=a.gains,
+        resume=a.resume,
+        overwrite=a.overwrite,
+    )
+
+
+def _cmd_envelope(a: argparse.Namespace) -> dict[str, Any]:
+    from coaxjax.rare_study import run_envelope
+
+    return run_envelope(
+        a.controller,
+        a.limit,
+        a.out,
+        probability=a.probability,
+        realisations=a.realisations,
+        max_intensity=a.max_intensity,
+        steps=a.steps,
+        config=a.config,
+        duration=a.duration,
+        burn_in=a.burn_in,
+        seed=a.seed,
+        gains=a.gains,
+        resume=a.resume,
+        overwrite=a.overwrite,
+    )
+
+
+def _add_study_flags(p: argparse.ArgumentParser) -> None:
+    """Scenario, seed, gains and run-directory flags of rare-event and envelope."""
+    p.add_argument("--config", default="paper", help="scenario TOML (path or configs name)")
+    p.add_argument("--duration", type=_positive_float, default=None, help="flight time [s]")
+    p.add_argument("--burn-in", type=_nonnegative_float, default=None, help="burn-in [s]")
+    p.add_argument("--seed", type=_seed, default=0, help="0 <= seed < 2^31")
+    p.add_argument("--gains", default=None, help="gains TOML (e.g. from coaxjax tune)")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    p.add_argument("--overwrite", action="store_true", help="replace the run already in --out")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="coaxjax",
@@ -248,6 +301,30 @@ def build_parser() -> argparse.ArgumentParser:
         help="also time the realistic loop (scenario paper_realistic) in the same run",
     )
     p.add_argument("--json", action="store_true", help="print summary.json instead of the table")
+
+    help_ = "probability of a rare event per controller (subset simulation, cross-entropy)"
+    p = add("rare-event", _cmd_rare_event, help_)
+    p.add_argument("--controller", required=True, help="controller name or 'all'")
+    p.add_argument("--intensity", required=True, help="gust intensity (number [m/s] or preset)")
+    help_ = "'METRIC > VALUE' (failures count as exceeding) and/or 'failed'"
+    p.add_argument("--event", action="append", required=True, help=help_)
+    p.add_argument("--method", choices=("subset", "cross_entropy"), default="subset")
+    help_ = "most simulations per controller (default 50000)"
+    p.add_argument("--budget", type=_positive_int, default=50_000, help=help_)
+    help_ = "samples per subset level / cross-entropy step (multiple of 10)"
+    p.add_argument("--samples-per-level", type=_positive_int, default=2000, help=help_)
+    _add_study_flags(p)
+
+    help_ = "gust-tolerance envelope by search: largest intensity with P(limit) >= q"
+    p = add("envelope", _cmd_envelope, help_)
+    p.add_argument("--controller", required=True, help="controller name or 'all'")
+    p.add_argument("--limit", required=True, help="'METRIC <= VALUE' a realisation must meet")
+    p.add_argument("--probability", type=_positive_float, default=0.95, help="q in (0, 1)")
+    p.add_argument("--realisations", type=_positive_int, default=1000)
+    help_ = "top of the search [m/s] (default: the Taylor limit V / (3 r_u))"
+    p.add_argument("--max-intensity", type=_positive_float, default=None, help=help_)
+    p.add_argument("--steps", type=_positive_int, default=12, help="bisection steps")
+    _add_study_flags(p)
     return parser
 
 
@@ -279,12 +356,14 @@ def _interrupted_message(args: argparse.Namespace, argv: Sequence[str] | None) -
     """What an interrupted command kept, and the command line that continues it."""
     import shlex
 
-    if args.command not in ("sweep", "tune"):
+    if args.command not in ("sweep", "tune", "rare-event", "envelope"):
         return "interrupted; nothing was left half-written (every file is replaced whole)"
     words = [w for w in (sys.argv[1:] if argv is None else argv) if w != "--overwrite"]
     if "--resume" not in words:
         words.append("--resume")
-    kept = "finished chunks are" if args.command == "sweep" else "the last checkpoints are"
+    kept = {"sweep": "finished chunks are", "tune": "the last checkpoints are"}.get(
+        args.command, "finished controllers are"
+    )
     return f"interrupted; the {kept} kept in {args.out}; continue with: " + shlex.join(
         ["coaxjax", *words]
     )

@@ -105,13 +105,13 @@ def test_no_import_cycles():
 # Modules not named here (new packages) are not checked until they are added.
 LAYERS = (
     ("validation", "resources", "vehicle", "fastmath", "integrators", "metrics", "stats",
-     "findings", "results", "rundir", "worker", "loop"),
+     "findings", "results", "rundir", "worker", "loop", "rare_event", "envelope"),
     ("dynamics", "guidance"),
     ("controllers", "gusts", "wind", "actuators", "delay", "sensors", "estimators", "realism"),
     ("config",),
     ("rollout", "noise_space"),
     ("plots",),
-    ("simulate", "sweep", "paper", "bench", "tune", "gusts.record"),
+    ("simulate", "sweep", "paper", "bench", "tune", "gusts.record", "rare_study"),
     ("cli", "__main__", "notebooks"),
 )  # fmt: skip
 

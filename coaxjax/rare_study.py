@@ -1,0 +1,405 @@
+"""`coaxjax rare-event` and `coaxjax envelope`: failure probabilities far below what a sweep can
+see, and the gust-tolerance envelope found by search, for the closed loop.
+
+rare-event: P(event) per controller at one intensity, in the standard-normal space of the
+scenario's turbulence (coaxjax/noise_space.py), by subset simulation or cross-entropy
+importance sampling (coaxjax/rare_event.py). Sample number i of a run is the sweep's
+realisation i of `seed` (realisation_keys(seed, 0, i)): its key gives the gust normals (level 0
+of subset simulation is the sweep's first n realisations) and seeds the realistic loop's sensor
+noise, which every proposal redraws from its prior (a fresh key). The event is
+"METRIC > VALUE" (a failed realisation counts as exceeding, as in the sweep's envelope) or
+"failed" (graded by max_position_error against the scenario's failure limit).
+
+envelope: the largest intensity with P(METRIC <= VALUE) >= q per controller (coaxjax/envelope.py),
+by per-lane bisection on the intensity of N fixed realisations (common random numbers).
+
+Both write DIR/summary.json and one DIR/<controller>/ per controller (result.json, plus the
+event realisations' normals and keys in events.npz for replay, or tolerated.npz); a run is
+resumable per controller (--resume).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from coaxjax import rare_event
+from coaxjax.config import Scenario, check_duration, load_scenario
+from coaxjax.envelope import envelope_dict, search_envelope
+from coaxjax.metrics import METRIC_KEYS, UNITS, Metrics
+from coaxjax.noise_space import gust_noise_shape, gust_normals, make_noise_driven_gust
+from coaxjax.rollout import make_batch_rollout, realisation_keys
+from coaxjax.simulate import override_gust, resolve_controllers, resolve_gains
+from coaxjax.validation import ConfigError
+
+EVENT_METRICS = tuple(k for k in METRIC_KEYS if k not in ("failed", "failure_time"))
+_CONDITION = re.compile(r"^\s*([A-Za-z_0-9]+)\s*(>|<=)\s*([^\s]+)\s*$")
+
+
+class Event(NamedTuple):
+    """metric > threshold (failed realisations count as exceeding); text: as given."""
+
+    metric: str
+    threshold: float
+    text: str
+
+
+def _condition(text: str, op: str, source: str) -> tuple[str, float]:
+    m = _CONDITION.match(text)
+    if not m or m.group(2) != op:
+        raise ConfigError(
+            source, "", f"{text!r} is not 'METRIC {op} VALUE' (METRIC one of "
+            f"{', '.join(EVENT_METRICS)})",
+        )  # fmt: skip
+    metric, value = m.group(1), m.group(3)
+    if metric not in EVENT_METRICS:
+        raise ConfigError(source, "", f"unknown metric {metric!r} (allowed: "
+                          f"{', '.join(EVENT_METRICS)})")  # fmt: skip
+    try:
+        threshold = float(value)
+    except ValueError:
+        raise ConfigError(source, "", f"threshold {value!r} is not a number") from None
+    if not math.isfinite(threshold):
+        raise ConfigError(source, "", f"threshold {value!r} must be finite")
+    return metric, threshold
+
+
+def parse_event(texts: Sequence[str], scenario: Scenario, source: str = "--event") -> Event:
+    """The event of --event flags: at most one 'METRIC > VALUE', and/or 'failed'.
+
+    'failed' alone is max_position_error > the scenario's failure limit (max_position_error,
+    m) or failed: the same realisations as `failed`, graded for the level thresholds."""
+    texts = [t.strip() for t in texts]
+    conds = [t for t in texts if t != "failed"]
+    if len(conds) > 1:
+        raise ConfigError(source, "", f"at most one 'METRIC > VALUE' event, got {len(conds)}")
+    if not conds:
+        if not texts:
+            raise ConfigError(source, "", "missing (allowed: 'METRIC > VALUE' or failed)")
+        return Event("max_position_error", float(scenario.max_position_error), "failed")
+    metric, threshold = _condition(conds[0], ">", source)
+    text = f"{metric} > {threshold:g}" + (" or failed" if "failed" in texts else "")
+    return Event(metric, threshold, text)
+
+
+def parse_limit(text: str, source: str = "--limit") -> tuple[str, float]:
+    """'METRIC <= VALUE' of the envelope: (metric, threshold)."""
+    return _condition(text, "<=", source)
+
+
+def event_score(m: Metrics, metric: str) -> np.ndarray:
+    """(N,) the event's performance Y: the metric, +inf where the realisation failed."""
+    return np.where(np.asarray(m.failed), np.inf, np.asarray(getattr(m, metric), np.float64))
+
+
+def study_scenario(
+    config: str | Path, intensity: Any, duration: float | None, burn_in: float | None
+) -> Scenario:
+    """The scenario of a run: the config with --duration / --burn-in / --intensity applied."""
+    sc = load_scenario(config)
+    if burn_in is not None:
+        sc = sc.with_burn_in(burn_in, "--burn-in", "")
+    if duration is not None:
+        d = check_duration(duration, sc.control_dt, sc.gust_dt, sc.t0, "--duration", "")
+        sc = sc.replace(duration=d)
+    return override_gust(sc, None, None if intensity is None else str(intensity))
+
+
+class NoiseSpace(NamedTuple):
+    """The closed loop as a rare-event problem: draw(start, m) and performance(u, aux) of
+    coaxjax/rare_event.py; aux = the keys' data (m, 2) uint32."""
+
+    draw: Callable[[int, int], tuple[np.ndarray, np.ndarray]]
+    performance: Callable[[np.ndarray, np.ndarray], np.ndarray]
+    shape: tuple[int, int]
+
+
+def closed_loop_space(
+    scenario: Scenario, controller: str, gains: Any, intensity: float, seed: int, metric: str
+) -> NoiseSpace:
+    """draw: the sweep's realisations start.. of `seed` (their gust normals and keys);
+    performance: the event score of the noise-driven closed loop (rollout `gust_model=`)."""
+    from coaxjax import worker
+
+    shape = gust_noise_shape(scenario)
+    driven = make_noise_driven_gust(scenario)
+    batch = jax.jit(make_batch_rollout(scenario, controller, gust_model=driven))
+    normals = jax.jit(lambda keys: gust_normals(scenario, keys))
+
+    def draw(start: int, m: int) -> tuple[np.ndarray, np.ndarray]:
+        keys = realisation_keys(seed, 0, np.arange(start, start + m))
+        return np.asarray(normals(keys)), np.asarray(jax.random.key_data(keys))
+
+    def performance(u: np.ndarray, aux: np.ndarray) -> np.ndarray:
+        keys = jax.random.wrap_key_data(jnp.asarray(aux))
+        run = lambda: batch(gains, keys, intensity, None, jnp.asarray(u))  # noqa: E731
+        return event_score(worker.call_interruptibly(run), metric)
+
+    return NoiseSpace(draw, performance, shape)
+
+
+def crude_monte_carlo(
+    scenario: Scenario, controller: str, gains: Any, intensity: float, seed: int,
+    event: Event, n: int, chunk: int = 4096,
+) -> dict[str, Any]:  # fmt: skip
+    """Crude Monte Carlo of the same event with the key-driven loop (a sweep's realisations of
+    `seed`): probability k/n, Wilson 95 % CI, CoV sqrt((1 - p) / (n p))."""
+    from coaxjax.stats import wilson_interval
+
+    batch = jax.jit(make_batch_rollout(scenario, controller))
+    k = 0
+    for start in range(0, n, chunk):
+        keys = realisation_keys(seed, 0, np.arange(start, min(n, start + chunk)))
+        y = event_score(batch(gains, keys, intensity), event.metric)
+        k += int(np.sum(y > event.threshold))
+    p = k / n
+    cov = math.sqrt((1 - p) / (n * p)) if k else math.inf
+    return {"probability": p, "cov": cov, "ci": list(wilson_interval(k, n)), "events": k,
+            "simulations": n, "method": "crude_monte_carlo", "event": event.text}  # fmt: skip
+
+
+# --- run directories (per-controller resume) -----------------------------------------------
+
+
+def _open_run(out: Path, settings: dict[str, Any], resume: bool, overwrite: bool) -> None:
+    """Check that `out` (locked) may take this run: empty, or --overwrite (cleared), or
+    --resume of a run with the same settings (DIR/run.json)."""
+    import shutil
+
+    from coaxjax import results, rundir
+
+    run_file = out / "run.json"
+    if rundir.holds_run(out):
+        if overwrite:
+            for p in out.iterdir():
+                if p.name != rundir.LOCK_NAME:
+                    shutil.rmtree(p) if p.is_dir() else p.unlink()
+        elif not resume:
+            raise ConfigError("--out", "", f"{out} already holds a run; use --resume to continue "
+                              "it or --overwrite to replace it")  # fmt: skip
+        elif not run_file.is_file() or json.loads(run_file.read_text()) != settings:
+            raise ConfigError("--resume", "", f"{out} holds a run with other settings (see "
+                              f"{run_file}); use --overwrite or another --out")  # fmt: skip
+    results.write_json(run_file, settings)
+
+
+def _per_controller(out: Path, names: Sequence[str], compute: Callable[[str, Path], dict]):
+    """result.json of each controller: computed, or read back where a run left it."""
+    from coaxjax import results
+
+    per = {}
+    for name in names:
+        d = out / name
+        f = d / "result.json"
+        if f.is_file():
+            per[name] = json.loads(f.read_text())
+            continue
+        d.mkdir(exist_ok=True)
+        per[name] = compute(name, d)
+        results.write_json(f, per[name])
+    return per
+
+
+def _progress(total: int, desc: str, enabled: bool):
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, unit="sim", desc=desc, disable=not enabled, leave=False)
+
+
+def estimate_dict(e: rare_event.Estimate, event: Event) -> dict[str, Any]:
+    """summary.json fields of one controller's estimate."""
+    return {
+        "probability": e.probability,
+        "cov": e.cov,
+        "ci": list(e.ci),
+        "simulations": e.simulations,
+        "method": e.method,
+        "event": event.text,
+        "converged": e.converged,
+        "events_saved": int(len(e.event_y)),
+        "levels": e.levels,
+        **e.extra,
+    }
+
+
+def run_rare_event(
+    controller: str,
+    intensity: Any,
+    events: Sequence[str],
+    out: str | Path,
+    *,
+    method: str = "subset",
+    budget: int = 50_000,
+    samples_per_level: int = 2000,
+    config: str | Path = "paper",
+    duration: float | None = None,
+    burn_in: float | None = None,
+    seed: int = 0,
+    gains: str | Path | None = None,
+    resume: bool = False,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Estimate P(event) per controller (module docstring); writes `out`, returns the summary."""
+    from coaxjax import results, rundir
+
+    if method not in rare_event.METHODS:
+        raise ConfigError("--method", "", f"unknown method {method!r} (allowed: "
+                          f"{', '.join(rare_event.METHODS)})")  # fmt: skip
+    sc = study_scenario(config, intensity, duration, burn_in)
+    shape = gust_noise_shape(sc)  # ConfigError for a gust without a noise space
+    event = parse_event(events, sc)
+    p0 = 0.1
+    if samples_per_level % round(samples_per_level * p0) or samples_per_level < 20:
+        raise ConfigError("--samples-per-level", "", f"must be a multiple of 10 and >= 20, got "
+                          f"{samples_per_level}")  # fmt: skip
+    if budget < 2 * samples_per_level:
+        raise ConfigError("--budget", "", f"must be at least 2 x --samples-per-level = "
+                          f"{2 * samples_per_level}, got {budget}")  # fmt: skip
+    names = resolve_controllers(controller)
+    gain_sets = resolve_gains(names, gains or sc.gains, sc)
+    out = Path(out)
+    settings = {"command": "rare-event", "config": str(config), "controllers": names,
+                "intensity": sc.intensity, "event": event.text, "method": method,
+                "budget": budget, "samples_per_level": samples_per_level, "seed": seed,
+                "duration": sc.duration, "burn_in": sc.burn_in,
+                "gains": str(gains) if gains else None}  # fmt: skip
+
+    def compute(name: str, d: Path) -> dict[str, Any]:
+        space = closed_loop_space(sc, name, gain_sets[name], sc.intensity, seed, event.metric)
+        with _progress(budget, f"rare-event {name}", progress) as bar:
+            est = rare_event.METHODS[method](
+                space.performance, space.draw, event.threshold, n=samples_per_level,
+                budget=budget, progress=bar.update,
+            )  # fmt: skip
+        results.write_npz(d / "events.npz", normals=est.event_u, key_data=est.event_aux,
+                          score=est.event_y, intensity=np.float64(sc.intensity))  # fmt: skip
+        return estimate_dict(est, event)
+
+    with rundir.lock(out):
+        _open_run(out, settings, resume, overwrite)
+        per = _per_controller(out, names, compute)
+        summary = {
+            "command": "rare-event",
+            "scenario": sc.to_dict(),
+            "turbulence": sc.turbulence(),
+            "noise_shape": list(shape),
+            "event": event.text,
+            "event_metric_units": UNITS[event.metric],
+            "method": method,
+            "seed": seed,
+            "controllers": per,
+            "files": [
+                "run.json",
+                *[f"{n}/result.json" for n in names],
+                *[f"{n}/events.npz" for n in names],
+            ],  # fmt: skip
+        }
+        results.write_summary(out, summary)
+    return summary
+
+
+def replay_events(out: str | Path, controller: str) -> Metrics:
+    """Fly again the event realisations saved by `coaxjax rare-event` in `out` for
+    `controller` (events.npz: their gust normals and keys); returns their Metrics."""
+    out = Path(out)
+    s = json.loads((out / "run.json").read_text())
+    sc = study_scenario(s["config"], s["intensity"], s["duration"], s["burn_in"])
+    gains = resolve_gains([controller], s["gains"] or sc.gains, sc)[controller]
+    data = np.load(out / controller / "events.npz")
+    keys = jax.random.wrap_key_data(jnp.asarray(data["key_data"]))
+    batch = make_batch_rollout(sc, controller, gust_model=make_noise_driven_gust(sc))
+    return jax.jit(batch)(gains, keys, float(data["intensity"]), None, jnp.asarray(data["normals"]))
+
+
+def taylor_limit(sc: Scenario) -> float:
+    """The largest intensity the scenario's Taylor check allows (V >= 3 sigma_u), capped at
+    gusts.MAX_INTENSITY."""
+    from coaxjax.gusts import MAX_INTENSITY, gust_parameters
+
+    opts = {"altitude": sc.path.altitude, **dict(sc.gust_options)}
+    p = gust_parameters(sc.gust, 1.0, **opts)
+    if p.get("taylor_min_ratio", 0.0) > 0:
+        return min(MAX_INTENSITY, p["taylor_ratio"] / p["taylor_min_ratio"] * (1 - 1e-9))
+    return MAX_INTENSITY
+
+
+def run_envelope(
+    controller: str,
+    limit: str,
+    out: str | Path,
+    *,
+    probability: float = 0.95,
+    realisations: int = 1000,
+    max_intensity: float | None = None,
+    steps: int = 12,
+    config: str | Path = "paper",
+    duration: float | None = None,
+    burn_in: float | None = None,
+    seed: int = 0,
+    gains: str | Path | None = None,
+    resume: bool = False,
+    overwrite: bool = False,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """The gust-tolerance envelope per controller by search (module docstring)."""
+    from coaxjax import results, rundir, worker
+
+    metric, threshold = parse_limit(limit)
+    if not 0.0 < probability < 1.0:
+        raise ConfigError("--probability", "", f"must be in (0, 1), got {probability:g}")
+    sc = study_scenario(config, None, duration, burn_in)
+    high = taylor_limit(sc) if max_intensity is None else float(max_intensity)
+    if max_intensity is not None:
+        sc.check_intensity(high, "--max-intensity", "")
+    names = resolve_controllers(controller)
+    gain_sets = resolve_gains(names, gains or sc.gains, sc)
+    out = Path(out)
+    text = f"{metric} <= {threshold:g}"
+    settings = {"command": "envelope", "config": str(config), "controllers": names,
+                "limit": text, "probability": probability, "realisations": realisations,
+                "max_intensity": high, "steps": steps, "seed": seed, "duration": sc.duration,
+                "burn_in": sc.burn_in, "gains": str(gains) if gains else None}  # fmt: skip
+    keys = realisation_keys(seed, 0, np.arange(realisations))
+
+    def compute(name: str, d: Path) -> dict[str, Any]:
+        batch = jax.jit(make_batch_rollout(sc, name))
+
+        def passes(levels: np.ndarray) -> np.ndarray:
+            run = lambda: batch(gain_sets[name], keys, jnp.asarray(levels, jnp.float32))  # noqa: E731
+            return ~(event_score(worker.call_interruptibly(run), metric) > threshold)
+
+        with _progress((steps + 2) * realisations, f"envelope {name}", progress) as bar:
+            env = search_envelope(passes, realisations, probability, high, steps=steps,
+                                  progress=bar.update)  # fmt: skip
+        results.write_npz(d / "tolerated.npz", tolerated=env.tolerated)
+        return {**envelope_dict(env), "limit": text, "probability": probability}
+
+    with rundir.lock(out):
+        _open_run(out, settings, resume, overwrite)
+        per = _per_controller(out, names, compute)
+        summary = {
+            "command": "envelope",
+            "scenario": sc.to_dict(),
+            "limit": text,
+            "limit_units": UNITS[metric],
+            "probability": probability,
+            "realisations": realisations,
+            "seed": seed,
+            "controllers": per,
+            "files": [
+                "run.json",
+                *[f"{n}/result.json" for n in names],
+                *[f"{n}/tolerated.npz" for n in names],
+            ],  # fmt: skip
+        }
+        results.write_summary(out, summary)
+    return summary
