@@ -642,6 +642,13 @@ def tolerance_envelope(ds, metric: str, threshold: float, probability: float) ->
     return env
 
 
+def _at_least(value: float | None, intensities: Any) -> str | None:
+    """The envelope cell of summary.md: '>= x' where x is the grid's top (a lower bound)."""
+    if value is None or not len(intensities) or value < max(intensities):
+        return value
+    return f">= {value:g}"
+
+
 def write_outputs(spec: SweepSpec, ds, out: Path) -> dict[str, Any]:
     """results.nc, summary.csv, summary.md and the figures; returns the summary dict."""
     from coaxjax import results
@@ -687,8 +694,15 @@ def write_outputs(spec: SweepSpec, ds, out: Path) -> dict[str, Any]:
     md.append(
         results.markdown_table(
             ["controller", *[g.name for g in spec.gain_sets]],
-            [[c, *[env[c][g.name] for g in spec.gain_sets]] for c in spec.controllers],
+            [
+                [c, *[_at_least(env[c][g.name], spec.intensities) for g in spec.gain_sets]]
+                for c in spec.controllers
+            ],
         )
+    )
+    md.append(
+        "\n'>= x': the grid's top intensity passed, so x is a lower bound, not the envelope "
+        "(`coaxjax envelope` searches for it).\n"
     )
     results.write_text(out / "summary.md", "".join(md))
     figures = sweep_plots.sweep_figures(ds, rows, env, spec, out)
@@ -703,6 +717,11 @@ def write_outputs(spec: SweepSpec, ds, out: Path) -> dict[str, Any]:
             "threshold": spec.envelope_threshold,
             "probability": spec.envelope_probability,
             "intensity": env,
+            # the grid's top passed: the value is a lower bound (coaxjax envelope searches)
+            "at_grid_edge": {
+                c: {g: v is not None and v >= max(spec.intensities) for g, v in per.items()}
+                for c, per in env.items()
+            },
         },
         "files": ["results.nc", "summary.csv", "summary.md", *[f.name for f in figures]],
     }

@@ -174,3 +174,19 @@ def test_bad_sweep_files_exit_2_and_touch_nothing(tmp_path, capsys, edit, key):
     assert len(err.splitlines()) == 1 and key in err, err
     assert sorted(p.name for p in out.iterdir()) == ["summary.json"]
     assert (out / "summary.json").read_text() == "precious"
+
+
+def test_envelope_at_the_grid_top_is_marked_at_least(reference):
+    """The default envelope limit (l2_error_roll <= 5 deg at q = 0.95) holds at the grid's
+    top (light) for these 0.5 s flights: summary.md writes '>= x' and summary.json flags the
+    grid edge, rather than presenting x as the envelope."""
+    out, ds = reference
+    s = json.loads((out / "summary.json").read_text())
+    top = float(ds.intensity.values.max())
+    env, edge = s["envelope"]["intensity"], s["envelope"]["at_grid_edge"]
+    for c in env:
+        for g, v in env[c].items():
+            assert edge[c][g] == (v is not None and v >= top)
+    assert any(edge[c][g] for c in edge for g in edge[c]), env  # the case this test is about
+    section = (out / "summary.md").read_text().split("## Gust-tolerance envelope [m/s]")[1]
+    assert f">= {top:g}" in section

@@ -78,12 +78,22 @@ def envelope(env: dict[str, dict[str, Any]], spec: Any, path: Path):
     ctrls = list(env)
     sets = list(next(iter(env.values())))
     width = 0.8 / max(1, len(sets))
+    edge = max(spec.intensities) if len(spec.intensities) else None
     for k, g in enumerate(sets):
         vals = [env[c][g] if env[c][g] is not None else 0.0 for c in ctrls]
-        ax.bar(np.arange(len(ctrls)) + k * width, vals, width, label=g)
+        x = np.arange(len(ctrls)) + k * width
+        bars = ax.bar(x, vals, width, label=g)
+        # a value at the grid's top is a lower bound, not the answer: hatched, labelled ">="
+        # (coaxjax envelope searches for the answer); None: not even the lowest intensity
+        for xi, v, c, bar in zip(x, vals, ctrls, bars, strict=True):
+            if env[c][g] is None:
+                ax.annotate("none", (xi, 0.0), ha="center", va="bottom", fontsize=7)
+            elif edge is not None and env[c][g] >= edge:
+                bar.set_hatch("//")
+                ax.annotate(f">= {v:g}", (xi, v), ha="center", va="bottom", fontsize=7)
     ax.set_xticks(np.arange(len(ctrls)) + 0.4 - width / 2, [label(c) for c in ctrls],
                   rotation=30, fontsize=8)  # fmt: skip
-    ax.set(ylabel="largest tolerated intensity [m/s]",
+    ax.set(ylabel="largest tolerated intensity [m/s]\n(hatched, >=: the grid's top, at least)",
            title=f"Gust-tolerance envelope: P({spec.envelope_metric} <= "
            f"{spec.envelope_threshold:g}) >= {spec.envelope_probability:g}")  # fmt: skip
     ax.grid(alpha=0.3, axis="y")
