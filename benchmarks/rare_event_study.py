@@ -50,22 +50,22 @@ def pilot_quantile(sc, name, gains, q, n=4096, seed=1):
     return float(np.quantile(y, q))
 
 
-def subset(sc, name, gains, threshold, n, budget, seed):
+def estimate(method, sc, name, gains, threshold, n, budget, seed):
+    """One rare-event run (rare_event.METHODS[method]) as the CLI makes it, with wall time."""
     space = closed_loop_space(sc, name, gains, sc.intensity, seed, METRIC)
     t = time.time()
-    e = rare_event.subset_simulation(space.performance, space.draw, threshold, n=n, budget=budget)
-    return {"probability": e.probability, "cov": e.cov, "ci": list(e.ci),
-            "simulations": e.simulations, "converged": e.converged, "levels": e.levels,
-            "wall_s": time.time() - t, "seed": seed}  # fmt: skip
-
-
-def cross_entropy(sc, name, gains, threshold, n, budget, seed):
-    space = closed_loop_space(sc, name, gains, sc.intensity, seed, METRIC)
-    t = time.time()
-    e = rare_event.cross_entropy(space.performance, space.draw, threshold, n=n, budget=budget)
+    e = rare_event.METHODS[method](space.performance, space.draw, threshold, n=n, budget=budget)
     return {"probability": e.probability, "cov": e.cov, "ci": list(e.ci),
             "simulations": e.simulations, "converged": e.converged, "levels": e.levels,
             "wall_s": time.time() - t, "seed": seed, **e.extra}  # fmt: skip
+
+
+def subset(*args):
+    return estimate("subset", *args)
+
+
+def cross_entropy(*args):
+    return estimate("cross_entropy", *args)
 
 
 def agreement(out):
