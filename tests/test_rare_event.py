@@ -139,3 +139,29 @@ def test_subset_simulation_agrees_with_openturns(parabolic_reference):
     assert abs(ours.probability - p_ot) < 3 * math.hypot(sd_ours, sd_ot)
     # both report a CoV of the same size (same n and p0; their gamma is Au & Beck's too)
     assert 0.5 < ours.cov / cov_ot < 2.0, (ours.cov, cov_ot)
+
+
+def test_subset_with_the_auxiliary_noise_redrawn_at_every_proposal():
+    """The realistic loop's sensor noise is redrawn from its prior at each proposal (an
+    independence proposal, docs/rare_events.md). Here it carries half the variance:
+    Y = (a.u + e) / sqrt(2), e ~ N(0, 1) drawn with the sample (aux), so P(Y > beta) =
+    Phi(-beta) = 1e-3 still; 40 runs' mean within 3 standard errors, and chains still move."""
+    p_true, dim = 1e-3, 20
+    beta = -stats.norm.ppf(p_true)
+    a = unit_vector(dim)
+
+    def draw_with_noise(seed):
+        def draw(start, m):
+            rng = np.random.default_rng((seed, start, m))
+            return (rng.standard_normal((m, dim)).astype(np.float32),
+                    rng.standard_normal((m, 1)))  # fmt: skip
+
+        return draw
+
+    perf = lambda u, e: (u.astype(np.float64) @ a + e[:, 0]) / math.sqrt(2.0)  # noqa: E731
+    est = [subset_simulation(perf, draw_with_noise(r), beta, n=500) for r in range(40)]
+    p = np.array([e.probability for e in est])
+    se = p.std(ddof=1) / math.sqrt(len(p))
+    assert abs(p.mean() - p_true) < 3 * se, (p.mean(), se)
+    acc = [lv["acceptance"] for e in est for lv in e.levels if "acceptance" in lv]
+    assert np.mean(acc) > 0.1, np.mean(acc)  # lower than without e (the price), not stuck
