@@ -1,7 +1,7 @@
 """The rare-event studies quoted in README.md and docs/rare_events.md (issue 20 targets).
 
   python benchmarks/rare_event_study.py agreement OUT.json   # p ~ 1e-2..1e-3 vs crude MC
-  python benchmarks/rare_event_study.py tail OUT.json        # p <= 1e-6, CoV, simulations
+  python benchmarks/rare_event_study.py tail OUT.json [pd,smc]  # p <= 1e-6, CoV, simulations
 
 Scenario: paper (ideal loop, light MIL wind, Dryden at the light intensity), shortened to
 FLIGHT s without burn-in, so crude Monte Carlo of 1e-3 events fits a shared 2-core machine.
@@ -87,7 +87,7 @@ def agreement(out):
 
 def tail(out):
     res = {"flight_s": FLIGHT, "metric": METRIC, "controllers": {}}
-    for name in ("pd", "smc")[: int(sys.argv[3]) if len(sys.argv) > 3 else 2]:
+    for name in sys.argv[3].split(",") if len(sys.argv) > 3 else ("pd", "smc"):
         sc, gains = setup(name)
         # pilot: subset levels towards a far threshold give P(Y > b_j) ~ 0.1^j; take midway
         # between b_6 and b_7 (p ~ 3e-7, safely below 1e-6)
