@@ -303,8 +303,35 @@ def run_rare_event(
                 *[f"{n}/events.npz" for n in names],
             ],  # fmt: skip
         }
+        warnings = estimate_warnings(per, shape)
+        if warnings:
+            summary["warnings"] = warnings
         results.write_summary(out, summary)
     return summary
+
+
+MIN_EFFECTIVE_SAMPLES = 30  # below this an importance-sampling CI is not trusted (docs)
+
+
+def estimate_warnings(per: dict[str, dict[str, Any]], shape: Sequence[int]) -> list[str]:
+    """Lines for stderr where an estimate's CI cannot be trusted (docs/rare_events.md): a
+    cross-entropy run with a small effective sample size, a subset run that ran out of budget."""
+    out = []
+    dim = int(np.prod(shape))
+    for name, r in per.items():
+        ess = r.get("effective_sample_size")
+        if ess is not None and ess < MIN_EFFECTIVE_SAMPLES:
+            out.append(
+                f"{name}: cross-entropy effective sample size {ess:.3g} < "
+                f"{MIN_EFFECTIVE_SAMPLES} in a {dim}-dimensional noise space: the estimate "
+                "and its CI are not to be trusted; use --method subset"
+            )
+        if not r.get("converged", True):
+            out.append(
+                f"{name}: the budget ran out at level {len(r['levels'])}: "
+                f"{r['probability']:.3g} is an upper estimate; raise --budget"
+            )
+    return out
 
 
 def replay_events(out: str | Path, controller: str) -> Metrics:

@@ -144,3 +144,14 @@ def test_envelope_search_agrees_with_a_fine_grid(tmp_path):
     grid_answer = grid[np.argmin(ok) - 1]  # the last point before the first miss
     assert abs(r["tolerated_intensity"] - grid_answer) <= 0.02 + high / 2**10, (r, grid_answer)
     assert r["ci"][0] <= r["tolerated_intensity"] <= r["ci"][1] and not r["at_least"]
+
+
+def test_untrustworthy_estimates_are_flagged():
+    from coaxjax.rare_study import estimate_warnings
+
+    per = {"pd": {"effective_sample_size": 2.5, "converged": True},
+           "smc": {"converged": False, "levels": [{}, {}], "probability": 1e-2},
+           "pid": {"effective_sample_size": 400.0, "converged": True}}  # fmt: skip
+    w = estimate_warnings(per, (201, 5))
+    assert len(w) == 2 and w[0].startswith("pd: cross-entropy") and "1005-dimensional" in w[0]
+    assert w[1].startswith("smc: the budget ran out")
