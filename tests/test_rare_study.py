@@ -155,3 +155,10 @@ def test_untrustworthy_estimates_are_flagged():
     w = estimate_warnings(per, (201, 5))
     assert len(w) == 2 and w[0].startswith("pd: cross-entropy") and "1005-dimensional" in w[0]
     assert w[1].startswith("smc: the budget ran out")
+
+
+def test_failed_event_is_graded_by_the_failure_limit():
+    sc = study_scenario("paper", "light", 0.5, 0.0)
+    assert parse_event(["failed"], sc) == ("max_position_error", sc.max_position_error, "failed")
+    both = parse_event([EVENT, "failed"], sc)
+    assert both.metric == "max_error_roll" and both.text == EVENT + " or failed"
