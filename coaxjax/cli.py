@@ -302,7 +302,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--json", action="store_true", help="print summary.json instead of the table")
 
-    help_ = "probability of a rare event per controller (subset simulation, cross-entropy)"
+    help_ = "probability of a rare event (subset simulation, cross-entropy)"
     p = add("rare-event", _cmd_rare_event, help_)
     p.add_argument("--controller", required=True, help="controller name or 'all'")
     p.add_argument("--intensity", required=True, help="gust intensity (number [m/s] or preset)")
@@ -315,7 +315,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--samples-per-level", type=_positive_int, default=2000, help=help_)
     _add_study_flags(p)
 
-    help_ = "gust-tolerance envelope by search: largest intensity with P(limit) >= q"
+    help_ = "gust-tolerance envelope by search on the intensity, with a CI"
     p = add("envelope", _cmd_envelope, help_)
     p.add_argument("--controller", required=True, help="controller name or 'all'")
     p.add_argument("--limit", required=True, help="'METRIC <= VALUE' a realisation must meet")
