@@ -158,6 +158,22 @@ def _cmd_tune(a: argparse.Namespace) -> dict[str, Any]:
     )
 
 
+def _cmd_worst_case(a: argparse.Namespace) -> dict[str, Any]:
+    from coaxjax.worst_case import run_worst_case
+
+    return run_worst_case(
+        controller=a.controller,
+        gust=a.gust,
+        config=a.config,
+        budget=a.budget,
+        metric=a.metric,
+        seed=a.seed,
+        out=a.out,
+        resume=a.resume,
+        overwrite=a.overwrite,
+    )
+
+
 def _cmd_bench(a: argparse.Namespace) -> dict[str, Any]:
     from coaxjax.bench import run_bench
 
@@ -290,6 +306,22 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--overwrite", action="store_true", help="replace the run already in --out")
 
+    p = add(
+        "worst-case",
+        _cmd_worst_case,
+        "worst gust of a bounded family per controller: gradient search vs random and grid",
+    )
+    p.add_argument("--controller", required=True, help="controller name or 'all'")
+    p.add_argument("--gust", required=True, help="one_minus_cosine | dryden")
+    p.add_argument("--config", default=None, help="scenario TOML (default worst_case_realistic)")
+    p.add_argument("--budget", type=_positive_int, default=1000, help="simulations per controller")
+    p.add_argument(
+        "--metric", default="l2_error_roll", help="metric key to maximise (or max_attitude_error)"
+    )
+    p.add_argument("--seed", type=_seed, default=0, help="0 <= seed < 2^31")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    p.add_argument("--overwrite", action="store_true", help="replace the run already in --out")
+
     p = add("bench", _cmd_bench, "throughput of the JAX path against NumPy and Numba baselines")
     p.add_argument("--realisations", type=_positive_int, nargs="+", default=None)
     p.add_argument("--duration", type=_positive_float, default=None, help="simulated s per run")
@@ -356,7 +388,7 @@ def _interrupted_message(args: argparse.Namespace, argv: Sequence[str] | None) -
     """What an interrupted command kept, and the command line that continues it."""
     import shlex
 
-    if args.command not in ("sweep", "tune", "rare-event", "envelope"):
+    if args.command not in ("sweep", "tune", "rare-event", "envelope", "worst-case"):
         return "interrupted; nothing was left half-written (every file is replaced whole)"
     words = [w for w in (sys.argv[1:] if argv is None else argv) if w != "--overwrite"]
     if "--resume" not in words:

@@ -144,12 +144,64 @@ def one_minus_cosine(
             hold=uniform(k[4], o["hold"]),
         )
 
+    return GustModel(init, _make_step(V, dt, dtype))
+
+
+def _make_step(V: float, dt: float, dtype: Any):
+    """step(state) -> ((3,) wind [m/s], state) of both 1-cosine models: the profile at the
+    continuous distance V (k dt - t_0) into the gust, so the wind is differentiable (almost
+    everywhere) in onset, length, hold and peak."""
+
     def step(state: OneMinusCosineState) -> tuple[jax.Array, OneMinusCosineState]:
         x = V * (state.step.astype(dtype) * dt - state.onset)  # distance into the gust [m]
         wind = state.peak * one_minus_cosine_profile(x, state.length, state.hold)
         return wind, state._replace(step=state.step + 1)
 
-    return GustModel(init, step)
+    return step
+
+
+class OneMinusCosineParams(NamedTuple):
+    """The continuous parameters of one 1-cosine gust (one lane; leading axis N for a batch).
+
+    amplitude: () fraction a of the intensity (V_m = a * intensity); length: () d_m [m];
+    hold: () h [m]; onset: () t_0 [s]; direction: (3,) direction of the gust (normalised by
+    `init`, so any non-zero vector)."""
+
+    amplitude: Any
+    length: Any
+    hold: Any
+    onset: Any
+    direction: Any
+
+
+def explicit_one_minus_cosine(
+    *, dt: float, airspeed: float | None = None, altitude: float | None = None
+) -> GustModel:
+    """The 1-cosine gust of `one_minus_cosine` with its parameters given, not drawn.
+
+    init(params: OneMinusCosineParams, intensity) -> OneMinusCosineState, differentiable in
+    every field of params (the onset enters the continuous profile at t - t_0, not as an
+    integer step); step is the random model's, so the wind equals the random model's for the
+    same parameters (tests/test_worst_case.py). No bounds are applied here: the worst-case
+    search maps its variables into the bounds (coaxjax.worst_case). dt, airspeed: as for
+    `one_minus_cosine` (airspeed > 0 required); altitude unused.
+    """
+    o = settings(airspeed, altitude)
+    dt = opt.number(positive=True)(dt, "gust", "dt")
+    dtype = jax.dtypes.canonicalize_dtype(np.float64)
+
+    def init(params: OneMinusCosineParams, intensity: Any) -> OneMinusCosineState:
+        d = jnp.asarray(params.direction, dtype)
+        vm = jnp.asarray(intensity, dtype) * jnp.asarray(params.amplitude, dtype)
+        return OneMinusCosineState(
+            step=jnp.zeros((), jnp.int32),
+            peak=vm * (d / jnp.linalg.norm(d)),
+            onset=jnp.asarray(params.onset, dtype),
+            length=jnp.asarray(params.length, dtype),
+            hold=jnp.asarray(params.hold, dtype),
+        )
+
+    return GustModel(init, _make_step(o["airspeed"], dt, dtype))
 
 
 def parameters(intensity: float, airspeed: Any, altitude: Any, **options: Any) -> dict[str, Any]:
