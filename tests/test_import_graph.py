@@ -111,7 +111,7 @@ LAYERS = (
     ("config",),
     ("rollout", "noise_space"),
     ("plots",),
-    ("simulate", "sweep", "paper", "bench", "tune", "gusts.record", "rare_study"),
+    ("simulate", "sweep", "paper", "bench", "tune", "gusts.record", "rare_study", "worst_case"),
     ("cli", "__main__", "notebooks"),
 )  # fmt: skip
 

@@ -1,0 +1,189 @@
+"""Worst-case gust search (coaxjax.worst_case, issue 19): the explicit 1-cosine model equals the
+random one, the forward-mode gradient through the loop matches central differences, the search
+beats random search at equal budget, and the written scenario replays the reported metric."""
+
+from __future__ import annotations
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from coaxjax import controllers as ctl
+from coaxjax.cli import main
+from coaxjax.config import load_scenario
+from coaxjax.gusts.discrete import (
+    OneMinusCosineParams,
+    explicit_one_minus_cosine,
+    one_minus_cosine,
+)
+from coaxjax.rollout import realisation_keys
+from coaxjax.worst_case import (
+    active_variables,
+    grid_variables,
+    make_search_functions,
+    one_minus_cosine_family,
+    sample_variables,
+    split_budget,
+    to_params,
+)
+
+# A 2 s ideal-loop hover in a 5 m/s mean wind, hit by one 1-cosine gust inside the window.
+SCENARIO = """
+[scenario]
+name = "wc_small"
+duration = 2.0
+vehicle = "coax"
+[path]
+kind = "hover"
+center = [0.0, 0.0, 1.0]
+altitude = 1.0
+[gust]
+model = "one_minus_cosine"
+intensity = 2.0
+drag = true
+onset = [0.2, 1.2]
+length = [1.0, 4.0]
+hold = [0.0, 2.0]
+amplitude = [0.5, 1.0]
+direction = "sphere"
+[wind]
+speed = 5.0
+reference = "altitude"
+direction = 0.0
+"""
+
+
+@pytest.fixture(scope="module")
+def scenario_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("wc") / "wc_small.toml"
+    path.write_text(SCENARIO)
+    return path
+
+
+@pytest.fixture(scope="module")
+def run(scenario_file, tmp_path_factory):
+    """One `coaxjax worst-case` run (pd, budget 48): its summary and output directory."""
+    out = tmp_path_factory.mktemp("wc_out") / "run"
+    argv = ["worst-case", "--controller", "pd", "--gust", "one_minus_cosine", "--config",
+            str(scenario_file), "--budget", "48", "--seed", "3", "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    return json.loads((out / "summary.json").read_text()), out, argv
+
+
+def test_explicit_model_equals_random_model():
+    """For the parameters the random model drew, the explicit model blows the same wind."""
+    kw = {"dt": 0.01, "airspeed": 5.0, "onset": (0.2, 1.2), "length": (1.0, 4.0),
+          "hold": (0.0, 2.0)}  # fmt: skip
+    rnd = one_minus_cosine(**kw)
+    exp = explicit_one_minus_cosine(dt=0.01, airspeed=5.0)
+    for i in range(4):
+        s = rnd.init(jax.random.key(i), 2.0)
+        vm = jnp.linalg.norm(s.peak)
+        p = OneMinusCosineParams(vm / 2.0, s.length, s.hold, s.onset, s.peak / vm)
+        e = exp.init(p, 2.0)
+        w_r, w_e = [], []
+        for _ in range(200):
+            a, s = rnd.step(s)
+            b, e = exp.step(e)
+            w_r.append(a)
+            w_e.append(b)
+        # the same step function; the peak goes through |peak| and back: float32 rounding
+        np.testing.assert_allclose(np.array(w_e), np.array(w_r), rtol=1e-6, atol=1e-6)
+        assert np.max(np.abs(np.array(w_r))) > 0.5  # the gust happened inside 2 s
+
+
+def test_variables_stay_in_bounds(scenario_file):
+    family = one_minus_cosine_family(load_scenario(scenario_file))
+    z = 50.0 * sample_variables(family, jax.random.key(0), 256)  # far outside +-Z_CLIP
+    p = to_params(family, z)
+    for k, name in enumerate(("amplitude", "length", "hold", "onset")):
+        v = np.asarray(getattr(p, name))  # the bounds in float32, as the random model draws
+        assert np.all(v >= np.float32(family.lo[k])) and np.all(v <= np.float32(family.hi[k]))
+    np.testing.assert_allclose(np.linalg.norm(np.asarray(p.direction), axis=1), 1.0, rtol=1e-6)
+    assert len(grid_variables(family, 1000)) <= 1000
+    b = split_budget(1000)
+    assert b.n_random + 2 * b.n_starts * b.iterations + b.n_refine == 1000
+
+
+def test_gradient_matches_central_differences(scenario_file):
+    """Forward-mode gradient of l2_error_roll through the closed loop vs central differences
+    of the exact law (PD has no sign function, so the smoothed and exact laws coincide)."""
+    scenario = load_scenario(scenario_file)
+    family = one_minus_cosine_family(scenario)
+    gains = ctl.default_gains("pd")
+    key = realisation_keys(0, 0, np.arange(1))[0]
+    fns = make_search_functions(scenario, "pd", gains, family, "l2_error_roll", key)
+    z = np.array(sample_variables(family, jax.random.key(7), 1), np.float32)
+    z[0, :4] = np.clip(z[0, :4], -1.5, 1.5)  # away from the flat sigmoid tails
+    v, g = fns.gradient(jnp.asarray(z))
+    assert np.isfinite(v[0]) and v[0] > 0
+    h = 1e-2  # central differences: truncation O(h^2) ~ 1e-4 relative; float32 noise of
+    # the metric (~1e-6 relative) / h ~ 1e-4: 2 % of the largest component is well above both
+    for j in active_variables(family):
+        zp, zm = z.copy(), z.copy()
+        zp[0, j] += h
+        zm[0, j] -= h
+        fp = float(np.asarray(fns.evaluate(jnp.asarray(np.repeat(zp, 64, 0)))[0])[0])
+        fm = float(np.asarray(fns.evaluate(jnp.asarray(np.repeat(zm, 64, 0)))[0])[0])
+        fd = (fp - fm) / (2 * h)
+        scale = float(np.max(np.abs(np.asarray(g[0]))))
+        assert abs(float(g[0, j]) - fd) <= 0.02 * scale, (j, float(g[0, j]), fd)
+
+
+def test_search_beats_random_search_at_equal_budget(run):
+    summary, _, _ = run
+    r = summary["controllers"]["pd"]
+    assert r["simulations"] == r["random_search_simulations"] == 48
+    assert r["grid_simulations"] <= 48
+    assert r["search_worst"] > r["random_search_worst"]
+    assert r["search_worst"] >= r["search_phases"]["random"]  # ascent never loses the best
+    assert r["found_by"] == "search"
+
+
+def test_replay_reproduces_the_worst_metric(run, tmp_path):
+    summary, out, _ = run
+    r = summary["controllers"]["pd"]
+    argv = ["simulate", "--config", str(out / "worst_pd.toml"), "--controller", "pd",
+            "--seed", "3", "--out", str(tmp_path / "replay")]  # fmt: skip
+    assert main(argv) == 0
+    replay = json.loads((tmp_path / "replay" / "summary.json").read_text())
+    value = replay["controllers"]["pd"]["l2_error_roll"]
+    # the same one-lane code as the reported value: equal to float32 rounding (ulp ~ 6e-8)
+    assert value == pytest.approx(r["worst_metric"], rel=1e-6)
+    # and the search's own (N-lane batch) value: the same loop, float32 rounding of 1e3 steps
+    assert value == pytest.approx(r["search_worst"], rel=1e-4)
+    for k in ("amplitude", "length", "hold", "onset", "direction"):
+        assert k in r
+
+
+def test_resume_keeps_finished_controllers_and_refuses_a_used_dir(run, capsys):
+    summary, out, argv = run
+    assert main(argv) == 2  # DIR holds a run
+    assert "--resume" in capsys.readouterr().err
+    assert main([*argv, "--resume"]) == 0
+    again = json.loads((out / "summary.json").read_text())
+    assert (
+        again["controllers"]["pd"]["worst_metric"] == summary["controllers"]["pd"]["worst_metric"]
+    )
+
+
+@pytest.mark.parametrize(
+    "flags, word",
+    [
+        (["--metric", "bogus"], "--metric"),
+        (["--gust", "sinusoid"], "--gust"),
+        (["--controller", "nope"], "--controller"),
+        (["--budget", "2"], "--budget"),
+    ],
+)
+def test_bad_input_one_line_exit_2(flags, word, scenario_file, tmp_path, capsys):
+    argv = {"--controller": "pd", "--gust": "one_minus_cosine", "--config": str(scenario_file),
+            "--out": str(tmp_path / "o")}  # fmt: skip
+    for f, v in zip(flags[::2], flags[1::2], strict=True):
+        argv[f] = v
+    assert main(["worst-case", *[x for kv in argv.items() for x in kv]]) == 2
+    err = capsys.readouterr().err.strip()
+    assert word in err and "\n" not in err and "Traceback" not in err
