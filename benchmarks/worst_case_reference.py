@@ -1,0 +1,105 @@
+"""Reference for `coaxjax worst-case` (issue 19 targets): the worst of many random gusts of the
+same bounded 1-cosine family (1e5 per controller in the target) and, optionally, of a dense
+product grid, evaluated with the exact laws on the realisation `coaxjax worst-case --seed S`
+uses. Not a test (minutes to hours): run once and quote its numbers (docs/stress.md).
+
+    python -m benchmarks.worst_case_reference --samples 100000 --out out/worst_case_reference
+
+Writes OUT/<controller>.json as each controller finishes ({random_worst, random_samples,
+grid_worst, grid_points, wall_s}) and OUT/reference.json at the end. The random draws are
+those of `coaxjax.worst_case.sample_variables` from a stream of their own (tag 4), so they
+are independent of the search's and of its equal-budget random search.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from coaxjax.config import load_scenario
+from coaxjax.gusts.discrete import explicit_one_minus_cosine
+from coaxjax.rollout import make_batch_rollout, realisation_keys
+from coaxjax.simulate import resolve_controllers, resolve_gains
+from coaxjax.worst_case import (
+    DEFAULT_CONFIG,
+    grid_variables,
+    objective,
+    one_minus_cosine_family,
+    sample_variables,
+    to_params,
+    worst_case_scenario,
+)
+
+PASS_LANES = 1024  # lanes per evaluation pass (a multiple of rollout.LANE_BLOCK)
+
+
+def worst_of(evaluate, z: np.ndarray) -> tuple[float, int]:
+    """Worst ranking value (+inf: a failure) of the lanes z and its index."""
+    best, arg = -np.inf, -1
+    for i in range(0, len(z), PASS_LANES):
+        part = z[i : i + PASS_LANES]
+        pad = np.concatenate([part, np.repeat(part[:1], PASS_LANES - len(part), 0)])
+        v = np.asarray(evaluate(jnp.asarray(pad, jnp.float32)))[: len(part)]
+        v = np.where(np.isnan(v), -np.inf, v)
+        j = int(np.argmax(v))
+        if v[j] > best:
+            best, arg = float(v[j]), i + j
+    return best, arg
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--config", default=DEFAULT_CONFIG)
+    ap.add_argument("--controller", default="all")
+    ap.add_argument("--metric", default="l2_error_roll")
+    ap.add_argument("--samples", type=int, default=100_000)
+    ap.add_argument("--grid-points", type=int, default=0, help="dense grid size (0: none)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", type=Path, required=True)
+    a = ap.parse_args()
+    scenario = worst_case_scenario(load_scenario(a.config), "one_minus_cosine")
+    family = one_minus_cosine_family(scenario)
+    names = resolve_controllers(a.controller)
+    gains = resolve_gains(names, scenario.gains, scenario)
+    key = realisation_keys(a.seed, 0, np.arange(1))[0]
+    gust = explicit_one_minus_cosine(dt=scenario.gust_dt, airspeed=family.airspeed)
+    draws = jax.random.fold_in(jax.random.fold_in(jax.random.key(a.seed), 19), 4)
+    z_random = np.asarray(sample_variables(family, draws, a.samples))
+    z_grid = grid_variables(family, a.grid_points) if a.grid_points else np.zeros((0, 7))
+    a.out.mkdir(parents=True, exist_ok=True)
+    report = {}
+    keys = jnp.broadcast_to(key, (PASS_LANES,))
+    for name in names:
+        batch = make_batch_rollout(scenario, name, gust_model=gust)
+
+        @jax.jit
+        def evaluate(z, batch=batch, g=gains[name]):
+            m = batch(g, keys, family.intensity, gust_inputs=to_params(family, z))
+            return objective(m, a.metric)
+
+        t = time.perf_counter()
+        rw, ri = worst_of(evaluate, z_random)
+        gw, gi = worst_of(evaluate, z_grid) if len(z_grid) else (float("nan"), -1)
+        rec = {
+            "metric": a.metric,
+            "random_worst": rw if np.isfinite(rw) else "failed",
+            "random_samples": a.samples,
+            "random_worst_variables": z_random[ri].tolist(),
+            "grid_worst": gw if np.isfinite(gw) or gi < 0 else "failed",
+            "grid_points": len(z_grid),
+            "wall_s": time.perf_counter() - t,
+        }
+        (a.out / f"{name}.json").write_text(json.dumps(rec, indent=1))
+        report[name] = rec
+        print(name, json.dumps({k: rec[k] for k in ("random_worst", "grid_worst", "wall_s")}))
+    (a.out / "reference.json").write_text(json.dumps(report, indent=1))
+
+
+if __name__ == "__main__":
+    main()
