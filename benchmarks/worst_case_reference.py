@@ -7,8 +7,8 @@ uses. Not a test (minutes to hours): run once and quote its numbers (docs/stress
 
 Writes OUT/<controller>.json as each controller finishes ({random_worst, random_samples,
 grid_worst, grid_points, wall_s}) and OUT/reference.json at the end. The random draws are
-those of `coaxjax.worst_case.sample_variables` from a stream of their own (tag 4), so they
-are independent of the search's and of its equal-budget random search.
+those of `coaxjax.worst_case.sample_variables` from a stream of their own (REFERENCE_STREAM),
+so they are independent of the search's and of its equal-budget random search.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from coaxjax.gusts.discrete import explicit_one_minus_cosine
 from coaxjax.rollout import make_batch_rollout, realisation_keys
 from coaxjax.simulate import resolve_controllers, resolve_gains
 from coaxjax.worst_case import (
-    DEFAULT_CONFIG,
+    DEFAULT_CONFIGS,
     grid_variables,
     objective,
     one_minus_cosine_family,
@@ -35,6 +35,7 @@ from coaxjax.worst_case import (
     to_params,
     worst_case_scenario,
 )
+from coaxjax.worst_case.search import REFERENCE_STREAM, stream
 
 PASS_LANES = 1024  # lanes per evaluation pass (a multiple of rollout.LANE_BLOCK)
 
@@ -55,7 +56,7 @@ def worst_of(evaluate, z: np.ndarray) -> tuple[float, int]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--config", default=DEFAULT_CONFIG)
+    ap.add_argument("--config", default=DEFAULT_CONFIGS["one_minus_cosine"])
     ap.add_argument("--controller", default="all")
     ap.add_argument("--metric", default="l2_error_roll")
     ap.add_argument("--samples", type=int, default=100_000)
@@ -69,7 +70,7 @@ def main() -> None:
     gains = resolve_gains(names, scenario.gains, scenario)
     key = realisation_keys(a.seed, 0, np.arange(1))[0]
     gust = explicit_one_minus_cosine(dt=scenario.gust_dt, airspeed=family.airspeed)
-    draws = jax.random.fold_in(jax.random.fold_in(jax.random.key(a.seed), 19), 4)
+    draws = stream(a.seed, REFERENCE_STREAM)
     z_random = np.asarray(sample_variables(family, draws, a.samples))
     z_grid = grid_variables(family, a.grid_points) if a.grid_points else np.zeros((0, 7))
     a.out.mkdir(parents=True, exist_ok=True)

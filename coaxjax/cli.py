@@ -171,6 +171,7 @@ def _cmd_worst_case(a: argparse.Namespace) -> dict[str, Any]:
         out=a.out,
         resume=a.resume,
         overwrite=a.overwrite,
+        exceedance=a.exceedance,
     )
 
 
@@ -313,7 +314,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--controller", required=True, help="controller name or 'all'")
     p.add_argument("--gust", required=True, help="one_minus_cosine | dryden")
-    p.add_argument("--config", default=None, help="scenario TOML (default worst_case_realistic)")
+    p.add_argument(
+        "--config",
+        default=None,
+        help="scenario TOML (default worst_case_realistic, or worst_case_turbulence for dryden)",
+    )
+    p.add_argument(
+        "--exceedance",
+        type=_positive_float,
+        default=0.01,
+        help="dryden: probability p that ||xi||^2 exceeds the searched sphere's radius^2",
+    )
     p.add_argument("--budget", type=_positive_int, default=1000, help="simulations per controller")
     p.add_argument(
         "--metric", default="l2_error_roll", help="metric key to maximise (or max_attitude_error)"

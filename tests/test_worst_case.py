@@ -23,7 +23,7 @@ from coaxjax.rollout import realisation_keys
 from coaxjax.worst_case import (
     active_variables,
     grid_variables,
-    make_search_functions,
+    make_discrete_functions,
     one_minus_cosine_family,
     sample_variables,
     split_budget,
@@ -115,7 +115,7 @@ def test_gradient_matches_central_differences(scenario_file):
     family = one_minus_cosine_family(scenario)
     gains = ctl.default_gains("pd")
     key = realisation_keys(0, 0, np.arange(1))[0]
-    fns = make_search_functions(scenario, "pd", gains, family, "l2_error_roll", key)
+    fns = make_discrete_functions(scenario, "pd", gains, family, "l2_error_roll", key)
     z = np.array(sample_variables(family, jax.random.key(7), 1), np.float32)
     z[0, :4] = np.clip(z[0, :4], -1.5, 1.5)  # away from the flat sigmoid tails
     v, g = fns.gradient(jnp.asarray(z))

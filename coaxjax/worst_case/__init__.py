@@ -1,0 +1,364 @@
+"""Worst-case gust search through the differentiable loop: `coaxjax worst-case`.
+
+Certification-style clearance (COFCLUO's optimisation-based clearance, Menon et al. 2007;
+J. G. Jones's statistical discrete gust): within a bounded gust family, find the gust that
+maximises a metric of the closed loop, and compare with random search (and, for the 1-cosine
+family, a product grid) at the same budget of simulations (docs/stress.md).
+
+Families:
+* `one_minus_cosine` (`discrete`): the family a sweep with the scenario's 1-cosine gust draws
+  (amplitude fraction, length d_m, hold h, onset t_0 in their option intervals; the direction
+  option), sigmoid-bounded variables, forward-mode gradients;
+* `dryden` (`turbulence`): the filters' standard-normal input xi on the equal-probability
+  sphere ||xi||^2 = chi^2_d quantile of 1 - p, reverse-mode gradients; and the most probable
+  failure along the worst direction.
+The search itself (`search`): global samples, multi-start Adam ascent with smoothed signs,
+refinement; every reported value comes from the exact law (eps = 0). The worst 1-cosine gust is
+written as a scenario TOML that `coaxjax simulate --config` replays, and the reported
+`worst_metric` is that replay's value; the worst turbulence is written as its xi (.npy).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import jax
+import numpy as np
+
+from coaxjax.config import Scenario
+from coaxjax.metrics import UNITS
+from coaxjax.rollout import realisation_keys
+from coaxjax.validation import ConfigError
+from coaxjax.worst_case import turbulence
+from coaxjax.worst_case.discrete import (
+    Family,
+    active_variables,
+    discrete_space,
+    family_record,
+    grid_variables,
+    make_discrete_functions,
+    one_minus_cosine_family,
+    params_record,
+    replay_toml,
+    sample_variables,
+    to_params,
+)
+from coaxjax.worst_case.search import (
+    DERIVED_METRICS,
+    METRICS,
+    check_metric,
+    objective,
+    point_search,
+    random_search,
+    search,
+    split_budget,
+)
+
+__all__ = [
+    "GUSTS",
+    "METRICS",
+    "Family",
+    "active_variables",
+    "check_metric",
+    "grid_variables",
+    "make_discrete_functions",
+    "objective",
+    "one_minus_cosine_family",
+    "run_worst_case",
+    "sample_variables",
+    "split_budget",
+    "to_params",
+]
+
+GUSTS = ("one_minus_cosine", "dryden")
+DEFAULT_CONFIGS = {"one_minus_cosine": "worst_case_realistic", "dryden": "worst_case_turbulence"}
+DEFAULT_METRIC = "l2_error_roll"
+DEFAULT_BUDGET = 1000
+
+
+def worst_case_scenario(scenario: Scenario, gust: str) -> Scenario:
+    """The scenario whose family is searched: its own gust when it is `gust`, otherwise
+    `gust` with its defaults at the scenario's intensity number (as `simulate --gust`)."""
+    from coaxjax.simulate import override_gust
+
+    if gust not in GUSTS:
+        raise ConfigError("--gust", "", f"unknown gust {gust!r} (allowed: {', '.join(GUSTS)})")
+    return override_gust(scenario, gust if scenario.gust != gust else None, None)
+
+
+def _metric_of(metrics: dict[str, Any], metric: str) -> float:
+    if metric in DERIVED_METRICS:
+        return max(metrics[k] for k in DERIVED_METRICS[metric])
+    return metrics[metric]
+
+
+def _finite(v: float) -> float | None:  # JSON has no inf
+    return v if math.isfinite(v) else None
+
+
+def _comparison(found: dict, rnd: dict, grid: dict | None) -> dict[str, Any]:
+    """The summary fields comparing the search with random search (and the grid)."""
+    rec = {
+        "search_worst": _finite(found["value"]),
+        "search_failed": found["value"] == math.inf,
+        "simulations": found["simulations"],
+        "search_phases": {k: _finite(v) for k, v in found["phases"].items()},
+        "budget_split": found["budget_split"],
+        "random_search_worst": _finite(rnd["value"]),
+        "random_search_failed": rnd["value"] == math.inf,
+        "random_search_simulations": rnd["simulations"],
+        "grid_worst": None if grid is None else _finite(grid["value"]),
+        "grid_failed": None if grid is None else grid["value"] == math.inf,
+        "grid_simulations": 0 if grid is None else grid["simulations"],
+    }
+    return rec
+
+
+def _replayed(metrics: dict[str, Any], metric: str) -> dict[str, Any]:
+    failed = bool(metrics["failed"])
+    return {
+        "metric": metric,
+        "unit": UNITS[DERIVED_METRICS[metric][0]] if metric in DERIVED_METRICS else UNITS[metric],
+        "worst_metric": None if failed else _metric_of(metrics, metric),
+        "failed": failed,
+        "failure_time": _finite(metrics["failure_time"]) if failed else None,
+    }
+
+
+def discrete_controller(
+    scenario: Scenario, controller: str, gains: Any, metric: str, budget: int, seed: int,
+    out: Path, progress: Callable[[int], None] | None = None,
+) -> dict[str, Any]:  # fmt: skip
+    """Search, compare and replay one controller on the 1-cosine family; writes
+    DIR/worst_<controller>.toml. Returns its summary record (plus '_arrays' for the npz)."""
+    from coaxjax import results
+    from coaxjax.config import load_scenario
+    from coaxjax.simulate import simulate_one
+
+    family = one_minus_cosine_family(scenario)
+    key = realisation_keys(seed, 0, np.arange(1))[0]  # the realisation `simulate --seed` runs
+    fns = make_discrete_functions(scenario, controller, gains, family, metric, key)
+    space = discrete_space(family)
+    t = time.perf_counter()
+    found = search(fns, space, budget, seed, progress)
+    t_search = time.perf_counter() - t
+    t = time.perf_counter()
+    rnd = random_search(fns, space, budget, seed)
+    t_random = time.perf_counter() - t
+    grid = point_search(fns, grid_variables(family, budget))
+    best = max((found, rnd, grid), key=lambda r: r["value"])  # report the worst seen
+    data = replay_toml(scenario, family, best["z"], controller)
+    path = results.write_toml(out / f"worst_{controller}.toml", data)
+    metrics, traj = simulate_one(load_scenario(path), controller, gains, seed)
+    return {
+        **_replayed(metrics, metric),
+        "found_by": "search" if best is found else ("random" if best is rnd else "grid"),
+        **_comparison(found, rnd, grid),
+        **params_record(family, best["z"]),
+        "replay": {"config": path.name, "seed": seed, "metrics": metrics},
+        "wall_s": {"search": t_search, "random_search": t_random},
+        "_arrays": {**traj, "search_history": found["history"]},
+    }
+
+
+def turbulence_controller(
+    scenario: Scenario, controller: str, gains: Any, metric: str, budget: int, seed: int,
+    out: Path, progress: Callable[[int], None] | None = None,
+    exceedance: float = turbulence.DEFAULT_EXCEEDANCE,
+) -> dict[str, Any]:  # fmt: skip
+    """Equal-probability worst turbulence and the most probable failure for one controller;
+    writes DIR/worst_<controller>_xi.npy. Returns its summary record (plus '_arrays')."""
+    from coaxjax import results
+    from coaxjax.noise_space import gust_noise_shape, make_noise_driven_gust
+    from coaxjax.rollout import make_rollout
+    from coaxjax.simulate import RECORD_HZ, metrics_dict
+
+    shape = gust_noise_shape(scenario)
+    dim = int(np.prod(shape))
+    radius = turbulence.sphere_radius(dim, exceedance)
+    key = realisation_keys(seed, 0, np.arange(1))[0]
+    fns = turbulence.make_turbulence_functions(scenario, controller, gains, metric, key)
+    space = turbulence.turbulence_space(shape, radius)
+    t = time.perf_counter()
+    found = search(fns, space, budget, seed, progress)
+    t_search = time.perf_counter() - t
+    t = time.perf_counter()
+    rnd = random_search(fns, space, budget, seed)
+    t_random = time.perf_counter() - t
+    best = max((found, rnd), key=lambda r: r["value"])
+    failure = turbulence.most_probable_failure(fns, best["z"], radius)
+    xi_path = out / f"worst_{controller}_xi.npy"
+    with results.atomic_path(xi_path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.save(fh, np.asarray(best["z"], np.float32))
+    every = max(1, int(round(1.0 / (RECORD_HZ * scenario.control_dt))))
+    while scenario.n_steps % every:
+        every -= 1
+    run = jax.jit(make_rollout(scenario, controller, record_every=every,
+                               gust_model=make_noise_driven_gust(scenario)))  # fmt: skip
+    rep = run(gains, key, scenario.intensity, None, np.asarray(best["z"], np.float32))
+    metrics = metrics_dict(rep.metrics)
+    traj = {k: np.asarray(v) for k, v in rep.trajectory._asdict().items()}
+    r_fail = failure["failure_noise_norm"]
+    return {
+        **_replayed(metrics, metric),
+        "found_by": "search" if best is found else "random",
+        **_comparison(found, rnd, None),
+        "noise_norm": radius,
+        "noise_dimension": dim,
+        "probability_level": exceedance,
+        "failure_noise_norm": r_fail,
+        "failure_probability_level": None if r_fail is None else exceedance_of(r_fail, dim),
+        "failure_search_simulations": failure["simulations"],
+        "replay": {"noise": xi_path.name, "seed": seed, "metrics": metrics},
+        "wall_s": {"search": t_search, "random_search": t_random},
+        "_arrays": {**traj, "search_history": found["history"]},
+    }
+
+
+def exceedance_of(radius: float, dim: int) -> float:
+    return turbulence.exceedance_of(radius, dim)
+
+
+def _request(scenario: Scenario, gust: str, metric: str, budget: int, seed: int,
+             exceedance: float) -> dict:  # fmt: skip
+    """What a run computes (a resumed run must ask for the same)."""
+    from coaxjax.rundir import file_digest
+
+    src = scenario.source
+    digest = file_digest(src) if src != "<defaults>" and Path(src).exists() else ""
+    req = {"config": str(src), "config_sha256": digest, "gust": gust, "metric": metric,
+           "budget": budget, "seed": seed}  # fmt: skip
+    if gust == "dryden":
+        req["exceedance"] = exceedance
+    return req
+
+
+def run_worst_case(
+    controller: str | Sequence[str] = "all",
+    gust: str = "one_minus_cosine",
+    config: str | Path | None = None,
+    budget: int = DEFAULT_BUDGET,
+    metric: str = DEFAULT_METRIC,
+    seed: int = 0,
+    out: str | Path = "out/worst_case",
+    resume: bool = False,
+    overwrite: bool = False,
+    progress: bool = True,
+    exceedance: float = turbulence.DEFAULT_EXCEEDANCE,
+) -> dict[str, Any]:
+    """`coaxjax worst-case`: the worst gust of the family for every requested controller.
+
+    Writes DIR/summary.json, per controller DIR/worst_<controller>.toml (1-cosine: replayable
+    by `coaxjax simulate --config`) or DIR/worst_<controller>_xi.npy (turbulence: the worst
+    noise), DIR/worst_case.npz (replayed trajectories and search histories, for the
+    notebooks), DIR/worst_case.png and, per finished controller, DIR/controllers/<name>.json
+    and .npz, which a `--resume` run keeps instead of recomputing. exceedance: p of the
+    turbulence's equal-probability sphere.
+    """
+    from tqdm.auto import tqdm
+
+    from coaxjax import controllers as ctl
+    from coaxjax import results
+    from coaxjax.config import load_scenario
+    from coaxjax.rundir import holds_run, lock
+    from coaxjax.simulate import resolve_controllers, resolve_gains, write_trajectories
+    from coaxjax.worker import call_interruptibly
+
+    if resume and overwrite:
+        raise ConfigError("--overwrite", "", "cannot be combined with --resume")
+    metric = check_metric(metric)
+    if budget < 4:
+        raise ConfigError("--budget", "", f"must be >= 4 simulations, got {budget}")
+    names = resolve_controllers(controller)
+    if gust not in GUSTS:
+        raise ConfigError("--gust", "", f"unknown gust {gust!r} (allowed: {', '.join(GUSTS)})")
+    if not 0.0 < exceedance < 1.0:
+        raise ConfigError("--exceedance", "", f"must be a probability 0 < p < 1, got {exceedance}")
+    scenario = worst_case_scenario(load_scenario(config or DEFAULT_CONFIGS[gust]), gust)
+    gains = resolve_gains(names, scenario.gains, scenario)
+    request = _request(scenario, gust, metric, budget, seed, exceedance)
+    out = Path(out)
+    with lock(out):
+        if holds_run(out) and not (resume or overwrite):
+            raise ConfigError("--out", "", f"{out} already holds a run; continue it with "
+                              "--resume or replace it with --overwrite")  # fmt: skip
+        if overwrite:
+            for p in out.iterdir():
+                if p.name != ".coaxjax.lock":
+                    shutil.rmtree(p) if p.is_dir() else p.unlink()
+        done_dir = out / "controllers"
+        per: dict[str, dict] = {}
+        arrays: dict[str, dict] = {}
+        bar = tqdm(
+            total=len(names) * budget, unit="sim", desc="worst-case search", disable=not progress
+        )
+        for name in names:
+            done = done_dir / f"{name}.json"
+            if resume and done.exists():
+                rec = json.loads(done.read_text())
+                if rec.get("request") != request:
+                    raise ConfigError("--resume", "", f"{out} holds a run of another request "
+                                      f"({rec.get('request')}); use --overwrite")  # fmt: skip
+                per[name] = rec["result"]
+                data = np.load(out / "controllers" / f"{name}.npz")
+                arrays[name] = {k: data[k] for k in data.files}
+                bar.update(budget)
+                continue
+            bar.set_postfix_str(name)
+            if gust == "dryden":
+                rec = call_interruptibly(
+                    turbulence_controller, scenario, name, gains[name], metric, budget, seed,
+                    out, bar.update, exceedance,
+                )  # fmt: skip
+            else:
+                rec = call_interruptibly(
+                    discrete_controller, scenario, name, gains[name], metric, budget, seed,
+                    out, bar.update,
+                )  # fmt: skip
+            arrays[name] = rec.pop("_arrays")
+            results.write_npz(out / "controllers" / f"{name}.npz", **arrays[name])
+            results.write_json(done, {"request": request, "result": rec})
+            per[name] = rec
+        bar.close()
+        write_trajectories(out / "worst_case.npz", arrays)
+        from coaxjax.plots.worst_case import worst_case_figure
+
+        fig = worst_case_figure(arrays, per, out / "worst_case.png")
+        summary = {
+            "command": "worst-case",
+            "request": request,
+            "scenario": scenario.to_dict(),
+            "family": family_record(one_minus_cosine_family(scenario))
+            if gust == "one_minus_cosine"
+            else {
+                "model": scenario.gust,
+                "intensity": scenario.intensity,
+                "probability_level": exceedance,
+            },  # fmt: skip
+            "metric": metric,
+            "units": UNITS,
+            "controllers": per,
+            "gains": {n: ctl.gains_to_dict(n, gains[n]) for n in names},
+            "files": [
+                "worst_case.npz",
+                fig.name,
+                *[per[n]["replay"].get("config") or per[n]["replay"]["noise"] for n in names],
+            ],  # fmt: skip
+            "replay": (
+                f"coaxjax simulate --config DIR/worst_<controller>.toml --controller "
+                f"<controller> --seed {seed}"
+                if gust == "one_minus_cosine"
+                else "Python: make_batch_rollout(scenario, controller, gust_model="
+                "noise_space.make_noise_driven_gust(scenario))(gains, keys, intensity, "
+                "gust_inputs=xi[None]) with keys = realisation_keys(seed, 0, [0])"
+            ),
+        }
+        results.write_summary(out, summary)
+    return summary
