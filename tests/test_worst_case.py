@@ -187,3 +187,59 @@ def test_bad_input_one_line_exit_2(flags, word, scenario_file, tmp_path, capsys)
     assert main(["worst-case", *[x for kv in argv.items() for x in kv]]) == 2
     err = capsys.readouterr().err.strip()
     assert word in err and "\n" not in err and "Traceback" not in err
+
+
+TURBULENCE = """
+[scenario]
+name = "wc_turb"
+duration = 0.5
+vehicle = "coax"
+[path]
+kind = "hover"
+center = [0.0, 0.0, 1.0]
+altitude = 1.0
+[gust]
+model = "dryden"
+intensity = "light"
+drag = true
+[wind]
+speed = "from_intensity"
+reference = "W20"
+direction = 0.0
+"""
+
+
+def test_turbulence_gradient_on_the_equal_probability_sphere(tmp_path):
+    """Reverse-mode gradient over the Dryden filters' white noise xi vs a central difference
+    along a random direction; the sphere's radius is the chi^2 quantile (scipy reference)."""
+    from scipy.stats import chi2
+
+    from coaxjax.noise_space import gust_noise_shape
+    from coaxjax.worst_case import turbulence as wt
+
+    path = tmp_path / "t.toml"
+    path.write_text(TURBULENCE)
+    scenario = load_scenario(path)
+    shape = gust_noise_shape(scenario)
+    dim = int(np.prod(shape))
+    r = wt.sphere_radius(dim, 0.01)
+    assert chi2.sf(r**2, dim) == pytest.approx(0.01, rel=1e-9)
+    space = wt.turbulence_space(shape, r)
+    xi = space.sample(jax.random.key(1), 2)
+    np.testing.assert_allclose(np.linalg.norm(np.asarray(xi).reshape(2, -1), axis=1), r, 1e-5)
+    key = realisation_keys(0, 0, np.arange(1))[0]
+    fns = wt.make_turbulence_functions(
+        scenario, "pd", ctl.default_gains("pd"), "l2_error_roll", key
+    )
+    v, g = fns.gradient(xi)
+    u = np.array(jax.random.normal(jax.random.key(2), xi.shape))
+    u /= np.linalg.norm(u[0])
+    h = 0.05  # in units of |xi| ~ 16: float32 noise / h and O(h^2) truncation are < 1e-3 of
+    # the derivative here; 2 % leaves room for the metric's own rounding
+    lanes = lambda x: jnp.asarray(np.repeat(np.asarray(x)[:1], 64, 0))  # noqa: E731
+    fp = float(np.asarray(fns.evaluate(lanes(xi + h * u))[0])[0])
+    fm = float(np.asarray(fns.evaluate(lanes(xi - h * u))[0])[0])
+    fd = (fp - fm) / (2 * h)
+    ad = float(np.sum(np.asarray(g[0]) * u[0]))
+    assert abs(ad - fd) <= 0.02 * abs(ad) + 1e-6, (ad, fd)
+    assert float(v[0]) == pytest.approx(float(np.asarray(fns.evaluate(lanes(xi))[0])[0]), 1e-5)
