@@ -226,6 +226,34 @@ def exceedance_of(radius: float, dim: int) -> float:
     return turbulence.exceedance_of(radius, dim)
 
 
+def summary_table(summary: dict[str, Any]) -> str:
+    """summary.md: one row per controller, the worst case found by the search beside random
+    search (and the grid) at the same budget, and the worst gust."""
+    from coaxjax import results
+
+    def val(v: Any, failed: Any) -> Any:
+        return "failed" if failed else ("-" if v is None else float(v))
+
+    per = summary["controllers"]
+    turb = summary["request"]["gust"] == "dryden"
+    head = ["controller", f"worst {summary['metric']}", "search", "random search"]
+    head += ["failure norm (p)"] if turb else ["grid", "V_m [m/s]", "d_m [m]", "h [m]",
+                                               "t_0 [s]", "direction"]  # fmt: skip
+    rows = []
+    for n, r in per.items():
+        row = [n, val(r["worst_metric"], r["failed"]), val(r["search_worst"], r["search_failed"]),
+               val(r["random_search_worst"], r["random_search_failed"])]  # fmt: skip
+        if turb:
+            f = r["failure_noise_norm"]
+            row.append("none" if f is None else f"{f:.4g} ({r['failure_probability_level']:.2g})")
+        else:
+            d = ", ".join(f"{c:+.2f}" for c in r["direction"])
+            row += [val(r["grid_worst"], r["grid_failed"]), r["amplitude"], r["length"],
+                    r["hold"], r["onset"], f"({d})"]  # fmt: skip
+        rows.append(row)
+    return results.markdown_table(head, rows)
+
+
 def _request(scenario: Scenario, gust: str, metric: str, budget: int, seed: int,
              exceedance: float) -> dict:  # fmt: skip
     """What a run computes (a resumed run must ask for the same)."""
@@ -360,5 +388,7 @@ def run_worst_case(
                 "gust_inputs=xi[None]) with keys = realisation_keys(seed, 0, [0])"
             ),
         }
+        results.write_text(out / "summary.md", summary_table(summary))
+        summary["files"].append("summary.md")
         results.write_summary(out, summary)
     return summary
