@@ -131,6 +131,16 @@ def _replayed(metrics: dict[str, Any], metric: str) -> dict[str, Any]:
     }
 
 
+def _search_and_random(fns, space, budget: int, seed: int, progress) -> tuple[dict, dict, dict]:
+    """The search and random search at the same budget, with their wall times [s]."""
+    t = time.perf_counter()
+    found = search(fns, space, budget, seed, progress)
+    t_search = time.perf_counter() - t
+    rnd = random_search(fns, space, budget, seed)
+    wall = {"search": t_search, "random_search": time.perf_counter() - t - t_search}
+    return found, rnd, wall
+
+
 def discrete_controller(
     scenario: Scenario, controller: str, gains: Any, metric: str, budget: int, seed: int,
     out: Path, progress: Callable[[int], None] | None = None,
@@ -145,12 +155,7 @@ def discrete_controller(
     key = realisation_keys(seed, 0, np.arange(1))[0]  # the realisation `simulate --seed` runs
     fns = make_discrete_functions(scenario, controller, gains, family, metric, key)
     space = discrete_space(family)
-    t = time.perf_counter()
-    found = search(fns, space, budget, seed, progress)
-    t_search = time.perf_counter() - t
-    t = time.perf_counter()
-    rnd = random_search(fns, space, budget, seed)
-    t_random = time.perf_counter() - t
+    found, rnd, wall = _search_and_random(fns, space, budget, seed, progress)
     grid = point_search(fns, grid_variables(family, budget))
     best = max((found, rnd, grid), key=lambda r: r["value"])  # report the worst seen
     data = replay_toml(scenario, family, best["z"], controller)
@@ -162,7 +167,7 @@ def discrete_controller(
         **_comparison(found, rnd, grid),
         **params_record(family, best["z"]),
         "replay": {"config": path.name, "seed": seed, "metrics": metrics},
-        "wall_s": {"search": t_search, "random_search": t_random},
+        "wall_s": wall,
         "_arrays": {**traj, "search_history": found["history"]},
     }
 
@@ -185,12 +190,7 @@ def turbulence_controller(
     key = realisation_keys(seed, 0, np.arange(1))[0]
     fns = turbulence.make_turbulence_functions(scenario, controller, gains, metric, key)
     space = turbulence.turbulence_space(shape, radius)
-    t = time.perf_counter()
-    found = search(fns, space, budget, seed, progress)
-    t_search = time.perf_counter() - t
-    t = time.perf_counter()
-    rnd = random_search(fns, space, budget, seed)
-    t_random = time.perf_counter() - t
+    found, rnd, wall = _search_and_random(fns, space, budget, seed, progress)
     best = max((found, rnd), key=lambda r: r["value"])
     failure = turbulence.most_probable_failure(fns, best["z"], radius)
     xi_path = out / f"worst_{controller}_xi.npy"
@@ -217,7 +217,7 @@ def turbulence_controller(
         "failure_probability_level": None if r_fail is None else exceedance_of(r_fail, dim),
         "failure_search_simulations": failure["simulations"],
         "replay": {"noise": xi_path.name, "seed": seed, "metrics": metrics},
-        "wall_s": {"search": t_search, "random_search": t_random},
+        "wall_s": wall,
         "_arrays": {**traj, "search_history": found["history"]},
     }
 
