@@ -310,7 +310,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = add(
         "worst-case",
         _cmd_worst_case,
-        "worst gust of a bounded family per controller: gradient search vs random and grid",
+        "worst gust per controller: gradient search against random search",
     )
     p.add_argument("--controller", required=True, help="controller name or 'all'")
     p.add_argument("--gust", required=True, help="one_minus_cosine | dryden")
