@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -317,10 +316,8 @@ def run_worst_case(
         if holds_run(out) and not (resume or overwrite):
             raise ConfigError("--out", "", f"{out} already holds a run; continue it with "
                               "--resume or replace it with --overwrite")  # fmt: skip
-        if overwrite:
-            for p in out.iterdir():
-                if p.name != ".coaxjax.lock":
-                    shutil.rmtree(p) if p.is_dir() else p.unlink()
+        # --overwrite recomputes every controller and replaces its files one by one (as tune
+        # does): the old results stay until the new ones are written
         done_dir = out / "controllers"
         per: dict[str, dict] = {}
         arrays: dict[str, dict] = {}
