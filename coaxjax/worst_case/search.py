@@ -111,11 +111,12 @@ class Budget(NamedTuple):
 
 
 def split_budget(budget: int, max_starts: int = 16) -> Budget:
-    """A quarter global samples, up to max_starts starts, ~10 % refinement (at least 1), the
-    rest gradient iterations (each costs one gradient and one exact evaluation per start)."""
+    """A quarter global samples, up to max_starts starts, about a quarter refinement (at least
+    1), the rest gradient iterations (each costs one gradient and one exact evaluation per
+    start)."""
     n_random = max(1, budget // 4)
     n_starts = max(1, min(max_starts, n_random, budget // 20))
-    n_refine = max(1, budget // 10)
+    n_refine = max(1, budget // 4)
     iterations = max(0, (budget - n_random - n_refine) // (2 * n_starts))
     n_refine = budget - n_random - 2 * n_starts * iterations
     return Budget(n_random, n_starts, iterations, n_refine)
@@ -159,15 +160,23 @@ def search(
         if v[i] > best_v:
             best_z, best_v = np.asarray(z[i]), float(v[i])
     phases["gradient"] = best_v
-    if b.n_refine:
-        noise = jax.random.normal(stream(seed, REFINE_STREAM), (b.n_refine, *best_z.shape))
-        zr = np.asarray(space.project(jnp.asarray(best_z)[None] + space.refine_sigma * noise))
+    # refinement: rounds of up to EVAL_LANES Gaussian perturbations around the incumbent; the
+    # step halves after a round that does not improve (a (1, lambda) local random search)
+    sigma, left, r = space.refine_sigma, b.n_refine, 0
+    while left > 0:
+        n = min(EVAL_LANES, left)
+        key = jax.random.fold_in(stream(seed, REFINE_STREAM), r)
+        noise = jax.random.normal(key, (n, *best_z.shape))
+        zr = np.asarray(space.project(jnp.asarray(best_z)[None] + sigma * noise))
         vr = evaluate_many(fns, zr)
-        tick(b.n_refine)
+        tick(n)
         history.append(vr)
         i = _argmax(vr)
         if vr[i] > best_v:
             best_z, best_v = zr[i], float(vr[i])
+        else:
+            sigma *= 0.5
+        left, r = left - n, r + 1
     phases["refine"] = best_v
     return {
         "z": np.asarray(best_z, np.float32),
