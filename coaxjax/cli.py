@@ -131,7 +131,23 @@ def _cmd_paper(a: argparse.Namespace) -> dict[str, Any]:
     return run_paper(out=a.out, realisations=a.realisations, gains=a.gains, config=a.config)
 
 
+def _process_group(a: argparse.Namespace):
+    """--distributed [--coordinator --num-processes --process-id]: jax.distributed (before
+    anything touches a device), else the one-process run (docs/distributed.md)."""
+    from coaxjax import distributed
+
+    flags = {"--coordinator": a.coordinator, "--num-processes": a.num_processes,
+             "--process-id": a.process_id}  # fmt: skip
+    if not a.distributed:
+        given = [f for f, v in flags.items() if v is not None]
+        if given:
+            raise UsageError(f"coaxjax {a.command}: {given[0]} needs --distributed")
+        return distributed.SINGLE
+    return distributed.initialize(a.coordinator, a.num_processes, a.process_id)
+
+
 def _cmd_sweep(a: argparse.Namespace) -> dict[str, Any]:
+    group = _process_group(a)  # first: importing the studies already touches the backend
     from coaxjax.sweep import run_sweep
 
     return run_sweep(
@@ -141,6 +157,7 @@ def _cmd_sweep(a: argparse.Namespace) -> dict[str, Any]:
         chunk_size=a.chunk_size,
         resume=a.resume,
         overwrite=a.overwrite,
+        group=group,
     )
 
 
@@ -225,6 +242,31 @@ def _add_study_flags(p: argparse.ArgumentParser) -> None:
     p.add_argument("--overwrite", action="store_true", help="replace the run already in --out")
 
 
+def _nonnegative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
+    return value
+
+
+def _add_distributed_flags(p: argparse.ArgumentParser) -> None:
+    """The jax.distributed flags of a command that splits its chunks over processes."""
+    p.add_argument(
+        "--distributed",
+        action="store_true",
+        help="one process of a multi-process run (jax.distributed; SLURM and Open MPI are "
+        "detected, else give the three flags below); every process runs its share of the "
+        "chunks into the shared --out, process 0 assembles (docs/distributed.md)",
+    )
+    p.add_argument("--coordinator", default=None, metavar="HOST:PORT",
+                   help="address of process 0's coordination service")  # fmt: skip
+    p.add_argument("--num-processes", type=_positive_int, default=None, metavar="N")
+    p.add_argument("--process-id", type=_nonnegative_int, default=None, metavar="I")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="coaxjax",
@@ -281,6 +323,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--chunk-size", type=_positive_int, default=None, help="realisations per chunk")
     p.add_argument("--resume", action="store_true", help="continue an interrupted sweep in --out")
     p.add_argument("--overwrite", action="store_true", help="replace the run already in --out")
+    _add_distributed_flags(p)
 
     p = add("tune", _cmd_tune, "tune controller gains with optax against the L2 cost")
     p.add_argument("--controller", required=True, help="controller name or 'all'")
@@ -341,8 +384,10 @@ def configure_jax() -> None:
     import jax
 
     if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+        # the cores this process may run on (taskset, SLURM --cpus-per-task), not the machine's
+        cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
         try:
-            jax.config.update("jax_num_cpu_devices", os.cpu_count() or 1)
+            jax.config.update("jax_num_cpu_devices", cores or os.cpu_count() or 1)
         except RuntimeError:  # backend already initialised (library use, tests): keep it
             pass
     cache = os.environ.get("JAX_COMPILATION_CACHE_DIR") or os.path.join(

@@ -34,6 +34,7 @@ import numpy as np
 
 from coaxjax import controllers as ctl
 from coaxjax.config import Scenario, check_duration, load_scenario, parse_intensities
+from coaxjax.distributed import SINGLE, ProcessGroup
 from coaxjax.gusts import MAX_INTENSITY  # noqa: F401 - re-exported (sweep.MAX_INTENSITY)
 from coaxjax.metrics import METRIC_KEYS, SUMMARY_METRICS, UNITS, display_unit
 from coaxjax.resources import resolve_sweep
@@ -422,6 +423,7 @@ def run_sweep(
     progress: bool = True,
     max_chunks: int | None = None,
     overwrite: bool = False,
+    group: ProcessGroup = SINGLE,
 ) -> dict[str, Any]:
     """Run (or resume) a sweep and write results.nc, summary.{csv,md,json} and figures.
 
@@ -430,6 +432,9 @@ def run_sweep(
     (start over; the old results stay until the new ones are complete). Chunks are checked
     against their sha256 in the manifest; a damaged one is recomputed (listed in "warnings").
     `max_chunks` stops after computing that many chunks (used to test interruption).
+    `group` (coaxjax.distributed, docs/distributed.md): one process of a multi-process run;
+    every process computes its share of the chunks into the shared `out`, process 0 holds the
+    lock and assembles the outputs once all chunks exist.
     """
     from coaxjax.rundir import check_out, lock
 
@@ -439,8 +444,21 @@ def run_sweep(
     if resume and overwrite:
         raise ConfigError("--overwrite", "", "cannot be combined with --resume (one continues "
                           "the run in --out, the other replaces it)")  # fmt: skip
-    with lock(check_out(out)) as out:
-        return _run_locked(spec, out, resume, overwrite, progress, max_chunks)
+    if not group.is_main:
+        return _run_worker_process(spec, check_out(out), progress, max_chunks, group)
+    try:
+        with lock(check_out(out)) as out:
+            return _run_locked(spec, out, resume, overwrite, progress, max_chunks, group)
+    except BaseException as err:  # the other processes wait for "ok" or this error
+        from coaxjax import distributed
+
+        distributed.publish(group, _prepared_key(spec), f"error {err}")
+        raise
+
+
+def _prepared_key(spec: SweepSpec) -> str:
+    """Key under which process 0 publishes "ok" or the error that stopped its preparation."""
+    return f"coaxjax/sweep/{spec.fingerprint()}/prepared"
 
 
 def _run_locked(
@@ -450,52 +468,204 @@ def _run_locked(
     overwrite: bool,
     progress: bool,
     max_chunks: int | None,
+    group: ProcessGroup = SINGLE,
 ) -> dict[str, Any]:
-    from tqdm.auto import tqdm
-
-    from coaxjax import results
+    from coaxjax import distributed, results
     from coaxjax.rundir import file_digest
-    from coaxjax.worker import call_interruptibly
 
     warnings: list[str] = []
     cache = out / CHUNK_DIR / spec.fingerprint()
     manifest_path = cache / "manifest.json"
     manifest = _prepare_cache(spec, out, cache, resume, overwrite, warnings)
     spec = dataclasses.replace(spec, chunk_size=int(manifest["chunk_size"]))
+    _merge_parts(cache, manifest, spec.fingerprint(), warnings)  # of an interrupted run
+    _drop_damaged_chunks(spec, cache, manifest, warnings)
     results.write_json(manifest_path, manifest)
+    # the other processes wait for this preparation (run_sweep publishes an error instead)
+    distributed.publish(group, _prepared_key(spec), "ok")
+
+    todo = pending_chunks(spec, manifest)
+    mine = [todo[i] for i in distributed.assign_chunks(_chunk_sizes(spec, todo), group.count)[0]]
+    n_dev = local_mesh().size * group.count
+
+    def record(path: Path) -> None:
+        manifest["chunks"][path.relative_to(cache).as_posix()] = file_digest(path)
+        results.write_json(manifest_path, manifest)
+
+    t_start = time.perf_counter()
+    computed = _compute_chunks(spec, cache, mine, record, progress, max_chunks, group)
+    distributed.barrier(group, f"coaxjax/sweep/{spec.fingerprint()}/computed")
+    wall = time.perf_counter() - t_start
+    if group.count > 1:  # the other processes' chunks, from their part manifests
+        _merge_parts(cache, manifest, spec.fingerprint(), warnings)
+        results.write_json(manifest_path, manifest)
+    remaining = len(pending_chunks(spec, manifest))
+    if remaining or computed < len(mine):
+        return {
+            "command": "sweep",
+            "complete": False,
+            "chunks_left": remaining,
+            "warnings": warnings,
+            "message": f"coaxjax sweep: stopped with {remaining} chunks left; --resume",
+        }
+    C, N = spec.chunk_size, spec.realisations
+    done_reals = sum(min(s + C, N) - s for (_, _, _, s) in todo)
+    steps_per_real = spec.scenario.n_steps
+    ds = assemble(spec, cache)
+    # the old summary.json (complete: true) must not outlive the old results beside new ones
+    (out / "summary.json").unlink(missing_ok=True)
+    summary = write_outputs(spec, ds, out)
+    summary |= {
+        "command": "sweep",
+        "complete": True,
+        "fingerprint": spec.fingerprint(),
+        "units": UNITS,
+        "wall_time_s": wall,
+        "realisations_computed": done_reals,
+        "realisation_steps_per_s": done_reals * steps_per_real / wall if done_reals else None,
+        "devices": n_dev,
+        "processes": group.count,
+        "warnings": warnings,
+        "message": f"coaxjax sweep: {spec.name} done in {wall:.1f} s; results in {out}",
+    }
+    results.write_summary(out, summary)
+    for other in (out / CHUNK_DIR).iterdir():  # caches of the replaced run: now superseded
+        if other != cache:
+            shutil.rmtree(other) if other.is_dir() else other.unlink()
+    return summary
+
+
+def _run_worker_process(
+    spec: SweepSpec, out: Path, progress: bool, max_chunks: int | None, group: ProcessGroup
+) -> dict[str, Any]:
+    """Process k > 0 of a multi-process sweep: wait for process 0 to prepare `out`, compute
+    this process's share of the pending chunks, record their digests in its own part
+    manifest (chunks/<fingerprint>/parts/p<k>.json: one writer per file), wait for the
+    others. Process 0 merges the parts and assembles the outputs."""
+    from coaxjax import distributed, results
+    from coaxjax.rundir import file_digest
+
+    status = distributed.receive(group, _prepared_key(spec))
+    if status != "ok":  # process 0 refused the run directory: the same refusal here
+        raise ConfigError(out, "", f"process 0 stopped: {status.removeprefix('error ')}")
+    cache = out / CHUNK_DIR / spec.fingerprint()
+    manifest = _read_manifest(cache / "manifest.json", spec.fingerprint())
+    spec = dataclasses.replace(spec, chunk_size=int(manifest["chunk_size"]))
+    todo = pending_chunks(spec, manifest)
+    share = distributed.assign_chunks(_chunk_sizes(spec, todo), group.count)[group.index]
+    mine = [todo[i] for i in share]
+    part_path = cache / PARTS_DIR / f"p{group.index:04d}.json"
+    part = {"fingerprint": spec.fingerprint(), "chunks": {}}
+
+    def record(path: Path) -> None:
+        part["chunks"][path.relative_to(cache).as_posix()] = file_digest(path)
+        results.write_json(part_path, part)
+
+    computed = _compute_chunks(spec, cache, mine, record, progress, max_chunks, group)
+    distributed.barrier(group, f"coaxjax/sweep/{spec.fingerprint()}/computed")
+    return {
+        "command": "sweep",
+        "complete": computed == len(mine),
+        "process": group.index,
+        "processes": group.count,
+        "chunks_computed": computed,
+        "message": f"coaxjax sweep: process {group.index} of {group.count} computed "
+        f"{computed} of its {len(mine)} chunks; process 0 writes the results in {out}",
+    }
+
+
+PARTS_DIR = "parts"  # chunks/<fingerprint>/parts/p<k>.json: digests of process k's chunks
+
+
+def _merge_parts(cache: Path, manifest: dict[str, Any], fp: str, warnings: list[str]) -> None:
+    """Move the chunk digests of the part manifests (processes k > 0 of a multi-process run,
+    finished or interrupted) into `manifest`, and delete the parts."""
+    parts = cache / PARTS_DIR
+    for path in sorted(parts.glob("p*.json")) if parts.is_dir() else []:
+        try:
+            part = json.loads(path.read_text())
+            if part.get("fingerprint") != fp or not isinstance(part.get("chunks"), dict):
+                raise ValueError("not a part manifest of this sweep")
+            manifest["chunks"].update({str(k): str(v) for k, v in part["chunks"].items()})
+        except (OSError, UnicodeDecodeError, ValueError, AttributeError) as err:
+            warnings.append(f"{path}: damaged part manifest ({err}); its chunks are recomputed")
+        path.unlink(missing_ok=True)
+    if parts.is_dir() and not any(parts.iterdir()):
+        parts.rmdir()
+
+
+def _drop_damaged_chunks(
+    spec: SweepSpec, cache: Path, manifest: dict[str, Any], warnings: list[str]
+) -> None:
+    """Check every chunk file against its sha256 in `manifest`: a recorded chunk that changed
+    or vanished leaves the manifest (warning); an unrecorded file (written, then killed
+    before the manifest) is deleted. Afterwards the manifest lists exactly the intact chunks."""
+    from coaxjax.rundir import file_digest
+
+    for c, g, j, s in _all_chunks(spec):
+        path = _chunk_path(cache, c, g.name, j, s)
+        rel = path.relative_to(cache).as_posix()
+        digest = manifest["chunks"].get(rel)
+        if path.is_file() and digest is not None and file_digest(path) == digest:
+            continue  # finished and intact
+        if digest is not None:  # recorded, but changed or removed since
+            warnings.append(f"{path}: damaged or missing chunk (sha256 differs from the "
+                            "manifest); recomputed")  # fmt: skip
+            del manifest["chunks"][rel]
+        path.unlink(missing_ok=True)
+
+
+def _all_chunks(spec: SweepSpec) -> list[tuple[str, GainSet, int, int]]:
+    """Every chunk (controller, gain set, intensity index, first realisation), in run order:
+    controller-major, so that one controller's chunks are consecutive (one compilation)."""
+    return [(c, g, j, s) for c in spec.controllers for g in spec.gain_sets
+            for j in range(len(spec.intensities))
+            for s in range(0, spec.realisations, spec.chunk_size)]  # fmt: skip
+
+
+def pending_chunks(
+    spec: SweepSpec, manifest: dict[str, Any]
+) -> list[tuple[str, GainSet, int, int]]:
+    """The chunks the manifest does not record (after `_drop_damaged_chunks`: those to compute)."""
+    cache = Path(".")
+    return [t for t in _all_chunks(spec)
+            if _chunk_path(cache, t[0], t[1].name, t[2], t[3]).as_posix()
+            not in manifest["chunks"]]  # fmt: skip
+
+
+def _chunk_sizes(spec: SweepSpec, chunks: list) -> list[int]:
+    """Realisations per chunk (the last chunk of a cell may be short): the work to balance."""
+    return [min(s + spec.chunk_size, spec.realisations) - s for (_, _, _, s) in chunks]
+
+
+def _compute_chunks(
+    spec: SweepSpec,
+    cache: Path,
+    todo: list[tuple[str, GainSet, int, int]],
+    record,
+    progress: bool,
+    max_chunks: int | None,
+    group: ProcessGroup = SINGLE,
+) -> int:
+    """Compute the chunks `todo` on the local devices, writing each atomically and calling
+    `record(path)` after it; returns the number computed (< len(todo) when `max_chunks`)."""
+    from tqdm.auto import tqdm
+
+    from coaxjax import results
+    from coaxjax.worker import call_interruptibly
 
     mesh = local_mesh()
     n_dev = mesh.size
-    C = spec.chunk_size
+    C, N = spec.chunk_size, spec.realisations
     # compiled chunk shape: LANE_BLOCK lanes per device at least, so every realisation runs
     # through full-width vector code whatever the chunk size or device count (bitwise invariance)
     Cp = -(-C // (n_dev * LANE_BLOCK)) * n_dev * LANE_BLOCK
-    N = spec.realisations
-    starts = list(range(0, N, C))
-    cells = [(c, g, j) for c in spec.controllers for g in spec.gain_sets
-             for j in range(len(spec.intensities))]  # fmt: skip
-    todo = []
-    for c, g, j in cells:
-        for s in starts:
-            path = _chunk_path(cache, c, g.name, j, s)
-            rel = path.relative_to(cache).as_posix()
-            digest = manifest["chunks"].get(rel)
-            if path.is_file() and digest is not None and file_digest(path) == digest:
-                continue  # finished and intact
-            if digest is not None:  # recorded, but changed or removed since
-                warnings.append(f"{path}: damaged or missing chunk (sha256 differs from the "
-                                "manifest); recomputed")  # fmt: skip
-                del manifest["chunks"][rel]
-            path.unlink(missing_ok=True)  # unrecorded: written, then killed before the manifest
-            todo.append((c, g, j, s))
-    steps_per_real = spec.scenario.n_steps
-    t_start = time.perf_counter()
-    computed = 0
-    n_todo = sum(min(s + C, N) - s for (_, _, _, s) in todo)
-    bar = tqdm(total=n_todo, unit="real", desc=f"sweep {spec.name}", disable=not progress,
-               smoothing=0.1)  # fmt: skip
+    n_todo = sum(_chunk_sizes(spec, todo))
+    desc = f"sweep {spec.name}" + (f" [{group.index}/{group.count}]" if group.count > 1 else "")
+    bar = tqdm(total=n_todo, unit="real", desc=desc, disable=not progress, smoothing=0.1)
     fns: dict[str, Any] = {}
     gains_cache: dict[tuple[str, str], Any] = {}
+    computed = 0
     try:  # the bar is closed (its line ended) whatever stops the loop, Ctrl-C included
         for c, g, j, s in todo:
             if max_chunks is not None and computed >= max_chunks:
@@ -511,44 +681,12 @@ def _run_locked(
             m = call_interruptibly(fns[c], gains_cache[key], idx, j, spec.intensities[j])
             path = _chunk_path(cache, c, g.name, j, s)
             results.write_npz(path, **{k: v[: stop - s] for k, v in m.items()})
-            manifest["chunks"][path.relative_to(cache).as_posix()] = file_digest(path)
-            results.write_json(manifest_path, manifest)
+            record(path)
             computed += 1
             bar.update(stop - s)
     finally:
         bar.close()
-    wall = time.perf_counter() - t_start
-    remaining = len(todo) - computed
-    if remaining:
-        return {
-            "command": "sweep",
-            "complete": False,
-            "chunks_left": remaining,
-            "warnings": warnings,
-            "message": f"coaxjax sweep: stopped with {remaining} chunks left; --resume",
-        }
-    done_reals = sum(min(s + C, N) - s for (_, _, _, s) in todo)
-    ds = assemble(spec, cache)
-    # the old summary.json (complete: true) must not outlive the old results beside new ones
-    (out / "summary.json").unlink(missing_ok=True)
-    summary = write_outputs(spec, ds, out)
-    summary |= {
-        "command": "sweep",
-        "complete": True,
-        "fingerprint": spec.fingerprint(),
-        "units": UNITS,
-        "wall_time_s": wall,
-        "realisations_computed": done_reals,
-        "realisation_steps_per_s": done_reals * steps_per_real / wall if done_reals else None,
-        "devices": n_dev,
-        "warnings": warnings,
-        "message": f"coaxjax sweep: {spec.name} done in {wall:.1f} s; results in {out}",
-    }
-    results.write_summary(out, summary)
-    for other in (out / CHUNK_DIR).iterdir():  # caches of the replaced run: now superseded
-        if other != cache:
-            shutil.rmtree(other) if other.is_dir() else other.unlink()
-    return summary
+    return computed
 
 
 def assemble(spec: SweepSpec, cache: Path):

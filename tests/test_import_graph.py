@@ -105,6 +105,7 @@ def test_no_import_cycles():
 # Modules not named here (new packages) are not checked until they are added.
 LAYERS = (
     ("validation", "resources", "vehicle", "fastmath", "integrators", "metrics", "stats",
+     "distributed",
      "findings", "results", "rundir", "worker", "loop", "rare_event", "envelope"),
     ("dynamics", "guidance"),
     ("controllers", "gusts", "wind", "actuators", "delay", "sensors", "estimators", "realism"),
