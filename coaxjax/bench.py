@@ -229,7 +229,12 @@ def _baseline_worker(spec: dict[str, Any]) -> dict[str, Any]:
         run = lambda p, n: numpy_loop.simulate(p, n=n, gust=gust, dtype=np.float32)
         first = None
     else:
-        run = lambda p, n: numba_loop.simulate(p, n=n, gust=gust)
+        if impl == "numba_f32":  # float32 lane blocks, SIMD layout (benchmarks/numba_f32_loop.py)
+            from benchmarks import numba_f32_loop
+
+            run = lambda p, n: numba_f32_loop.simulate(p, n=n, gust=gust)
+        else:
+            run = lambda p, n: numba_loop.simulate(p, n=n, gust=gust)
         t = time.perf_counter()
         run(params(2), 2)  # compiles, or loads benchmarks/__pycache__ (cache=True)
         first = time.perf_counter() - t
@@ -406,6 +411,7 @@ def run_bench(
         if baselines:
             entry["numpy"] = _spawn(base | {"impl": "numpy"})
             entry["numba"] = _spawn(base | {"impl": "numba"})
+            entry["numba_f32"] = _spawn(base | {"impl": "numba_f32"})
         per[name] = _headline(entry)
     shutil.rmtree(cache_dir, ignore_errors=True)
     summary: dict[str, Any] = {
@@ -438,13 +444,14 @@ def _headline(entry: dict[str, Any]) -> dict[str, Any]:
         "jax_steps_per_s": best["steps_per_s"] if best else None,
         "numpy_steps_per_s": None,
         "numba_steps_per_s": None,
+        "numba_f32_steps_per_s": None,
         "n": best["n"] if best else None,
         "compile_cold_s": jax_rows[0]["compile_s"],
         "compile_cached_s": entry["jax_cached"]["rows"][0]["compile_s"],
         "jax_peak_rss_mb": max(r["peak_rss_mb"] for r in jax_rows),
         "jax_cpu_per_wall": best["cpu_per_wall"] if best else None,
     }
-    for impl in ("numpy", "numba"):
+    for impl in ("numpy", "numba", "numba_f32"):
         if impl in entry:
             b = _best(entry[impl]["rows"])
             h[f"{impl}_steps_per_s"] = b["steps_per_s"]
@@ -476,6 +483,8 @@ def _targets(per: dict[str, Any]) -> dict[str, Any]:
         if h.get("jax_over_numpy") is not None:
             t["jax_ge_10x_numpy"] = h["jax_over_numpy"] >= TARGET_OVER_NUMPY
             t["jax_ge_2x_numba"] = h["jax_over_numba"] >= TARGET_OVER_NUMBA
+        if h.get("jax_over_numba_f32") is not None:  # issue 21: JAX >= the f32 SIMD loop
+            t["jax_ge_numba_f32"] = h["jax_over_numba_f32"] >= 1.0
         if h.get("realistic_time_over_ideal") is not None:
             t["realistic_le_1.7x_ideal"] = (
                 h["realistic_time_over_ideal"] <= TARGET_REALISTIC_OVER_IDEAL
@@ -505,8 +514,10 @@ def _table(s: dict[str, Any]) -> str:
         "JAX",
         "NumPy (N, steps)",
         "Numba (N, steps)",
+        "Numba f32 lanes (N, steps)",
         "JAX/NumPy",
         "JAX/Numba",
+        "JAX/Numba f32",
         "compile cold [s]",
         "compile cached [s]",
         "peak RSS JAX [MiB]",
@@ -526,8 +537,10 @@ def _table(s: dict[str, Any]) -> str:
                 f"{_fmt(h['jax_steps_per_s'])} (N={h['n']})",
                 base("numpy"),
                 base("numba"),
+                base("numba_f32"),
                 _fmt(h.get("jax_over_numpy")),
                 _fmt(h.get("jax_over_numba")),
+                _fmt(h.get("jax_over_numba_f32")),
                 f"{h['compile_cold_s']:.2f}",
                 f"{h['compile_cached_s']:.2f}",
                 f"{h['jax_peak_rss_mb']:.0f}",

@@ -169,3 +169,26 @@ def test_reference_dryden_stand_in_matches_the_gust_model(scenario):
     L, _ = common.dryden_lengths(sc.path.altitude)
     T = L / max(par["airspeed"], 1e-9)
     np.testing.assert_allclose(T, par["time_constant"], rtol=1e-9)
+
+
+@pytest.fixture(scope="module")
+def f32_runs(runs, wind):
+    """name -> metrics of the float32 lane-blocked Numba loop (benchmarks/numba_f32_loop.py) on
+    the same wind: one compilation serves every law (the law id is a runtime argument)."""
+    from benchmarks import numba_f32_loop
+
+    return {name: numba_f32_loop.simulate(runs[name][0], wind=wind) for name in NAMES}
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_float32_lane_blocked_numba_matches_reference(name, runs, f32_runs):
+    """The float32 SIMD baseline computes the same loop: it meets the tolerance the float32 JAX
+    path meets against the float64 reference (module docstring: 10x the float32 Monte Carlo
+    arithmetic spread plus 2 n eps32 |ref|), a bound a 5 % gain error exceeds for every law
+    but 2-SMC (test_tolerance_detects_a_gain_error)."""
+    _, _, _, ref_nb, tol = runs[name]
+    f32 = f32_runs[name]
+    np.testing.assert_array_equal(f32["failed"], ref_nb["failed"])
+    for k in VALUE_KEYS:
+        err = np.abs(f32[k] - ref_nb[k])
+        assert np.all(err <= tol[k]), (k, f32[k], ref_nb[k], tol[k])
