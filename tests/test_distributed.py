@@ -150,3 +150,55 @@ def test_parts_of_an_interrupted_multi_process_run_resume_under_one(
     assert summary["realisations_computed"] == 2 * 6 - 3 * 3  # only the missing chunk
     assert not part.exists()
     _same(load_results(out), reference)
+
+
+@pytest.mark.parametrize(
+    "argv, needle",
+    [
+        (["--coordinator", "localhost:1234"], "--coordinator needs --distributed"),
+        (["--distributed", "--coordinator", "nohost"], "--coordinator: must be HOST:PORT"),
+        (
+            [
+                "--distributed",
+                "--coordinator",
+                "localhost:1",
+                "--num-processes",
+                "2",
+                "--process-id",
+                "2",
+            ],
+            "--process-id: must be < --num-processes 2",
+        ),  # fmt: skip
+        (["--process-id", "-1"], "--process-id: must be an integer >= 0"),
+    ],
+)
+def test_bad_distributed_flags(argv, needle, sweep_file, tmp_path, capsys):
+    from coaxjax.cli import main
+
+    assert main(["sweep", str(sweep_file), "--out", str(tmp_path / "o"), *argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err and len(err.splitlines()) == 1, err
+    assert not (tmp_path / "o").exists()
+
+
+def test_no_cluster_detected_is_bad_input(sweep_file, tmp_path):
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("SLURM_", "OMPI_", "PMI_"))}
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "coaxjax",
+            "sweep",
+            str(sweep_file),
+            "--out",
+            str(tmp_path / "o"),
+            "--distributed",
+        ],  # fmt: skip
+        env=env | {"JAX_PLATFORMS": "cpu"},
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert p.returncode == 2, p.stderr
+    assert "no cluster environment (SLURM, Open MPI) detected" in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1
