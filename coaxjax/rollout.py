@@ -405,6 +405,17 @@ def make_rollout(
 # (measured on this machine: 8.1e6 realisation-steps/s per core at 4096 lanes, 3.5e6 at
 # 50 000, docs/performance.md). Larger batches run as sequential passes of LANE_CHUNK lanes.
 LANE_CHUNK = 4096
+# On a GPU the lanes are its threads: sequential passes of a few thousand lanes would leave most
+# of it idle, so accelerators run up to 2^20 lanes per pass (unmeasured here: no GPU was at
+# hand, benchmarks/gpu_check.sh measures it). CPU results are unaffected by this setting.
+ACCELERATOR_LANE_CHUNK = 1 << 20
+
+
+def lane_chunk() -> int:
+    """Lanes per pass on the default backend: LANE_CHUNK on CPU, ACCELERATOR_LANE_CHUNK else."""
+    return LANE_CHUNK if jax.default_backend() == "cpu" else ACCELERATOR_LANE_CHUNK
+
+
 # XLA's CPU code for a lane count that is not a multiple of the vector width ends in scalar
 # tail code that rounds differently; lane counts that are multiples of LANE_BLOCK keep every
 # realisation in full-width vector code, so its numbers do not depend on the batch size
@@ -439,10 +450,11 @@ def make_batch_rollout(
 
     def batch(gains, keys, intensity, vehicles=None, gust_inputs=None):
         n = keys.shape[0]
-        if n <= LANE_CHUNK:
+        chunk = lane_chunk()
+        if n <= chunk:
             return loop(gains, keys, intensity, vehicles, gains_axis, gust_inputs)[0]
-        n_pass = -(-n // LANE_CHUNK)
-        width = -(-n // (n_pass * LANE_BLOCK)) * LANE_BLOCK  # <= LANE_CHUNK, little padding
+        n_pass = -(-n // chunk)
+        width = -(-n // (n_pass * LANE_BLOCK)) * LANE_BLOCK  # <= chunk, little padding
         lane = jnp.arange(n_pass * width) % n  # padding repeats the first realisations
         per_lane_intensity = intensity if jnp.ndim(intensity) else None
         per_lane = (keys, vehicles, gains if gains_axis == 0 else None, per_lane_intensity)
