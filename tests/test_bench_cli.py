@@ -42,7 +42,12 @@ def test_bench_writes_summary_with_three_rates(bench_run):
     summary = json.loads((out / "summary.json").read_text())
     assert list(summary["controllers"]) == ["pd"]
     pd = summary["controllers"]["pd"]
-    for key in ("jax_steps_per_s", "numpy_steps_per_s", "numba_steps_per_s"):
+    for key in (
+        "jax_steps_per_s",
+        "numpy_steps_per_s",
+        "numba_steps_per_s",
+        "numba_f32_steps_per_s",
+    ):
         assert isinstance(pd[key], float) and math.isfinite(pd[key]) and pd[key] > 0, key
     assert pd["n"] == 8  # the headline is the largest N
     assert [r["n"] for r in pd["details"]["jax"]["rows"]] == [4, 8]
