@@ -325,13 +325,54 @@ def make_cell_fn(spec: SweepSpec, controller: str, mesh=None):
             return batch(gains, keys, intensity, perturbed_vehicles(spec, keys))
         return batch(gains, keys, intensity)
 
+    ahead: dict[str, Any] = {}  # the executable compiled ahead by `precompile`, its lanes
+
+    def precompile(gains, lanes: int) -> None:
+        """Compile for `lanes` lanes before the first call (the sweep does it in a background
+        thread while the previous controller computes). The same program as `cell` compiles
+        on its first call, so the numbers are the same either way."""
+        keys = jax.device_put(realisation_keys(spec.seed, 0, np.arange(lanes, dtype=np.uint32)),
+                              shard)  # fmt: skip
+        ahead["fn"] = cell.lower(gains, keys, jnp.float32(0.0)).compile()
+        ahead["lanes"] = lanes
+
     def run(gains, indices, j, intensity):
         keys = realisation_keys(spec.seed, j, indices)
         keys = jax.device_put(keys, shard)
-        m = cell(gains, keys, jnp.float32(intensity))
+        fn = ahead["fn"] if ahead.get("lanes") == keys.shape[0] else cell
+        m = fn(gains, keys, jnp.float32(intensity))
         return {k: np.asarray(getattr(m, k)) for k in METRIC_KEYS}
 
+    run.precompile = precompile
     return run
+
+
+def _in_background(fn, *args):
+    """Start fn(*args) in a daemon thread; returns a function that waits for its value
+    (interruptibly: Ctrl-C gets through) and re-raises its exception."""
+    import threading
+
+    box: dict[str, Any] = {}
+    done = threading.Event()
+
+    def target() -> None:
+        try:
+            box["value"] = fn(*args)
+        except BaseException as err:  # noqa: BLE001 - handed to the waiting thread
+            box["error"] = err
+        finally:
+            done.set()
+
+    threading.Thread(target=target, name="coaxjax-compile", daemon=True).start()
+
+    def result():
+        while not done.wait(0.5):
+            pass
+        if "error" in box:
+            raise box["error"]
+        return box["value"]
+
+    return result
 
 
 CHUNK_DIR = "chunks"  # DIR/chunks/<fingerprint>/: the chunk cache of one sweep
@@ -663,18 +704,38 @@ def _compute_chunks(
     n_todo = sum(_chunk_sizes(spec, todo))
     desc = f"sweep {spec.name}" + (f" [{group.index}/{group.count}]" if group.count > 1 else "")
     bar = tqdm(total=n_todo, unit="real", desc=desc, disable=not progress, smoothing=0.1)
-    fns: dict[str, Any] = {}
     gains_cache: dict[tuple[str, str], Any] = {}
+
+    def gains_of(c: str, g: GainSet):
+        if (c, g.name) not in gains_cache:
+            gains_cache[(c, g.name)] = gains_for(spec, g, c)
+        return gains_cache[(c, g.name)]
+
+    def prepare(c: str, g: GainSet):
+        fn = make_cell_fn(spec, c, mesh)
+        fn.precompile(gains_of(c, g), Cp)
+        return fn
+
+    # compile the next controller in a background thread while this one computes: XLA's
+    # compiler runs on one core, so a serial compile leaves the other cores idle
+    first_of = {}
+    for c, g, _, _ in todo:
+        first_of.setdefault(c, g)
+    order = list(first_of)
+    pending = {order[0]: _in_background(prepare, order[0], first_of[order[0]])} if order else {}
+    fns: dict[str, Any] = {}
     computed = 0
     try:  # the bar is closed (its line ended) whatever stops the loop, Ctrl-C included
         for c, g, j, s in todo:
             if max_chunks is not None and computed >= max_chunks:
                 break
             if c not in fns:
-                fns = {c: make_cell_fn(spec, c, mesh)}  # one compiled controller at a time
+                fns = {c: pending.pop(c)()}  # one compiled controller at a time (plus the next)
+                nxt = order.index(c) + 1
+                if nxt < len(order) and order[nxt] not in pending:
+                    pending[order[nxt]] = _in_background(prepare, order[nxt], first_of[order[nxt]])
             key = (c, g.name)
-            if key not in gains_cache:
-                gains_cache[key] = gains_for(spec, g, c)
+            gains_of(c, g)
             stop = min(s + C, N)
             idx = np.arange(s, s + Cp, dtype=np.uint32)  # padded lanes are computed and dropped
             # in a worker thread, so that Ctrl-C stops the run at once (coaxjax.worker)
