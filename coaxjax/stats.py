@@ -20,6 +20,7 @@ The methods and their references are described in docs/statistics.md.
 
 from __future__ import annotations
 
+import functools
 import itertools
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -78,12 +79,21 @@ def bootstrap_ci(
             rng=np.random.default_rng(seed),
         )
         return float(res.confidence_interval.low), float(res.confidence_interval.high)
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, x.size, size=(n_boot, x.size))
+    idx = _resample_indices(seed, x.size, n_boot)
     boots = statistic(x[idx], axis=1)
     alpha = (1.0 - level) / 2.0
     lo, hi = np.quantile(boots, [alpha, 1.0 - alpha])
     return float(lo), float(hi)
+
+
+@functools.lru_cache(maxsize=4)
+def _resample_indices(seed: int, n: int, n_boot: int) -> np.ndarray:
+    """(n_boot, n) resampling indices of the percentile bootstrap: default_rng(seed).integers,
+    the same for every sample of size n, so computed once (a sweep summary bootstraps hundreds
+    of cells of equal size with one seed; drawing them was half the time). Read-only."""
+    idx = np.random.default_rng(seed).integers(0, n, size=(n_boot, n))
+    idx.flags.writeable = False
+    return idx
 
 
 def wilson_interval(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
