@@ -493,13 +493,14 @@ def run_sweep(
     except BaseException as err:  # the other processes wait for "ok" or this error
         from coaxjax import distributed
 
-        distributed.publish(group, _prepared_key(spec), f"error {err}")
+        why = str(err) if isinstance(err, ConfigError) else f"{type(err).__name__}: {err}"
+        distributed.publish(group, PREPARED_KEY, f"error {why}")
         raise
 
 
-def _prepared_key(spec: SweepSpec) -> str:
-    """Key under which process 0 publishes "ok" or the error that stopped its preparation."""
-    return f"coaxjax/sweep/{spec.fingerprint()}/prepared"
+# process 0 publishes "ok <fingerprint>" or "error <message>" under this key once the run
+# directory is prepared; the other processes wait for it (and compare the fingerprints)
+PREPARED_KEY = "coaxjax/sweep/prepared"
 
 
 def _run_locked(
@@ -523,7 +524,7 @@ def _run_locked(
     _drop_damaged_chunks(spec, cache, manifest, warnings)
     results.write_json(manifest_path, manifest)
     # the other processes wait for this preparation (run_sweep publishes an error instead)
-    distributed.publish(group, _prepared_key(spec), "ok")
+    distributed.publish(group, PREPARED_KEY, f"ok {spec.fingerprint()}")
 
     todo = pending_chunks(spec, manifest)
     mine = [todo[i] for i in distributed.assign_chunks(_chunk_sizes(spec, todo), group.count)[0]]
@@ -586,9 +587,16 @@ def _run_worker_process(
     from coaxjax import distributed, results
     from coaxjax.rundir import file_digest
 
-    status = distributed.receive(group, _prepared_key(spec))
+    status, _, detail = distributed.receive(group, PREPARED_KEY).partition(" ")
     if status != "ok":  # process 0 refused the run directory: the same refusal here
-        raise ConfigError(out, "", f"process 0 stopped: {status.removeprefix('error ')}")
+        raise ConfigError(out, "", f"process 0 stopped: {detail}")
+    if detail != spec.fingerprint():
+        raise ConfigError(
+            "--distributed",
+            "",
+            f"process 0 runs another sweep (fingerprint {detail}, here {spec.fingerprint()}): "
+            "give every process the same sweep file, flags and input files",
+        )
     cache = out / CHUNK_DIR / spec.fingerprint()
     manifest = _read_manifest(cache / "manifest.json", spec.fingerprint())
     spec = dataclasses.replace(spec, chunk_size=int(manifest["chunk_size"]))
