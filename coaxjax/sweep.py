@@ -347,34 +347,6 @@ def make_cell_fn(spec: SweepSpec, controller: str, mesh=None):
     return run
 
 
-def _in_background(fn, *args):
-    """Start fn(*args) in a daemon thread; returns a function that waits for its value
-    (interruptibly: Ctrl-C gets through) and re-raises its exception."""
-    import threading
-
-    box: dict[str, Any] = {}
-    done = threading.Event()
-
-    def target() -> None:
-        try:
-            box["value"] = fn(*args)
-        except BaseException as err:  # noqa: BLE001 - handed to the waiting thread
-            box["error"] = err
-        finally:
-            done.set()
-
-    threading.Thread(target=target, name="coaxjax-compile", daemon=True).start()
-
-    def result():
-        while not done.wait(0.5):
-            pass
-        if "error" in box:
-            raise box["error"]
-        return box["value"]
-
-    return result
-
-
 CHUNK_DIR = "chunks"  # DIR/chunks/<fingerprint>/: the chunk cache of one sweep
 # what a damaged npz or JSON file raises on reading (truncated, overwritten, wrong shapes)
 DAMAGED_FILE_ERRORS = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)
@@ -701,7 +673,7 @@ def _compute_chunks(
     from tqdm.auto import tqdm
 
     from coaxjax import results
-    from coaxjax.worker import call_interruptibly
+    from coaxjax.worker import call_interruptibly, in_background
 
     mesh = local_mesh()
     n_dev = mesh.size
@@ -729,8 +701,8 @@ def _compute_chunks(
     first_of = {}
     for c, g, _, _ in todo:
         first_of.setdefault(c, g)
-    order = list(first_of)
-    pending = {order[0]: _in_background(prepare, order[0], first_of[order[0]])} if order else {}
+    order = list(first_of) if max_chunks != 0 else []
+    pending = {order[0]: in_background(prepare, order[0], first_of[order[0]])} if order else {}
     fns: dict[str, Any] = {}
     computed = 0
     try:  # the bar is closed (its line ended) whatever stops the loop, Ctrl-C included
@@ -741,7 +713,7 @@ def _compute_chunks(
                 fns = {c: pending.pop(c)()}  # one compiled controller at a time (plus the next)
                 nxt = order.index(c) + 1
                 if nxt < len(order) and order[nxt] not in pending:
-                    pending[order[nxt]] = _in_background(prepare, order[nxt], first_of[order[nxt]])
+                    pending[order[nxt]] = in_background(prepare, order[nxt], first_of[order[nxt]])
             key = (c, g.name)
             gains_of(c, g)
             stop = min(s + C, N)

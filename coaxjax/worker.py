@@ -7,7 +7,8 @@ call in a daemon worker thread and has the main thread wait on an Event, which a
 interrupts: KeyboardInterrupt is raised in the caller at once while the worker is abandoned.
 Nothing the worker computes reaches a file (the callers write results in their own thread,
 atomically), so an interrupted run keeps exactly the chunks or checkpoints finished before.
-`busy()` tells the CLI that an abandoned worker is still running, so that it ends the process
+`in_background` starts such a worker without waiting (the sweep compiles the next controller
+ahead with it). `busy()` tells the CLI that an abandoned worker is still running, so that it ends the process
 with os._exit instead of waiting for the worker at interpreter shutdown.
 """
 
@@ -52,3 +53,33 @@ def call_interruptibly(fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
 def busy() -> bool:
     """True while a worker started by call_interruptibly has not finished."""
     return any(t.is_alive() for t in list(_active))
+
+
+def in_background(fn: Callable[..., T], *args: Any) -> Callable[[], T]:
+    """Start fn(*args) in a daemon worker thread now; returns a function that waits for its
+    value (interruptibly, as call_interruptibly) and re-raises its exception. The thread
+    counts for `busy()`, so an interrupted CLI does not wait for it at shutdown."""
+    box: dict[str, Any] = {}
+    done = threading.Event()
+
+    def target() -> None:
+        try:
+            box["value"] = fn(*args)
+        except BaseException as err:  # noqa: BLE001 - handed to the waiting thread
+            box["error"] = err
+        finally:
+            _active.discard(threading.current_thread())
+            done.set()
+
+    worker = threading.Thread(target=target, name="coaxjax-background", daemon=True)
+    _active.add(worker)
+    worker.start()
+
+    def result() -> T:
+        while not done.wait(0.5):  # Event.wait returns to the interpreter: signals get through
+            pass
+        if "error" in box:
+            raise box["error"]
+        return box["value"]
+
+    return result
