@@ -8,8 +8,8 @@ interrupts: KeyboardInterrupt is raised in the caller at once while the worker i
 Nothing the worker computes reaches a file (the callers write results in their own thread,
 atomically), so an interrupted run keeps exactly the chunks or checkpoints finished before.
 `in_background` starts such a worker without waiting (the sweep compiles the next controller
-ahead with it). `busy()` tells the CLI that an abandoned worker is still running, so that it ends the process
-with os._exit instead of waiting for the worker at interpreter shutdown.
+ahead with it). `busy()` tells the CLI that an abandoned worker is still running, so that it
+ends the process with os._exit instead of waiting for the worker at interpreter shutdown.
 """
 
 from __future__ import annotations
