@@ -172,6 +172,7 @@ def _cmd_tune(a: argparse.Namespace) -> dict[str, Any]:
         out=a.out,
         resume=a.resume,
         overwrite=a.overwrite,
+        pareto=a.pareto,
     )
 
 
@@ -349,6 +350,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--realisations", type=_positive_int, default=None)
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--overwrite", action="store_true", help="replace the run already in --out")
+    p.add_argument(
+        "--pareto",
+        type=_positive_int,
+        default=None,
+        metavar="K",
+        help="error-effort fronts: tune each controller at K effort weights ([pareto] table)",
+    )
 
     p = add(
         "worst-case",

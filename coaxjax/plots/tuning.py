@@ -75,6 +75,52 @@ def heldout_comparison(per: Mapping[str, Mapping[str, Any]], path: Path) -> Path
     return save_figure(fig, path)
 
 
+def pareto_figure(fronts: Mapping[str, Any], hand: Mapping[str, Any], path: Path) -> Path:
+    """Every law's points of held-out L2 error [deg] against held-out L2 effort [N m], with
+    95 % bootstrap CIs as error bars, its front (non-dominated points) joined by a line, and
+    its hand gains as an open marker (coaxjax.tune.pareto)."""
+    fig, ax = plt.subplots(figsize=(7.5, 5))
+    for name, pts in fronts.items():
+        ok = [p for p in pts if p["heldout_l2_error"] is not None]
+        if not ok:
+            continue
+        u = np.array([p["heldout_l2_effort"] for p in ok]) * 1e3
+        e = np.array([p["heldout_l2_error"] for p in ok])
+        uci = np.abs(np.array([p["heldout_l2_effort_ci"] for p in ok]).T * 1e3 - u)
+        eci = np.abs(np.array([p["heldout_l2_error_ci"] for p in ok]).T - e)
+        bars = ax.errorbar(u, e, xerr=uci, yerr=eci, fmt="o", ms=4, capsize=2, label=label(name))
+        color = bars.lines[0].get_color()
+        on = sorted((p for p in ok if p.get("on_front")), key=lambda p: p["heldout_l2_effort"])
+        ax.plot(
+            [p["heldout_l2_effort"] * 1e3 for p in on],
+            [p["heldout_l2_error"] for p in on],
+            "-",
+            color=color,
+            lw=1.2,
+        )
+        h = hand.get(name)
+        if h and h["heldout_l2_error"] is not None:
+            ax.plot(
+                h["heldout_l2_effort"] * 1e3,
+                h["heldout_l2_error"],
+                "s",
+                mfc="none",
+                color=color,
+                ms=7,
+            )
+    ax.plot([], [], "s", mfc="none", color="gray", label="hand gains")
+    ax.set(
+        xlabel="held-out L2 effort sqrt(L2[u_roll]^2 + L2[u_pitch]^2) [mN m]",
+        ylabel="held-out L2 error sqrt(L2[e_roll]^2 + L2[e_pitch]^2) [deg]",
+        xscale="log",
+        yscale="log",
+        title="Error-effort fronts, true laws, held-out gusts (95 % CIs)",
+    )
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7, ncol=2)
+    return save_figure(fig, path)
+
+
 def tuning_figures(per: Mapping[str, Mapping[str, Any]], out: Path) -> list[Path]:
     """Every tuning figure, written under `out`."""
     out = Path(out)

@@ -28,6 +28,7 @@ HISTORY_FIELDS = (
     "train_failed",
     "nonfinite_grad",
     "heldout_objective",
+    "realisation_steps",  # simulated by this iteration's training step (counted, not assumed)
 )
 
 

@@ -8,13 +8,15 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from coaxjax.config import (
     ConfigError,
     Scenario,
+    as_bool,
     as_float,
     as_int,
     as_seed,
@@ -54,8 +56,9 @@ TUNE_KEYS = {
     "objective": ("lambda_effort", "position_weight", "risk", "cvar_level", "failure_penalty"),
     "optimizer": ("learning_rate", "schedule", "final_fraction", "warmup", "clip", "b1", "b2"),
     "smoothing": ("eps", "ad_mode", "controllers"),
-    "es": ("sigma", "pairs"),
+    "es": ("sigma", "pairs", "realisations"),
     "heldout": ("seed", "realisations", "eval_every"),
+    "pareto": ("weights", "count", "low", "high", "compare_cvar"),
 }
 ES_STREAM = 0x7E5E5  # fold_in tag of the ES noise stream (never an intensity index)
 
@@ -63,6 +66,30 @@ ES_STREAM = 0x7E5E5  # fold_in tag of the ES noise stream (never an intensity in
 # --------------------------------------------------------------------------------------------
 # Configuration
 # --------------------------------------------------------------------------------------------
+
+
+class Budget(NamedTuple):
+    """The training compute of one controller (docs/tuning.md, "Budget"): `iterations`
+    optimizer steps, each simulating `gain_sets` gain sets on the same `realisations` gust
+    realisations per intensity at each of `intensities` intensities, each rollout
+    `steps_per_rollout` control steps (burn-in + window). realisation_steps is their product:
+    the same for every controller and method (the ES spends it on fewer gusts per step)."""
+
+    iterations: int
+    realisations: int
+    gain_sets: int
+    intensities: int
+    steps_per_rollout: int
+
+    @property
+    def realisation_steps(self) -> int:
+        return (
+            self.iterations
+            * self.gain_sets
+            * self.intensities
+            * self.realisations
+            * self.steps_per_rollout
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -106,6 +133,9 @@ class TuneConfig:
     ad_mode: str = "forward"
     es_sigma: float = 0.05
     es_pairs: int = 4
+    es_realisations: int = 0  # 0: realisations / (2 pairs), at the same iterations
+    pareto_weights: tuple[float, ...] = ()  # effort weights of a Pareto study (docs/tuning.md)
+    pareto_compare_cvar: bool = False  # also tune at the middle weight with risk = "cvar"
     heldout_seed: int = 1001
     heldout_realisations: int = 32
     eval_every: int = 5
@@ -113,6 +143,20 @@ class TuneConfig:
 
     def method_for(self, controller: str) -> str:
         return dict(self.methods).get(controller, self.method)
+
+    def budget_for(self, controller: str) -> Budget:
+        """The training budget of `controller` under its method. 'gradient': `iterations`
+        steps of one gain set on `realisations` gusts per intensity. 'es': 2 P gain sets (the
+        antithetic population, evosax OpenES) on es_realisations gusts per intensity, for
+        iterations x realisations / (2 P es_realisations) steps: the same realisation-steps
+        (load_tune_config refuses settings where that is not a whole number)."""
+        steps = self.scenario.n_burn_steps + self.scenario.n_steps
+        nj = len(self.intensities)
+        if self.method_for(controller) == "gradient":
+            return Budget(self.iterations, self.realisations, 1, nj, steps)
+        sets = 2 * self.es_pairs
+        n_es = self.es_realisations or self.realisations // sets
+        return Budget(self.iterations * self.realisations // (sets * n_es), n_es, sets, nj, steps)
 
     def eps_for(self, controller: str) -> tuple[float, ...]:
         """Boundary-layer stages of `controller` (in the units of its sign arguments)."""
@@ -141,9 +185,11 @@ def load_tune_config(
     config: str | Path | None = None,
     iterations: int | None = None,
     realisations: int | None = None,
+    pareto: int | None = None,
 ) -> TuneConfig:
     """Validate a tuning TOML (configs/tuning/<name>.toml or a path), apply the CLI overrides
-    (--iterations, --realisations) and resolve it. Absent keys take the TuneConfig defaults.
+    (--iterations, --realisations, --pareto K) and resolve it. Absent keys take the
+    TuneConfig defaults.
 
     Every problem raises ConfigError naming the file and the key.
     """
@@ -233,6 +279,19 @@ def load_tune_config(
             raise ConfigError(path, key, f"{len(eps)} stages for {iters} iterations")
         return eps
 
+    pairs = integer("es", "pairs", "es_pairs")
+    es_n = integer("es", "realisations", "es_realisations", minimum=0)
+    uses_es = choice("tuning", "method", METHODS) == "es" or any(m == "es" for _, m in methods)
+    if uses_es:  # equal compute: 2P gain sets x es_n gusts x ES iterations = iterations x n
+        per = es_n or n // (2 * pairs)
+        key = "es.realisations" if es_n else "es.pairs"
+        if per < 1 or (iters * n) % (2 * pairs * per):
+            raise ConfigError(path, key, f"the evolution strategy must spend the gradient's "
+                              f"budget exactly: iterations x realisations = {iters * n} must be "
+                              f"a multiple of 2 pairs x es.realisations = {2 * pairs * max(per, 1)}"
+                              " (choose es.realisations dividing it)")  # fmt: skip
+    pareto = parse_pareto(t["pareto"], path, pareto)
+
     sm = t["smoothing"]
     by_ctrl = get_table(sm, "controllers", path, "smoothing.")
     check_keys(by_ctrl, ctl.CONTROLLERS, path, "smoothing.controllers.")
@@ -268,9 +327,58 @@ def load_tune_config(
         ),
         ad_mode=choice("smoothing", "ad_mode", AD_MODES),
         es_sigma=num("es", "sigma", "es_sigma", positive=True, high=1.0),
-        es_pairs=integer("es", "pairs", "es_pairs"),
+        es_pairs=pairs,
+        es_realisations=es_n,
+        pareto_weights=pareto,
+        pareto_compare_cvar=as_bool(
+            t["pareto"].get("compare_cvar", False), path, "pareto.compare_cvar"
+        ),
         heldout_seed=heldout_seed,
         heldout_realisations=integer("heldout", "realisations", "heldout_realisations"),
         eval_every=integer("heldout", "eval_every"),
         source=str(path),
     )
+
+
+# default effort weights [deg^2] of `--pareto K`: the laws' error^2 spans ~1e-3 (sliding modes)
+# to ~10 deg^2 (PD), their (effort / limit)^2 ~ 0.03-0.5, so a front needs decades of lambda
+PARETO_RANGE = (0.01, 100.0)
+
+
+def pareto_weights(count: int, low: float = PARETO_RANGE[0], high: float = PARETO_RANGE[1]):
+    """K effort weights lambda, geometric from low to high (one weight: their geometric mean)."""
+    if count == 1:
+        return (math.sqrt(low * high),)
+    ratio = (high / low) ** (1.0 / (count - 1))
+    return tuple(float(low * ratio**i) for i in range(count))
+
+
+def parse_pareto(
+    table: Mapping[str, Any], path: Path, count: int | None = None
+) -> tuple[float, ...]:
+    """[pareto]: `weights = [...]` (effort weights lambda [deg^2], increasing) or `count = K`
+    with `low`, `high` (geometric). `count` (--pareto K) replaces both with K geometric weights
+    from low to high. Empty table and no count: no Pareto study."""
+    if count is not None:
+        count = as_int(count, "--pareto", "", minimum=1)
+    if "weights" in table and "count" in table:
+        raise ConfigError(path, "pareto.weights", "give either weights or count, not both")
+    if "weights" in table and count is None:
+        w = table["weights"]
+        if not isinstance(w, list) or not w:
+            raise ConfigError(path, "pareto.weights", "must be a non-empty list of numbers > 0")
+        ws = tuple(
+            as_float(v, path, f"pareto.weights[{i}]", positive=True) for i, v in enumerate(w)
+        )
+        if any(b <= a for a, b in zip(ws, ws[1:], strict=False)):
+            raise ConfigError(path, "pareto.weights", f"must increase strictly, got {list(ws)}")
+        return ws
+    low = as_float(table.get("low", PARETO_RANGE[0]), path, "pareto.low", positive=True)
+    high = as_float(table.get("high", PARETO_RANGE[1]), path, "pareto.high", positive=True)
+    if high <= low:
+        raise ConfigError(path, "pareto.high", f"must exceed pareto.low ({low})")
+    if count is None and "count" not in table:
+        return ()
+    if count is None:
+        count = as_int(table["count"], path, "pareto.count", minimum=1)
+    return pareto_weights(count, low, high)

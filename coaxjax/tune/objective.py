@@ -27,16 +27,23 @@ from coaxjax.tune.config import ObjectiveSpec, TuneConfig
 
 
 def realisation_cost(
-    m: Metrics, u_limit: jnp.ndarray, spec: ObjectiveSpec, duration: float, t0: float
+    m: Metrics,
+    u_limit: jnp.ndarray,
+    spec: ObjectiveSpec,
+    duration: float,
+    t0: float,
+    lambda_effort: Any = None,
 ) -> jnp.ndarray:
     """Cost c_i of one realisation [deg^2] (module docstring); leaves of `m` any shape.
 
     u_limit: (2,) torque limits (roll, pitch) [N m]. A failed realisation costs
     P (1 + lost fraction of [t0, T]); its partial metrics are not used (no gradient from it).
+    lambda_effort (traced, e.g. the weights of a Pareto study) replaces spec.lambda_effort.
     """
+    lam = spec.lambda_effort if lambda_effort is None else lambda_effort
     e2 = m.l2_error_roll**2 + m.l2_error_pitch**2  # eq. (54) squared, deg^2
     u2 = (m.l2_effort_roll / u_limit[0]) ** 2 + (m.l2_effort_pitch / u_limit[1]) ** 2  # (55)
-    c = e2 + spec.lambda_effort * u2 + spec.position_weight * m.rms_position_error**2
+    c = e2 + lam * u2 + spec.position_weight * m.rms_position_error**2
     t_fail = jnp.nan_to_num(m.failure_time, nan=duration)
     lost = jnp.clip((duration - t_fail) / (duration - t0), 0.0, 1.0)
     return jnp.where(m.failed, spec.failure_penalty * (1.0 + lost), c)
@@ -55,7 +62,8 @@ def risk_measure(costs: jnp.ndarray, spec: ObjectiveSpec) -> jnp.ndarray:
 
 class Evaluation(NamedTuple):
     """objective: () J; per_intensity: (J,) risk at each training intensity; costs: (J, N);
-    metrics: Metrics with (J, N) leaves."""
+    metrics: Metrics with (J, N) leaves (each with a leading S for a population of S gain
+    sets, make_cost(population=True))."""
 
     objective: jnp.ndarray
     per_intensity: jnp.ndarray
@@ -63,28 +71,87 @@ class Evaluation(NamedTuple):
     metrics: Metrics
 
 
+class SpendLedger:
+    """Realisation-steps a cost function simulates, counted where it calls the rollout: each
+    trace of the call appends lanes x (burn-in + window steps). A jitted step traces its cost
+    once, so a step's spend per call is what one trace of it (`traced_spend`) appends."""
+
+    def __init__(self, steps_per_rollout: int):
+        self.steps_per_rollout = steps_per_rollout
+        self.entries: list[int] = []
+
+    def record(self, lanes: int) -> None:
+        self.entries.append(int(lanes) * self.steps_per_rollout)
+
+
 def make_cost(
-    scenario: Scenario, controller: str, spec: ObjectiveSpec, *, eps: float = 0.0
+    scenario: Scenario,
+    controller: str,
+    spec: ObjectiveSpec,
+    *,
+    eps: float = 0.0,
+    population: bool = False,
+    vmap_intensities: bool = False,
 ) -> Callable[[Any, jnp.ndarray, jnp.ndarray], Evaluation]:
-    """f(gains, keys (J, N), intensities (J,)) -> Evaluation, the objective of a gain pytree
-    over J intensities x N gust realisations (pure, jittable, differentiable in the gains)."""
-    batch = make_batch_rollout(scenario, controller, eps=eps)  # N realisations as lanes
+    """f(gains, keys (J, N), intensities (J,), lambda_effort=None) -> Evaluation, the objective
+    of a gain pytree over J intensities x N gust realisations (pure, jittable, differentiable
+    in the gains); a traced lambda_effort replaces spec's (one compilation for every weight).
+
+    The J x N realisations run as the lanes of ONE rollout, each lane with its own intensity
+    (`make_batch_rollout` accepts an (N,) intensity). With population=True the gains carry a
+    leading axis of S gain sets and the S x J x N (gain set, realisation) pairs are the lanes
+    (gains per lane, `gains_axis=0`); the Evaluation's leaves then lead with S.
+    vmap_intensities=True is the former layout (a vmap over the J intensities of N-lane
+    rollouts), kept to measure the difference (docs/tuning.md, "Intensity per lane").
+    f.ledger (SpendLedger) counts the realisation-steps each trace simulates.
+    """
+    batch = make_batch_rollout(scenario, controller, eps=eps, gains_axis=0 if population else None)
     v = scenario.vehicle
     duration, t0 = scenario.n_steps * scenario.control_dt, scenario.t0
+    ledger = SpendLedger(scenario.n_burn_steps + scenario.n_steps)
 
-    def f(gains, keys, intensities) -> Evaluation:
-        m = jax.vmap(lambda ks, x: batch(gains, ks, x))(keys, intensities)
+    def metrics(gains, keys, intensities) -> Metrics:
+        nj, n = keys.shape
+        if vmap_intensities:
+            ledger.record(nj * n)
+            return jax.vmap(lambda ks, x: batch(gains, ks, x))(keys, intensities)
+        lane_int = jnp.repeat(jnp.asarray(intensities), n)  # (J N,): lane j N + i at x_j
+        if not population:
+            ledger.record(nj * n)
+            m = batch(gains, keys.reshape(-1), lane_int)
+            return jax.tree.map(lambda a: a.reshape(nj, n), m)
+        s = jax.tree.leaves(gains)[0].shape[0]
+        ledger.record(s * nj * n)
+        lane_gains = jax.tree.map(lambda a: jnp.repeat(a, nj * n, axis=0), gains)  # (S J N, 2)
+        m = batch(lane_gains, jnp.tile(keys.reshape(-1), s), jnp.tile(lane_int, s))
+        return jax.tree.map(lambda a: a.reshape(s, nj, n), m)
+
+    def f(gains, keys, intensities, lambda_effort=None) -> Evaluation:
+        m = metrics(gains, keys, intensities)
         u_limit = jnp.stack([v.tau_phi_max, v.tau_theta_max]).astype(m.l2_effort_roll.dtype)
-        costs = realisation_cost(m, u_limit, spec, duration, t0)
+        costs = realisation_cost(m, u_limit, spec, duration, t0, lambda_effort)
         risk = risk_measure(costs, spec)
-        return Evaluation(jnp.mean(risk), risk, costs, m)
+        return Evaluation(jnp.mean(risk, axis=-1), risk, costs, m)
 
+    f.ledger = ledger
     return f
 
 
-def training_keys(cfg: TuneConfig, iteration: Any) -> jnp.ndarray:
-    """(J, N) gust keys of training iteration k: realisation_keys(seed, j, k N + i)."""
-    idx = iteration * cfg.realisations + jnp.arange(cfg.realisations)
+def traced_spend(ledger: SpendLedger, fn: Callable, *args: Any) -> int:
+    """Realisation-steps one call of `fn(*args)` simulates: traced (jax.eval_shape, nothing
+    is computed) with `ledger` counting the rollout calls inside."""
+    ledger.entries.clear()
+    jax.eval_shape(fn, *args)
+    spent = sum(ledger.entries)
+    ledger.entries.clear()
+    return spent
+
+
+def training_keys(cfg: TuneConfig, iteration: Any, realisations: int | None = None) -> jnp.ndarray:
+    """(J, N) gust keys of training iteration k: realisation_keys(seed, j, k N + i), N =
+    `realisations` (default cfg.realisations; the ES method's own count, TuneConfig.budget_for)."""
+    n = cfg.realisations if realisations is None else realisations
+    idx = iteration * n + jnp.arange(n)
     return jnp.stack([realisation_keys(cfg.seed, j, idx) for j in range(len(cfg.intensities))])
 
 

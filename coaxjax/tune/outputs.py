@@ -5,6 +5,7 @@ Part of the `coaxjax.tune` package (its docstring and docs/tuning.md describe th
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from pathlib import Path
@@ -12,12 +13,13 @@ from typing import Any
 
 import jax
 import jax.flatten_util
+import jax.numpy as jnp
 import numpy as np
 
 from coaxjax.metrics import REPORT_METRICS
 from coaxjax.tune.checkpoint import HISTORY_FIELDS
 from coaxjax.tune.config import TuneConfig
-from coaxjax.tune.objective import Evaluation
+from coaxjax.tune.objective import Evaluation, risk_measure
 
 # --------------------------------------------------------------------------------------------
 # Evaluation summaries
@@ -44,11 +46,42 @@ def summarize_evaluation(ev: Evaluation, cfg: TuneConfig) -> dict[str, Any]:
                 "metrics": means,
             }
         )
+    costs = jnp.asarray(ev.costs)
+    spec = cfg.objective
+    both = {r: float(jnp.mean(risk_measure(costs, dataclasses.replace(spec, risk=r))))
+            for r in ("mean", "cvar")}  # fmt: skip
     return {
         "objective": float(ev.objective),
         "realisations": int(failed.shape[1]),
         "per_intensity": rows,
+        # both risk measures of the same costs, whichever was trained on (docs/tuning.md, Risk)
+        "mean_cost": both["mean"],
+        f"cvar{round(100 * spec.cvar_level)}_cost": both["cvar"],
     }
+
+
+def heldout_point(m: Any, *, level: float = 0.95, seed: int = 0) -> dict[str, Any]:
+    """Error and effort of one gain set on the held-out gusts, the axes of a Pareto front.
+
+    Per realisation: l2_error = sqrt(L2[e_roll]^2 + L2[e_pitch]^2) [deg] and l2_effort =
+    sqrt(L2[u_roll]^2 + L2[u_pitch]^2) [N m] (eqs. 54-55 over both axes), pooled over the
+    training intensities (equal counts each); the point is their mean over the surviving
+    realisations with a percentile-bootstrap CI (stats.bootstrap_ci), and the failure rate.
+    m: Metrics with (J, M) leaves.
+    """
+    from coaxjax.stats import bootstrap_ci
+
+    failed = np.asarray(m.failed, bool).ravel()
+    out: dict[str, Any] = {"failure_rate": float(failed.mean()), "realisations": failed.size}
+    for name, (a, b) in {
+        "heldout_l2_error": (m.l2_error_roll, m.l2_error_pitch),
+        "heldout_l2_effort": (m.l2_effort_roll, m.l2_effort_pitch),
+    }.items():
+        x = np.hypot(np.asarray(a, float), np.asarray(b, float)).ravel()[~failed]
+        lo, hi = bootstrap_ci(x, level=level, seed=seed) if x.size else (math.nan, math.nan)
+        out[name] = float(x.mean()) if x.size else None
+        out[f"{name}_ci"] = [lo, hi]
+    return out
 
 
 def gains_numpy(gains: Any) -> Any:
@@ -82,6 +115,11 @@ def write_outputs(cfg: TuneConfig, per: Mapping[str, dict], out: Path, wall: flo
             r["heldout"]["before"]["objective"],
             r["heldout"]["after"]["objective"],
             r["heldout_ratio"],
+            r["heldout_point_start"]["heldout_l2_error"],
+            r["heldout_point"]["heldout_l2_error"],
+            r["heldout_l2_error_ratio"],
+            r["selected"],
+            r["budget_realisation_steps"],
             r["wall_time_s"],
         ]
         for n, r in per.items()
@@ -101,7 +139,12 @@ def write_outputs(cfg: TuneConfig, per: Mapping[str, dict], out: Path, wall: flo
                 "method",
                 "held-out J, start gains [deg^2]",
                 "held-out J, tuned [deg^2]",
-                "ratio",
+                "J ratio",
+                "held-out L2 error, start [deg]",
+                "held-out L2 error, tuned [deg]",
+                "error ratio",
+                "returned",
+                "budget [realisation-steps]",
                 "wall s",
             ],
             table,

@@ -29,11 +29,13 @@ from coaxjax.tune.checkpoint import (
     save_checkpoint,
 )
 from coaxjax.tune.config import TuneConfig, load_tune_config
-from coaxjax.tune.objective import evaluation_keys, make_cost
-from coaxjax.tune.outputs import gains_numpy, summarize_evaluation, write_outputs
+from coaxjax.tune.objective import evaluation_keys, make_cost, traced_spend
+from coaxjax.tune.outputs import gains_numpy, heldout_point, summarize_evaluation, write_outputs
 from coaxjax.tune.parameterisation import make_parameterisation, uses_eps
+from coaxjax.tune.pareto import run_pareto, weight_config
 from coaxjax.tune.steps import (
     eps_stage,
+    es_init,
     make_es_step,
     make_gradient_step,
     make_optimizer,
@@ -63,8 +65,16 @@ def tune_controller(
     resume: bool = False,
     progress: bool = True,
     max_iterations: int | None = None,
+    tag: str | None = None,
 ) -> dict[str, Any]:
     """Tune one controller; returns its result dict (also stored in its checkpoint).
+
+    Budget (cfg.budget_for): the training steps simulate exactly budget.realisation_steps,
+    counted where the steps call the rollout (SpendLedger) and reported as
+    `budget_realisation_steps` beside `wall_s`. Never worse: the returned gains
+    (`tuned_gains`) are the better of the start gains and the final iterate on the training
+    objective (the in-sample set, true law); held-out results are measured, never selected on.
+    tag (a Pareto point, coaxjax.tune.pareto) names the checkpoint <controller>@<tag>.
 
     With resume, continues from DIR/checkpoints/<controller>.npz (a finished one is returned
     as stored). max_iterations stops this call after that many iterations, as an interruption
@@ -85,14 +95,15 @@ def tune_controller(
         controller, start, cfg.max_log_ratio, cfg.gains or "defaults", form
     )
     theta0 = {k: jnp.zeros(np.shape(v), jnp.float32) for k, v in param.init(start).items()}
-    optimizer = make_optimizer(cfg)
-    opt0 = optimizer.init(theta0)
     method = cfg.method_for(controller)
+    budget = cfg.budget_for(controller)
+    optimizer = make_optimizer(cfg, budget.iterations)
+    opt0 = es_init(cfg, theta0, optimizer) if method == "es" else optimizer.init(theta0)
     smooth = method == "gradient" and uses_eps(cfg.scenario, controller)
     stages = cfg.eps_for(controller) if smooth else (0.0,)
     columns = [*HISTORY_FIELDS, *_gain_columns(start)]
 
-    ck = checkpoint_path(out, controller)
+    ck = checkpoint_path(out, controller if tag is None else f"{controller}@{tag}")
     try:
         state = load_checkpoint(ck, theta0, opt0) if resume and ck.is_file() else None
     except (KeyError, ValueError, TypeError) as err:  # arrays of the wrong shape or kind
@@ -102,14 +113,17 @@ def tune_controller(
         return state["result"]
 
     # One compiled evaluator (true law) serves the training and the held-out sets (same shape).
-    evaluate = jax.jit(make_cost(cfg.scenario, controller, cfg.objective, eps=0.0))
+    eval_cost = make_cost(cfg.scenario, controller, cfg.objective, eps=0.0)
+    evaluate = jax.jit(eval_cost)
     intens = jnp.asarray(cfg.intensities, jnp.float32)
+    lam = jnp.asarray(cfg.objective.lambda_effort, jnp.float32)  # traced: one compilation
     sets = {
         "train": evaluation_keys(cfg.seed, cfg),
         "heldout": evaluation_keys(cfg.heldout_seed, cfg),
     }
+    eval_spend = traced_spend(eval_cost.ledger, eval_cost, start, sets["heldout"], intens)
     if state is None:
-        j0 = call_interruptibly(evaluate, start, sets["train"], intens)  # compiles: long
+        j0 = call_interruptibly(evaluate, start, sets["train"], intens, lam)  # compiles
         j_ref = max(float(j0.objective), 1e-6)
         state = {
             "theta": theta0,
@@ -121,23 +135,25 @@ def tune_controller(
         }
     theta, opt_state, k0, j_ref = (state[k] for k in ("theta", "opt_state", "iteration", "j_ref"))
     history, wall0 = state["history"], state["wall"]
-    schedule = make_schedule(cfg)
-    steps: dict[float, Callable] = {}
+    schedule = make_schedule(cfg, budget.iterations)
+    scale = jnp.asarray(j_ref, jnp.float32)
+    steps: dict[float, tuple[Callable, int]] = {}
 
-    def step_fn(eps: float) -> Callable:  # one compilation per boundary-layer stage
+    def step_fn(eps: float) -> tuple[Callable, int]:  # one compilation per boundary layer
         if eps not in steps:
             if method == "gradient":
                 f = make_gradient_step(cfg, controller, param, optimizer, eps, j_ref)
             else:
-                f = make_es_step(cfg, controller, param, optimizer, j_ref)
-            steps[eps] = jax.jit(f)
+                f = make_es_step(cfg, controller, param, optimizer, j_ref, theta0)
+            args = (theta0, opt0, jnp.asarray(0, jnp.int32), lam, scale)
+            steps[eps] = jax.jit(f), traced_spend(f.ledger, f, *args)
         return steps[eps]
 
     def save(k: int, result: dict | None = None) -> None:
         wall = wall0 + time.perf_counter() - t_start
         save_checkpoint(ck, fp, k, theta, opt_state, j_ref, history, columns, wall, result)
 
-    K = cfg.iterations
+    K = budget.iterations
     stop = K if max_iterations is None else min(K, k0 + max_iterations)
     bar = tqdm(
         total=K,
@@ -152,11 +168,12 @@ def tune_controller(
             gains_k = param.gains(theta)
             held = math.nan
             if k % cfg.eval_every == 0:  # learning curve on held-out seeds, true law
-                ev = call_interruptibly(evaluate, gains_k, sets["heldout"], intens)
+                ev = call_interruptibly(evaluate, gains_k, sets["heldout"], intens, lam)
                 held = float(ev.objective)
             eps = eps_stage(stages, K, k)
+            step, spend = step_fn(eps)
             theta, opt_state, info = call_interruptibly(  # Ctrl-C stops at once (worker.py)
-                step_fn(eps), theta, opt_state, jnp.asarray(k, jnp.int32)
+                step, theta, opt_state, jnp.asarray(k, jnp.int32), lam, scale
             )
             history.append(
                 [
@@ -168,6 +185,7 @@ def tune_controller(
                     float(info.failed),
                     float(info.nonfinite),
                     held,
+                    spend,
                     *_gain_values(gains_k),
                 ]
             )
@@ -180,37 +198,64 @@ def tune_controller(
     if stop < K:
         return {"controller": controller, "complete": False, "iteration": stop}
 
-    tuned = gains_numpy(param.gains(theta))
+    final = gains_numpy(param.gains(theta))
+    at = {
+        (name, which): evaluate(g, keys, intens, lam)
+        for name, keys in sets.items()
+        for which, g in (("start", start), ("final", final))
+    }
+    # never worse on the training objective: the start gains are a candidate (in-sample set)
+    j_train = {w: float(at["train", w].objective) for w in ("start", "final")}
+    selected = "final" if j_train["final"] <= j_train["start"] else "start"
+    tuned = final if selected == "final" else gains_numpy(start)
     summ = {
         name: {
-            "before": summarize_evaluation(evaluate(start, keys, intens), cfg),
-            "after": summarize_evaluation(evaluate(tuned, keys, intens), cfg),
+            "before": summarize_evaluation(at[name, "start"], cfg),
+            "after": summarize_evaluation(at[name, selected], cfg),
         }
-        for name, keys in sets.items()
+        for name in sets
     }
     hb, ha = summ["heldout"]["before"]["objective"], summ["heldout"]["after"]["objective"]
-    history.append(
-        [K, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan, ha, *_gain_values(tuned)]
-    )
-    per_iter = len(cfg.intensities) * cfg.realisations
+    point = {w: heldout_point(at["heldout", w].metrics) for w in ("start", selected)}
+    eb, ea = point["start"]["heldout_l2_error"], point[selected]["heldout_l2_error"]
+    history.append([K, *[math.nan] * 6, ha, math.nan, *_gain_values(tuned)])
+    spent = int(sum(h[HISTORY_FIELDS.index("realisation_steps")] for h in history[:K]))
+    if spent != budget.realisation_steps:  # counted against planned: a bug, never tolerated
+        raise RuntimeError(f"{controller}: spent {spent} realisation-steps, budget "
+                           f"{budget.realisation_steps}")  # fmt: skip
+    wall = wall0 + time.perf_counter() - t_start
     result = {
         "controller": controller,
         "complete": True,
         "method": method,
         "ad_mode": cfg.ad_mode if method == "gradient" else None,
+        "es": "evosax Open_ES" if method == "es" else None,
         "smoothing_used": smooth,
         "eps_stages": list(stages),
+        "lambda_effort": cfg.objective.lambda_effort,
         "iterations": K,
-        "realisations_per_intensity": cfg.realisations,
-        "training_realisations": K * per_iter,
-        "rollouts_per_iteration": per_iter * (1 + 2 * cfg.es_pairs if method == "es" else 1),
+        "realisations_per_intensity": budget.realisations,
+        "gain_sets_per_iteration": budget.gain_sets,
+        "steps_per_rollout": budget.steps_per_rollout,
+        "budget_realisation_steps": spent,
+        "evaluation_realisation_steps": eval_spend * (len(at) + 1 + math.ceil(K / cfg.eval_every)),
+        "wall_s": wall,
+        "training_realisations": K * budget.intensities * budget.realisations,
+        "rollouts_per_iteration": budget.gain_sets * budget.intensities * budget.realisations,
         "objective_scale_j_ref": j_ref,
         "start_gains": ctl.gains_to_dict(controller, gains_numpy(start)),
         "tuned_gains": ctl.gains_to_dict(controller, tuned),
+        "final_iterate_gains": ctl.gains_to_dict(controller, final),
+        "selected": selected,
+        "train_objective_candidates": j_train,
+        "heldout_objective_final_iterate": float(at["heldout", "final"].objective),
         "train": summ["train"],
         "heldout": summ["heldout"],
         "heldout_ratio": hb / ha if ha > 0 else None,
-        "wall_time_s": wall0 + time.perf_counter() - t_start,
+        "heldout_point_start": point["start"],
+        "heldout_point": point[selected],
+        "heldout_l2_error_ratio": eb / ea if ea and ea > 0 else None,
+        "wall_time_s": wall,
         "history_columns": columns,
         "history": history,
         "fingerprint": fp,
@@ -230,6 +275,7 @@ def run_tune(
     progress: bool = True,
     max_iterations: int | None = None,
     overwrite: bool = False,
+    pareto: int | None = None,
 ) -> dict[str, Any]:
     """`coaxjax tune`: tune one controller or 'all', each with the same budget; writes
     DIR/gains.toml (multi-controller format, loadable by controllers.load_gains), history.csv,
@@ -239,11 +285,13 @@ def run_tune(
     DIR is locked for the run; a DIR that holds another run is refused unless resume or
     overwrite (coaxjax.rundir); with resume, a damaged checkpoint is deleted and that
     controller is tuned from the start (listed in the summary's "warnings").
+    pareto (--pareto K) or a [pareto] table in the config: the Pareto study instead
+    (coaxjax.tune.pareto.run_pareto: every controller at K effort weights).
     """
     from coaxjax.rundir import check_out, holds_run, lock
     from coaxjax.simulate import resolve_controllers
 
-    cfg = load_tune_config(config, iterations, realisations)
+    cfg = load_tune_config(config, iterations, realisations, pareto)
     names = resolve_controllers(controller)
     if resume and overwrite:
         raise ConfigError("--overwrite", "", "cannot be combined with --resume")
@@ -258,22 +306,32 @@ def run_tune(
                               "--resume, replace it with --overwrite, or choose another "
                               "directory")  # fmt: skip
         warnings = []
-        for name in names if resume else ():  # checkpoints are checked before any work
-            ck = checkpoint_path(out, name)
+        tagged = [(n, None, fps[n]) for n in names]
+        if cfg.pareto_weights:
+            tagged = [
+                (n, f"w{i}", _start(weight_config(cfg, w), n)[1])
+                for n in names
+                for i, w in enumerate(cfg.pareto_weights)
+            ]
+        for name, tag, fp in tagged if resume else ():  # checked before any work
+            ck = checkpoint_path(out, name if tag is None else f"{name}@{tag}")
             try:
                 old = checkpoint_fingerprint(ck)
             except ValueError as err:
                 warnings.append(f"{ck}: {err}; {name} is tuned again from the start")
                 ck.unlink()
                 continue
-            if old is not None and old != fps[name]:
+            if old is not None and old != fp:
                 raise ConfigError(
                     ck,
                     "",
                     "checkpoint made with another tuning config, budget or "
                     "start gains; rerun with the same options, or with --overwrite",
                 )
-        summary = _tune_all(cfg, names, out, resume, progress, max_iterations)
+        if cfg.pareto_weights:
+            summary = run_pareto(cfg, names, out, resume, progress, max_iterations, tune_controller)
+        else:
+            summary = _tune_all(cfg, names, out, resume, progress, max_iterations)
         return summary | {"warnings": warnings}
 
 
