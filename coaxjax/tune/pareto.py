@@ -192,7 +192,7 @@ def run_pareto(
                     f"(weight {w:g}); continue with --resume",
                 }
             per[name].append(r)
-    risk = {}
+    risk, cvar_runs = {}, {}
     if cfg.pareto_compare_cvar:  # the middle weight, CVaR objective, same budget
         i = len(cfg.pareto_weights) // 2
         w = cfg.pareto_weights[i]
@@ -219,6 +219,7 @@ def run_pareto(
                     f"{name} (CVaR); continue with --resume",
                 }
             risk[name] = risk_comparison(per[name][i], r)
+            cvar_runs[name] = r
     fronts = {n: mark_front([front_point(r) for r in rs]) for n, rs in per.items()}
     hand = {n: rs[0]["heldout_point_start"] for n, rs in per.items()}
     levels = equal_effort_levels(fronts)
@@ -226,6 +227,10 @@ def run_pareto(
     for i, _ in enumerate(cfg.pareto_weights):
         gains = {k: v for rs in per.values() for k, v in rs[i]["tuned_gains"].items()}
         results.write_toml(out / f"gains_w{i}.toml", gains)
+    if risk:
+        i = len(cfg.pareto_weights) // 2
+        gains = {k: v for r in cvar_runs.values() for k, v in r["tuned_gains"].items()}
+        results.write_toml(out / f"gains_w{i}-cvar.toml", gains)
     header = ["controller", *POINT_KEYS, "on_front", "selected", "budget_realisation_steps"]
     rows = []
     for n, pts in fronts.items():
@@ -259,6 +264,7 @@ def run_pareto(
         },
         "files": [
             *(f"gains_w{i}.toml" for i in range(len(cfg.pareto_weights))),
+            *([f"gains_w{len(cfg.pareto_weights) // 2}-cvar.toml"] if risk else []),
             "pareto.csv",
             fig.name,
         ],
