@@ -213,3 +213,15 @@ def test_es_budget_that_cannot_be_equal_is_refused(small, tmp_path, capsys):
     assert main(args) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "es.pairs" in err[0] and "budget" in err[0]
+
+
+def test_es_resume_equals_uninterrupted(counted, tmp_path):
+    """The OpenES state (evosax) is checkpointed: stopped after 2 of 4 generations and
+    resumed, smc ends with the gains and history of the uninterrupted run, bit for bit."""
+    cfg, results, _ = counted
+    part = tune_controller(cfg, "smc", tmp_path, progress=False, max_iterations=2)
+    assert not part["complete"]
+    done = tune_controller(cfg, "smc", tmp_path, progress=False, resume=True)
+    assert done["tuned_gains"] == results["smc"]["tuned_gains"]
+    assert done["final_iterate_gains"] == results["smc"]["final_iterate_gains"]
+    np.testing.assert_array_equal(done["history"], results["smc"]["history"])

@@ -24,13 +24,19 @@ Method "gradient": autodiff through the closed loop (forward mode by default: 4 
 memory independent of the horizon; reverse mode selectable) with the sign functions smoothed by
 a boundary layer eps (`make_batch_rollout(..., eps=eps)`); eps is a static Python float closed
 over by the controller factory, so the shrinking boundary layer is a few discrete stages, each
-its own compilation. Method "es": antithetic evolution-strategy estimate of the gradient of the true
-law (eps = 0), fed to the same chain. Every evaluation uses the true law; results are reported
-on held-out gust seeds disjoint from the training seeds.
+its own compilation. Method "es": evosax's OpenES (antithetic evolution-strategy estimate of
+the gradient of the true law, eps = 0) with the same chain as its optimizer. Every evaluation
+uses the true law; results are reported on held-out gust seeds disjoint from the training seeds.
 
-Modules: `config` (configs/tuning/*.toml -> TuneConfig), `objective` (cost, risk, keys),
-`parameterisation` (theta <-> gains), `steps` (optimizer, gradient and ES steps), `checkpoint`
-(resume), `outputs` (summaries and result files), `run` (the loop and `run_tune`). Every public
+Budget (issue 18): every controller and method simulates the same number of realisation-steps
+(`TuneConfig.budget_for`; the ES runs its 2P gain sets on fewer gusts per step), counted where
+the rollout is called; the returned gains are the better of the hand gains and the final
+iterate on the training objective. `pareto`: error-effort fronts over K effort weights.
+
+Modules: `config` (configs/tuning/*.toml -> TuneConfig, Budget), `objective` (cost, risk,
+keys, spend ledger), `parameterisation` (theta <-> gains), `steps` (optimizer, gradient and
+evosax OpenES steps), `checkpoint` (resume), `outputs` (summaries and result files), `pareto`
+(fronts, equal-effort comparison, CVaR against mean), `run` (the loop and `run_tune`). Every public
 name is re-exported here: `from coaxjax.tune import run_tune, ObjectiveSpec, ...` keeps working.
 """
 
@@ -49,22 +55,27 @@ from coaxjax.tune.config import (
     ES_STREAM,
     MAX_INTENSITY,
     METHODS,
+    PARETO_RANGE,
     RISKS,
     SCHEDULES,
     TUNE_KEYS,
+    Budget,
     ObjectiveSpec,
     TuneConfig,
     load_tune_config,
+    pareto_weights,
 )
 from coaxjax.tune.objective import (
     Evaluation,
+    SpendLedger,
     evaluation_keys,
     make_cost,
     realisation_cost,
     risk_measure,
+    traced_spend,
     training_keys,
 )
-from coaxjax.tune.outputs import gains_numpy, summarize_evaluation, write_outputs
+from coaxjax.tune.outputs import gains_numpy, heldout_point, summarize_evaluation, write_outputs
 from coaxjax.tune.parameterisation import (
     FORM_RELATIONS,
     RELATIONS,
@@ -73,20 +84,42 @@ from coaxjax.tune.parameterisation import (
     relations,
     uses_eps,
 )
+from coaxjax.tune.pareto import (
+    equal_effort_table,
+    error_at_effort,
+    mark_front,
+    risk_comparison,
+    run_pareto,
+)
 from coaxjax.tune.run import run_tune, tune_controller
 from coaxjax.tune.steps import (
     StepInfo,
     eps_stage,
     es_gradient,
+    es_init,
     es_key,
     make_es_step,
     make_gradient_step,
+    make_open_es,
     make_optimizer,
     make_schedule,
 )
 
 __all__ = [
     "AD_MODES",
+    "Budget",
+    "PARETO_RANGE",
+    "SpendLedger",
+    "equal_effort_table",
+    "error_at_effort",
+    "es_init",
+    "heldout_point",
+    "make_open_es",
+    "mark_front",
+    "pareto_weights",
+    "risk_comparison",
+    "run_pareto",
+    "traced_spend",
     "DEFAULT_CONFIG",
     "ES_STREAM",
     "Evaluation",
