@@ -185,7 +185,7 @@ def tune_controller(
                     float(info.failed),
                     float(info.nonfinite),
                     held,
-                    spend,
+                    float(spend),  # float like every history cell (resume: bitwise)
                     *_gain_values(gains_k),
                 ]
             )
