@@ -142,7 +142,7 @@ def test_openes_step_is_the_antithetic_estimate():
 
 @pytest.fixture(scope="module")
 def front(small, tmp_path_factory):
-    text = small.read_text() + "[pareto]\nweights = [0.001, 1000.0]\n"
+    text = small.read_text() + "[pareto]\nweights = [0.001, 1000.0]\ncompare_cvar = true\n"
     path = tmp_path_factory.mktemp("cfg") / "front.toml"
     path.write_text(text)
     out = tmp_path_factory.mktemp("front")
@@ -166,6 +166,11 @@ def test_front_on_a_small_case_is_monotone_within_its_cis(front):
     assert (out / "pareto_fronts.png").stat().st_size > 0
     assert (out / "pareto.csv").read_text().count("\n") == 3
     assert written["budget_realisation_steps"]["pd"] == [pts[0]["budget_realisation_steps"]]
+    # the CVaR objective at the middle weight (1000), with both risk measures held out
+    risk = written["risk_comparison"]["pd"]
+    assert risk["weight"] == 1000.0 and set(risk) == {"weight", "mean", "cvar"}
+    assert risk["mean"]["cvar90_cost"] >= risk["mean"]["mean_cost"]  # a tail mean >= mean
+    assert (out / "gains_w1-cvar.toml").is_file()
 
 
 def _pt(u, e):

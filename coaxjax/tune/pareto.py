@@ -171,55 +171,32 @@ def run_pareto(
     from coaxjax.plots.tuning import pareto_figure
 
     t0 = time.perf_counter()
-    per: dict[str, list[dict]] = {n: [] for n in names}
-    for name in names:
-        for i, w in enumerate(cfg.pareto_weights):
-            r = tune_controller(
-                weight_config(cfg, w),
-                name,
-                out,
-                resume=resume,
-                progress=progress,
-                max_iterations=max_iterations,
-                tag=f"w{i}",
-            )
-            if not r["complete"]:
-                return {
-                    "command": "tune",
-                    "complete": False,
-                    "stopped_at": r,
-                    "message": f"coaxjax tune: stopped at iteration {r['iteration']} of {name} "
-                    f"(weight {w:g}); continue with --resume",
-                }
-            per[name].append(r)
-    risk, cvar_runs = {}, {}
+    runs = [(n, w, weight_config(cfg, w), f"w{i}") for n in names
+            for i, w in enumerate(cfg.pareto_weights)]  # fmt: skip
+    i_mid = len(cfg.pareto_weights) // 2
     if cfg.pareto_compare_cvar:  # the middle weight, CVaR objective, same budget
-        i = len(cfg.pareto_weights) // 2
-        w = cfg.pareto_weights[i]
-        cvar_cfg = dataclasses.replace(
-            weight_config(cfg, w),
-            objective=dataclasses.replace(weight_config(cfg, w).objective, risk="cvar"),
-        )
-        for name in names:
-            r = tune_controller(
-                cvar_cfg,
-                name,
-                out,
-                resume=resume,
-                progress=progress,
-                max_iterations=max_iterations,
-                tag=f"w{i}-cvar",
-            )
-            if not r["complete"]:
-                return {
-                    "command": "tune",
-                    "complete": False,
-                    "stopped_at": r,
-                    "message": f"coaxjax tune: stopped at iteration {r['iteration']} of "
-                    f"{name} (CVaR); continue with --resume",
-                }
-            risk[name] = risk_comparison(per[name][i], r)
+        w = cfg.pareto_weights[i_mid]
+        c = weight_config(cfg, w)
+        c = dataclasses.replace(c, objective=dataclasses.replace(c.objective, risk="cvar"))
+        runs += [(n, w, c, f"w{i_mid}-cvar") for n in names]
+    per: dict[str, list[dict]] = {n: [] for n in names}
+    cvar_runs: dict[str, dict] = {}
+    for name, w, c, tag in runs:
+        r = tune_controller(c, name, out, resume=resume, progress=progress,
+                            max_iterations=max_iterations, tag=tag)  # fmt: skip
+        if not r["complete"]:
+            return {
+                "command": "tune",
+                "complete": False,
+                "stopped_at": r,
+                "message": f"coaxjax tune: stopped at iteration {r['iteration']} of {name} "
+                f"({tag}, weight {w:g}); continue with --resume",
+            }
+        if tag.endswith("-cvar"):
             cvar_runs[name] = r
+        else:
+            per[name].append(r)
+    risk = {n: risk_comparison(per[n][i_mid], r) for n, r in cvar_runs.items()}
     fronts = {n: mark_front([front_point(r) for r in rs]) for n, rs in per.items()}
     hand = {n: rs[0]["heldout_point_start"] for n, rs in per.items()}
     levels = equal_effort_levels(fronts)
@@ -228,9 +205,8 @@ def run_pareto(
         gains = {k: v for rs in per.values() for k, v in rs[i]["tuned_gains"].items()}
         results.write_toml(out / f"gains_w{i}.toml", gains)
     if risk:
-        i = len(cfg.pareto_weights) // 2
         gains = {k: v for r in cvar_runs.values() for k, v in r["tuned_gains"].items()}
-        results.write_toml(out / f"gains_w{i}-cvar.toml", gains)
+        results.write_toml(out / f"gains_w{i_mid}-cvar.toml", gains)
     header = ["controller", *POINT_KEYS, "on_front", "selected", "budget_realisation_steps"]
     rows = []
     for n, pts in fronts.items():
