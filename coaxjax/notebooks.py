@@ -51,8 +51,10 @@ SMALL: dict[str, dict[str, Any]] = {
         "FULL": False,
         "CONTROLLERS": ["pd", "smc"],
         "ITERATIONS": 2,
-        "REALISATIONS": 2,
-        "HELDOUT_REALISATIONS": 2,  # = REALISATIONS: one compiled evaluation, not two
+        # 8: the evolution strategy's 2 x 4 gain sets on 1 gust each spend exactly the
+        # gradient's budget (equal compute, tune.config)
+        "REALISATIONS": 8,
+        "HELDOUT_REALISATIONS": 8,  # = REALISATIONS: one compiled evaluation, not two
         "DURATION": 2.0,
         "EPS": [0.3],  # one boundary-layer stage: one compiled gradient step
         "EVAL_REALISATIONS": 8,
