@@ -57,7 +57,7 @@ def worst_of(evaluate, z: np.ndarray) -> tuple[float, int]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--config", default=DEFAULT_CONFIGS["one_minus_cosine"])
-    ap.add_argument("--controller", default="all")
+    ap.add_argument("--controller", default="all", help="all, a name or a comma-separated list")
     ap.add_argument("--metric", default="l2_error_roll")
     ap.add_argument("--samples", type=int, default=100_000)
     ap.add_argument("--grid-points", type=int, default=0, help="dense grid size (0: none)")
@@ -66,7 +66,7 @@ def main() -> None:
     a = ap.parse_args()
     scenario = worst_case_scenario(load_scenario(a.config), "one_minus_cosine")
     family = one_minus_cosine_family(scenario)
-    names = resolve_controllers(a.controller)
+    names = resolve_controllers(a.controller if a.controller == "all" else a.controller.split(","))
     gains = resolve_gains(names, scenario.gains, scenario)
     key = realisation_keys(a.seed, 0, np.arange(1))[0]
     gust = explicit_one_minus_cosine(dt=scenario.gust_dt, airspeed=family.airspeed)
@@ -77,6 +77,10 @@ def main() -> None:
     report = {}
     keys = jnp.broadcast_to(key, (PASS_LANES,))
     for name in names:
+        done = a.out / f"{name}.json"
+        if done.exists():  # resumable: a controller already written is kept
+            report[name] = json.loads(done.read_text())
+            continue
         batch = make_batch_rollout(scenario, name, gust_model=gust)
 
         @jax.jit

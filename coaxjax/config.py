@@ -150,6 +150,7 @@ class Scenario:
     intensity: float = 0.0
     gust_options: tuple[tuple[str, Any], ...] = ()
     gust_drag: bool = True
+    gust_noise_file: str | None = None  # [gust] noise_file: one turbulence realisation's xi
     mean_wind: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s, inertial, from [wind]
     wind: Any = None  # wind.WindSpec of the [wind] table (None: no mean wind)
     outer_loop: Any = None  # guidance.OuterLoopGains
@@ -189,7 +190,8 @@ class Scenario:
             return self
         keep = set(OPTIONS[gust]) | {"airspeed", "altitude"}
         opts = tuple((k, v) for k, v in self.gust_options if k in keep)
-        return self.replace(gust=gust, gust_options=opts)
+        # a noise file is a realisation of the old model's filters: not one of the new model
+        return self.replace(gust=gust, gust_options=opts, gust_noise_file=None)
 
     def with_burn_in(self, value: Any, source: Any, key: str) -> Scenario:
         """The scenario with burn-in `value` [s] (>= 0, a whole multiple of gust_dt)."""
@@ -379,6 +381,7 @@ def scenario_from_dict(data: Mapping[str, Any], source: Any) -> Scenario:
     gust = dict(get_table(data, "gust", source))
     if "drag" in gust:
         fields["gust_drag"] = as_bool(gust.pop("drag"), source, "gust.drag")
+    noise_file = gust.pop("noise_file", None)
     if gust:
         name, intensity, options = gust_from_dict(gust, source, "gust.", check=False)
         fields["gust"], fields["intensity"] = name, float(intensity)
@@ -416,7 +419,44 @@ def scenario_from_dict(data: Mapping[str, Any], source: Any) -> Scenario:
         settings.append((name, tuple(sorted(table.items()))))
     fields["controller_settings"] = tuple(settings)
     fields["loop"] = realism.loop_from_dict(data, source)
-    return default_scenario().replace(**fields)
+    scenario = default_scenario().replace(**fields)
+    if noise_file is not None:
+        scenario = scenario.replace(gust_noise_file=check_noise_file(scenario, noise_file, source))
+    return scenario
+
+
+def check_noise_file(scenario: Scenario, raw: Any, source: Any) -> str:
+    """The resolved path of `[gust] noise_file` (a path relative to the scenario file): a .npy
+    of shape (n_blocks + 1, n_noise), the standard-normal input xi of the scenario's turbulence
+    filters (coaxjax/noise_space.py; row 0 the initial state, row b + 1 gust step b), all
+    finite. The rollout then flies that one realisation (`noise_space.replayed_gust`)."""
+    import numpy as np
+
+    from coaxjax.gusts.turbulence import noise_size
+
+    key = "gust.noise_file"
+    name = as_str(raw, source, key)
+    if scenario.gust not in TURBULENCE:
+        raise ConfigError(source, key, f"only for turbulence, not {scenario.gust} (allowed "
+                          f"models: {', '.join(TURBULENCE)})")  # fmt: skip
+    base = Path(str(source)).parent if Path(str(source)).is_file() else Path.cwd()
+    path = (base / name).resolve()
+    # gust steps of the flight (noise_space.n_gust_blocks) + the initial-state row
+    rows = (scenario.n_burn_steps + scenario.n_steps) // scenario.gust_every + 1
+    want = (rows, noise_size(scenario.gust))
+    try:
+        xi = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as err:
+        raise ConfigError(source, key, f"cannot read {path} as a .npy array of shape {want} "
+                          f"({type(err).__name__}: {err})") from None  # fmt: skip
+    if xi.shape != want or xi.dtype.kind != "f":
+        raise ConfigError(source, key, f"{path} holds a {xi.dtype} array of shape {xi.shape}; "
+                          f"the scenario needs float {want} = (n_blocks + 1, n_noise): "
+                          "(burn-in + duration) / gust_dt + 1 rows, one column per "
+                          f"{scenario.gust} filter input")  # fmt: skip
+    if not np.all(np.isfinite(xi)):
+        raise ConfigError(source, key, f"{path} holds non-finite values (NaN or inf)")
+    return str(path)
 
 
 def resolve_wind(

@@ -15,6 +15,9 @@ n_blocks is the number of gust steps of one flight (burn-in and duration, `scena
 each), n_noise the filter order (5 Dryden, 8 von Karman). The keys still seed the rest of the
 loop (the realistic loop's sensor noise); with xi = gust_normals(scenario, keys) the metrics are
 the key-driven ones bit for bit (tests/test_noise_space.py).
+
+A scenario file replays one realisation with `[gust] noise_file = "xi.npy"` (`replayed_gust`;
+`coaxjax worst-case --gust dryden` writes such files, docs/stress.md).
 """
 
 from __future__ import annotations
@@ -62,6 +65,19 @@ def make_noise_driven_gust(scenario: Scenario) -> GustModel:
     _check_turbulence(scenario)
     dt = scenario.gust_every * scenario.control_dt
     return _turbulence.noise_driven(scenario.gust, dt=dt, **_gust_options(scenario))
+
+
+def replayed_gust(scenario: Scenario) -> GustModel:
+    """The scenario's turbulence flying the one realisation of its `[gust] noise_file` (xi
+    (n_blocks + 1, n_noise), shape checked by `config.check_noise_file`) on every lane: the
+    noise-driven model with init(key, intensity) = init(xi, intensity), the key unused (the
+    rest of the loop, e.g. the realistic loop's sensor noise, still draws from it). The
+    rollout builds it in place of the key-driven model (a `gust_model=` override wins)."""
+    import numpy as np
+
+    xi = jnp.asarray(np.load(scenario.gust_noise_file, allow_pickle=False))
+    driven = make_noise_driven_gust(scenario)
+    return GustModel(lambda key, intensity: driven.init(xi, intensity), driven.step, True)
 
 
 def gust_normals(scenario: Scenario, keys: jax.Array) -> jax.Array:

@@ -52,7 +52,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from coaxjax import dynamics, guidance, integrators, realism
+from coaxjax import dynamics, guidance, integrators, noise_space, realism
 from coaxjax.config import Scenario
 from coaxjax.controllers import CONTROLLERS, make_axis_model, make_controller
 from coaxjax.controllers.base import AxisMeasurement, AxisReference
@@ -296,7 +296,9 @@ def _make_lane_loop(
     law = CONTROLLERS[controller](model, eps=eps, **settings)
     gust_options = {"altitude": scenario.path.altitude, **dict(scenario.gust_options)}
     override = gust_model is not None
-    if not override:
+    if not override and scenario.gust_noise_file:  # [gust] noise_file: that one realisation
+        gust_model = noise_space.replayed_gust(scenario)
+    elif not override:
         gust_model = make_gust(scenario.gust, dt=gust_every * dt, **gust_options)
     lanes_step = lambda f: jax.vmap(f, in_axes=-1, out_axes=-1)  # noqa: E731
     gust_step = gust_model.step if gust_model.lane_minor else lanes_step(gust_model.step)

@@ -116,6 +116,7 @@ class SweepSpec:
         scenario and its gains file (the vehicle file enters resolved, in scenario.vehicle)."""
         files = [g.file for g in self.gain_sets if g.file]
         files += [f for f in (self.scenario.gains, self.scenario.source) if f]
+        files += [self.scenario.gust_noise_file or ""]  # a [gust] noise_file realisation
         return tuple(sorted({f for f in files if Path(f).is_file()}))
 
     def fingerprint(self) -> str:

@@ -243,3 +243,84 @@ def test_turbulence_gradient_on_the_equal_probability_sphere(tmp_path):
     ad = float(np.sum(np.asarray(g[0]) * u[0]))
     assert abs(ad - fd) <= 0.02 * abs(ad) + 1e-6, (ad, fd)
     assert float(v[0]) == pytest.approx(float(np.asarray(fns.evaluate(lanes(xi))[0])[0]), 1e-5)
+
+
+@pytest.fixture(scope="module")
+def turbulence_run(tmp_path_factory):
+    """One `coaxjax worst-case --gust dryden` run (pd, budget 8, a 0.5 s flight)."""
+    base = tmp_path_factory.mktemp("wc_turb")
+    path = base / "t.toml"
+    path.write_text(TURBULENCE)
+    out = base / "run"
+    argv = ["worst-case", "--controller", "pd", "--gust", "dryden", "--config", str(path),
+            "--budget", "8", "--seed", "2", "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    return json.loads((out / "summary.json").read_text()), out, path
+
+
+def test_turbulence_replay_through_the_cli(turbulence_run, tmp_path):
+    """worst_<c>.toml names the worst xi as its [gust] noise_file; `coaxjax simulate --config`
+    flies it to worst_metric (the same one-lane code) and to the search's N-lane value."""
+    summary, out, _ = turbulence_run
+    r = summary["controllers"]["pd"]
+    assert r["replay"]["config"] == "worst_pd.toml" and r["replay"]["noise"] == "worst_pd_xi.npy"
+    argv = ["simulate", "--config", str(out / "worst_pd.toml"), "--controller", "pd",
+            "--seed", "2", "--out", str(tmp_path / "replay")]  # fmt: skip
+    assert main(argv) == 0
+    replay = json.loads((tmp_path / "replay" / "summary.json").read_text())
+    value = replay["controllers"]["pd"]["l2_error_roll"]
+    assert value == pytest.approx(r["worst_metric"], rel=1e-6)  # float32 rounding (6e-8 ulp)
+    # the N-lane batch of the search: the same loop, float32 rounding over 500 steps
+    assert value == pytest.approx(r["search_worst"], rel=1e-4)
+    assert replay["scenario"]["gust_noise_file"] == str((out / "worst_pd_xi.npy").resolve())
+
+
+def test_noise_file_of_the_key_normals_is_the_key_driven_run(tmp_path):
+    """A noise file holding the normals the key-driven Dryden draws for realisation 0 of a seed
+    (noise_space.gust_normals) flies exactly the turbulence of `simulate --seed` on that seed:
+    the noise-driven filters reproduce the key-driven ones bit for bit."""
+    from coaxjax.noise_space import gust_normals
+    from coaxjax.simulate import simulate_one
+
+    path = tmp_path / "t.toml"
+    path.write_text(TURBULENCE)
+    scenario = load_scenario(path)
+    gains = ctl.default_gains("pd")
+    key = realisation_keys(5, 0, np.arange(1))
+    np.save(tmp_path / "xi.npy", np.asarray(gust_normals(scenario, key)[0], np.float32))
+    replay = tmp_path / "replay.toml"
+    replay.write_text(TURBULENCE.replace('drag = true', 'drag = true\nnoise_file = "xi.npy"'))
+    m_key, t_key = simulate_one(scenario, "pd", gains, 5)
+    m_file, t_file = simulate_one(load_scenario(replay), "pd", gains, 5)
+    np.testing.assert_array_equal(t_file["wind"], t_key["wind"])
+    np.testing.assert_equal(m_file, m_key)  # NaN failure_time equal to NaN
+    # another seed: other sensor noise would not matter (ideal loop), the turbulence is the file's
+    _, t_other = simulate_one(load_scenario(replay), "pd", gains, 6)
+    np.testing.assert_array_equal(t_other["wind"], t_key["wind"])
+
+
+@pytest.mark.parametrize(
+    "content, noise_file, word",
+    [
+        (np.zeros((10, 5), np.float32), "xi.npy", "shape (10, 5)"),
+        (np.full((51, 5), np.nan, np.float32), "xi.npy", "non-finite"),
+        (None, "missing.npy", "cannot read"),
+        (np.zeros((51, 5), np.float32), "xi.npy|one_minus_cosine", "only for turbulence"),
+    ],
+)
+def test_bad_noise_file_one_line_exit_2(content, noise_file, word, tmp_path, capsys):
+    """A noise file of the wrong shape, with NaN, missing, or on a non-turbulence gust: one
+    line naming gust.noise_file and what is allowed, exit 2."""
+    name, _, model = noise_file.partition("|")
+    if content is not None:
+        np.save(tmp_path / name, content)
+    text = TURBULENCE.replace("drag = true", f'drag = true\nnoise_file = "{name}"')
+    if model:
+        text = text.replace('model = "dryden"', f'model = "{model}"')
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    argv = ["simulate", "--config", str(path), "--controller", "pd", "--out", str(tmp_path / "o")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert "gust.noise_file" in err and word in err, err
+    assert "\n" not in err and "Traceback" not in err

@@ -15,7 +15,8 @@ Families:
 The search itself (`search`): global samples, multi-start Adam ascent with smoothed signs,
 refinement; every reported value comes from the exact law (eps = 0). The worst 1-cosine gust is
 written as a scenario TOML that `coaxjax simulate --config` replays, and the reported
-`worst_metric` is that replay's value; the worst turbulence is written as its xi (.npy).
+`worst_metric` is that replay's value; the worst turbulence as its xi (.npy) and a scenario
+TOML whose `[gust] noise_file` names it, replayed the same way.
 """
 
 from __future__ import annotations
@@ -27,7 +28,6 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-import jax
 import numpy as np
 
 from coaxjax.config import Scenario
@@ -48,6 +48,7 @@ from coaxjax.worst_case.discrete import (
     sample_variables,
     to_params,
 )
+from coaxjax.worst_case.replay import turbulence_replay_toml
 from coaxjax.worst_case.search import (
     DERIVED_METRICS,
     METRICS,
@@ -177,11 +178,13 @@ def turbulence_controller(
     exceedance: float = turbulence.DEFAULT_EXCEEDANCE,
 ) -> dict[str, Any]:  # fmt: skip
     """Equal-probability worst turbulence and the most probable failure for one controller;
-    writes DIR/worst_<controller>_xi.npy. Returns its summary record (plus '_arrays')."""
+    writes DIR/worst_<controller>_xi.npy and DIR/worst_<controller>.toml (its `[gust]
+    noise_file` replays it with `coaxjax simulate --config`). Returns its summary record
+    (plus '_arrays')."""
     from coaxjax import results
-    from coaxjax.noise_space import gust_noise_shape, make_noise_driven_gust
-    from coaxjax.rollout import make_rollout
-    from coaxjax.simulate import RECORD_HZ, metrics_dict
+    from coaxjax.config import load_scenario
+    from coaxjax.noise_space import gust_noise_shape
+    from coaxjax.simulate import simulate_one
 
     shape = gust_noise_shape(scenario)
     dim = int(np.prod(shape))
@@ -196,14 +199,9 @@ def turbulence_controller(
     with results.atomic_path(xi_path) as tmp:
         with open(tmp, "wb") as fh:
             np.save(fh, np.asarray(best["z"], np.float32))
-    every = max(1, int(round(1.0 / (RECORD_HZ * scenario.control_dt))))
-    while scenario.n_steps % every:
-        every -= 1
-    run = jax.jit(make_rollout(scenario, controller, record_every=every,
-                               gust_model=make_noise_driven_gust(scenario)))  # fmt: skip
-    rep = run(gains, key, scenario.intensity, None, np.asarray(best["z"], np.float32))
-    metrics = metrics_dict(rep.metrics)
-    traj = {k: np.asarray(v) for k, v in rep.trajectory._asdict().items()}
+    data = turbulence_replay_toml(scenario, controller, xi_path.name)
+    path = results.write_toml(out / f"worst_{controller}.toml", data)
+    metrics, traj = simulate_one(load_scenario(path), controller, gains, seed)
     r_fail = failure["failure_noise_norm"]
     return {
         **_replayed(metrics, metric),
@@ -215,7 +213,7 @@ def turbulence_controller(
         "failure_noise_norm": r_fail,
         "failure_probability_level": None if r_fail is None else exceedance_of(r_fail, dim),
         "failure_search_simulations": failure["simulations"],
-        "replay": {"noise": xi_path.name, "seed": seed, "metrics": metrics},
+        "replay": {"config": path.name, "noise": xi_path.name, "seed": seed, "metrics": metrics},
         "wall_s": wall,
         "_arrays": {**traj, "search_history": found["history"]},
     }
@@ -282,12 +280,12 @@ def run_worst_case(
 ) -> dict[str, Any]:
     """`coaxjax worst-case`: the worst gust of the family for every requested controller.
 
-    Writes DIR/summary.json, per controller DIR/worst_<controller>.toml (1-cosine: replayable
-    by `coaxjax simulate --config`) or DIR/worst_<controller>_xi.npy (turbulence: the worst
-    noise), DIR/worst_case.npz (replayed trajectories and search histories, for the
-    notebooks), DIR/worst_case.png and, per finished controller, DIR/controllers/<name>.json
-    and .npz, which a `--resume` run keeps instead of recomputing. exceedance: p of the
-    turbulence's equal-probability sphere.
+    Writes DIR/summary.json, per controller DIR/worst_<controller>.toml (replayable by
+    `coaxjax simulate --config`; turbulence: with the worst noise
+    DIR/worst_<controller>_xi.npy as its `[gust] noise_file`), DIR/worst_case.npz (replayed
+    trajectories and search histories, for the notebooks), DIR/worst_case.png and, per
+    finished controller, DIR/controllers/<name>.json and .npz, which a `--resume` run keeps
+    instead of recomputing. exceedance: p of the turbulence's equal-probability sphere.
     """
     from tqdm.auto import tqdm
 
@@ -374,15 +372,12 @@ def run_worst_case(
             "files": [
                 "worst_case.npz",
                 fig.name,
-                *[per[n]["replay"].get("config") or per[n]["replay"]["noise"] for n in names],
+                *[per[n]["replay"]["config"] for n in names],
+                *[per[n]["replay"]["noise"] for n in names if "noise" in per[n]["replay"]],
             ],  # fmt: skip
             "replay": (
                 f"coaxjax simulate --config DIR/worst_<controller>.toml --controller "
                 f"<controller> --seed {seed}"
-                if gust == "one_minus_cosine"
-                else "Python: make_batch_rollout(scenario, controller, gust_model="
-                "noise_space.make_noise_driven_gust(scenario))(gains, keys, intensity, "
-                "gust_inputs=xi[None]) with keys = realisation_keys(seed, 0, [0])"
             ),
         }
         results.write_text(out / "summary.md", summary_table(summary))

@@ -11,7 +11,6 @@ loop (one tangent per active variable, all lanes at once), sliding-mode signs sm
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import Any, NamedTuple
 
 import jax
@@ -22,6 +21,7 @@ from coaxjax.config import Scenario
 from coaxjax.gusts.discrete import DEFAULTS, OneMinusCosineParams, explicit_one_minus_cosine
 from coaxjax.rollout import make_batch_rollout
 from coaxjax.validation import load_toml
+from coaxjax.worst_case.replay import replay_document
 from coaxjax.worst_case.search import SearchFunctions, Space, metric_values, objective
 
 SCALARS = ("amplitude", "length", "hold", "onset")  # the sigmoid-mapped variables, in order
@@ -216,38 +216,17 @@ def make_discrete_functions(
 def replay_toml(scenario: Scenario, family: Family, z: np.ndarray, controller: str) -> dict:
     """The scenario TOML (as a dict) that replays the gust of variables z: the source
     scenario's tables with a [gust] whose intervals are the single worst values and whose
-    direction is the worst unit vector, and the resolved mean wind written out."""
-    data = load_toml(scenario.source) if scenario.source != "<defaults>" else {}
-    data = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}
-    sc = dict(data.get("scenario", {}))
-    sc["name"] = f"worst_{controller}"
-    sc["description"] = (
-        f"worst 1-cosine gust for {controller} found by coaxjax worst-case in {scenario.name}"
-    )
-    for k in ("vehicle", "gains"):
-        if k in sc and Path(str(sc[k])).exists():
-            sc[k] = str(Path(str(sc[k])).resolve())
-    if scenario.gains:
-        sc["gains"] = str(Path(scenario.gains).resolve())
-    data["scenario"] = sc
+    direction is the worst unit vector, and the resolved mean wind written out (`replay`)."""
     p = params_record(family, z)
-    old = data.get("gust", {})
     gust = {"model": "one_minus_cosine", "intensity": family.intensity, "drag": scenario.gust_drag}
-    if "airspeed" in old:
-        gust["airspeed"] = old["airspeed"]
+    src = load_toml(scenario.source).get("gust", {}) if scenario.source != "<defaults>" else {}
+    if "airspeed" in src:
+        gust["airspeed"] = src["airspeed"]
     for k in SCALARS:
         v = p["amplitude_fraction"] if k == "amplitude" else p[k]
         gust[k] = [v, v]
     gust["direction"] = p["direction"]
-    data["gust"] = gust
-    if scenario.wind is not None and math.hypot(*scenario.mean_wind) > 0.0:
-        data["wind"] = {
-            "speed": math.hypot(*scenario.mean_wind),
-            "reference": "altitude",
-            "direction": scenario.wind.direction,
-            "reason": f"the mean wind of {scenario.source} at the flight altitude",
-        }
-    return data
+    return replay_document(scenario, controller, gust)
 
 
 def family_record(family: Family) -> dict[str, Any]:
