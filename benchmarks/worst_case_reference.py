@@ -4,6 +4,10 @@ product grid, evaluated with the exact laws on the realisation `coaxjax worst-ca
 uses. Not a test (minutes to hours): run once and quote its numbers (docs/stress.md).
 
     python -m benchmarks.worst_case_reference --samples 100000 --out out/worst_case_reference
+    python -m benchmarks.worst_case_reference --samples 0 --grid-levels 6,6,6,6,6,6 --out OUT
+
+The dense grid is uniform in each parameter (`grid_variables`), the levels per active dimension
+given by --grid-levels (or the same on every dimension, --grid-points).
 
 Writes OUT/<controller>.json as each controller finishes ({random_worst, random_samples,
 grid_worst, grid_points, wall_s}) and OUT/reference.json at the end. The random draws are
@@ -31,11 +35,12 @@ from coaxjax.worst_case import (
     grid_variables,
     objective,
     one_minus_cosine_family,
+    params_record,
     sample_variables,
     to_params,
     worst_case_scenario,
 )
-from coaxjax.worst_case.search import REFERENCE_STREAM, stream
+from coaxjax.worst_case.search import REFERENCE_STREAM, reported, stream
 
 PASS_LANES = 1024  # lanes per evaluation pass (a multiple of rollout.LANE_BLOCK)
 
@@ -61,6 +66,12 @@ def main() -> None:
     ap.add_argument("--metric", default="l2_error_roll")
     ap.add_argument("--samples", type=int, default=100_000)
     ap.add_argument("--grid-points", type=int, default=0, help="dense grid size (0: none)")
+    ap.add_argument(
+        "--grid-levels",
+        default="",
+        help="levels per active dimension, comma-separated (amplitude, length, hold, onset, "
+        "azimuth, elevation), e.g. 6,6,6,6,6,6; overrides --grid-points",
+    )
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", type=Path, required=True)
     a = ap.parse_args()
@@ -72,7 +83,11 @@ def main() -> None:
     gust = explicit_one_minus_cosine(dt=scenario.gust_dt, airspeed=family.airspeed)
     draws = stream(a.seed, REFERENCE_STREAM)
     z_random = np.asarray(sample_variables(family, draws, a.samples))
-    z_grid = grid_variables(family, a.grid_points) if a.grid_points else np.zeros((0, 7))
+    if a.grid_levels:
+        levels = [int(v) for v in a.grid_levels.split(",")]
+        z_grid = grid_variables(family, int(np.prod(levels)), levels)
+    else:
+        z_grid = grid_variables(family, a.grid_points) if a.grid_points else np.zeros((0, 7))
     a.out.mkdir(parents=True, exist_ok=True)
     report = {}
     keys = jnp.broadcast_to(key, (PASS_LANES,))
@@ -89,15 +104,22 @@ def main() -> None:
             return objective(m, a.metric)
 
         t = time.perf_counter()
-        rw, ri = worst_of(evaluate, z_random)
+        rw, ri = worst_of(evaluate, z_random) if len(z_random) else (float("nan"), -1)
         gw, gi = worst_of(evaluate, z_grid) if len(z_grid) else (float("nan"), -1)
         rec = {
             "metric": a.metric,
-            "random_worst": rw if np.isfinite(rw) else "failed",
+            "random_worst": (reported(rw, a.metric) if np.isfinite(rw) else "failed")
+            if ri >= 0
+            else None,
             "random_samples": a.samples,
-            "random_worst_variables": z_random[ri].tolist(),
-            "grid_worst": gw if np.isfinite(gw) or gi < 0 else "failed",
+            "random_worst_variables": z_random[ri].tolist() if ri >= 0 else None,
+            "grid_worst": (reported(gw, a.metric) if np.isfinite(gw) else "failed")
+            if gi >= 0
+            else None,
             "grid_points": len(z_grid),
+            "grid_levels": a.grid_levels or None,
+            "random_worst_gust": params_record(family, z_random[ri]) if ri >= 0 else None,
+            "grid_worst_gust": params_record(family, z_grid[gi]) if gi >= 0 else None,
             "wall_s": time.perf_counter() - t,
         }
         (a.out / f"{name}.json").write_text(json.dumps(rec, indent=1))

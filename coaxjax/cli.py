@@ -378,7 +378,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--budget", type=_positive_int, default=1000, help="simulations per controller")
     p.add_argument(
-        "--metric", default="l2_error_roll", help="metric key to maximise (or max_attitude_error)"
+        "--metric",
+        default="l2_error_roll",
+        help="metric key to maximise (or max_attitude_error); failure_margin is minimised",
     )
     p.add_argument("--seed", type=_seed, default=0, help="0 <= seed < 2^31")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")

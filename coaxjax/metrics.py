@@ -3,6 +3,18 @@
 L2[e] = sqrt(1/(T - t0) int_t0^T |e|^2 dt)  (paper eq. 54), the same for the effort (eq. 55).
 Integrals are sums over the control samples in [t0, T) times dt: exact for the effort, which is
 held constant over each control period, and a left-rectangle rule for the error (O(dt)).
+
+Clearance metrics (docs/closed_loop.md, "Metrics"): max_attitude = max over the window of
+max(|phi|, |theta|) of the true attitude [deg], and the failure margin, how far the flight
+stayed from the failure limits (dimensionless, 1 at rest on the path, 0 at a limit):
+
+  failure_margin = min_t min(1 - max(|phi|, |theta|) / max_attitude_deg,
+                             1 - |p_d - p| / max_position_error)
+                 = min(1 - max_attitude / max_attitude_deg,
+                       1 - max_position_error / max_position_error_limit)
+
+(the min over t of a min of decreasing functions of two maxima is the same expression of the
+maxima, so no accumulator is needed beyond max_attitude).
 """
 
 from __future__ import annotations
@@ -22,6 +34,8 @@ METRIC_KEYS = (
     "max_error_roll",
     "max_error_pitch",
     "max_position_error",
+    "max_attitude",
+    "failure_margin",
     "chattering_roll",
     "chattering_pitch",
     "saturation_roll",
@@ -53,6 +67,8 @@ UNITS = {
     "max_error_roll": "deg",
     "max_error_pitch": "deg",
     "max_position_error": "m",
+    "max_attitude": "deg",
+    "failure_margin": "1",
     "chattering_roll": "N m / s",
     "chattering_pitch": "N m / s",
     "saturation_roll": "fraction",
@@ -88,6 +104,7 @@ class MetricState(NamedTuple):
     rate_lim: jnp.ndarray  # (2,) number of samples with the servo at its rate limit
     failed: jnp.ndarray  # () bool
     failure_time: jnp.ndarray  # () s, NaN while not failed
+    max_att: jnp.ndarray  # () max over [t0, T) of max(|phi|, |theta|), rad
 
 
 class Metrics(NamedTuple):
@@ -101,6 +118,8 @@ class Metrics(NamedTuple):
     max_error_roll: jnp.ndarray
     max_error_pitch: jnp.ndarray
     max_position_error: jnp.ndarray
+    max_attitude: jnp.ndarray
+    failure_margin: jnp.ndarray
     chattering_roll: jnp.ndarray
     chattering_pitch: jnp.ndarray
     saturation_roll: jnp.ndarray
@@ -115,7 +134,7 @@ def init_metrics(dtype=jnp.float32) -> MetricState:
     z2 = jnp.zeros(2, dtype)
     z = jnp.zeros((), dtype)
     nan = jnp.array(jnp.nan, dtype)
-    return MetricState(z2, z2, z, z2, z, z2, z2, z2, z2, jnp.array(False), nan)
+    return MetricState(z2, z2, z, z2, z, z2, z2, z2, z2, jnp.array(False), nan, z)
 
 
 def update_metrics(
@@ -129,10 +148,12 @@ def update_metrics(
     u_limit: jnp.ndarray,
     failed_now: jnp.ndarray,
     rate_limited: jnp.ndarray | None = None,
+    attitude: jnp.ndarray | None = None,
 ) -> MetricState:
     """Add one control sample at time t (s): att_err (2, *lanes) rad, u (2, *lanes) N m (the
     torque applied to the plant), pos_err (3, *lanes) m (lanes: none for one realisation, or
-    N); rate_limited (2, *lanes) bool: the servo was at its rate limit (None: no servo)."""
+    N); rate_limited (2, *lanes) bool: the servo was at its rate limit (None: no servo);
+    attitude (2, *lanes) rad: the true (phi, theta) (None: max_attitude not accumulated)."""
     active = (t >= t0 - 0.5 * dt) & ~m.failed
     w = jnp.where(active, dt, 0.0)
     pe2 = jnp.sum(pos_err**2, axis=0)
@@ -153,12 +174,26 @@ def update_metrics(
         else m.rate_lim + jnp.where(active & rate_limited, 1.0, 0.0),
         failed=m.failed | failed_now,
         failure_time=jnp.where(newly, t, m.failure_time),
+        max_att=m.max_att
+        if attitude is None
+        else jnp.where(
+            active, jnp.maximum(m.max_att, jnp.max(jnp.abs(attitude), axis=0)), m.max_att
+        ),
     )
 
 
-def finalize_metrics(m: MetricState, duration: float, t0: float, dt: float) -> Metrics:
+def finalize_metrics(
+    m: MetricState,
+    duration: float,
+    t0: float,
+    dt: float,
+    max_attitude_deg: float,
+    max_position_error: float,
+) -> Metrics:
     """Normalise the sums over the window T - t0 (eqs. 54-55); angles reported in degrees.
-    Every metric is NaN where the realisation failed (`failed`, `failure_time` kept)."""
+    The failure limits (the scenario's max_attitude_deg [deg], max_position_error [m]) scale
+    the failure margin (module docstring). Every metric is NaN where the realisation failed
+    (`failed`, `failure_time` kept)."""
     span = duration - t0
     n = span / dt
     l2e = jnp.sqrt(m.err2 / span) * RAD2DEG
@@ -167,6 +202,8 @@ def finalize_metrics(m: MetricState, duration: float, t0: float, dt: float) -> M
     # A failed realisation reports NaN for every metric (DESIGN.md 8): its partial sums over a
     # cut-short window would otherwise look small; `failed` and `failure_time` say what happened.
     nan_if_failed = lambda x: jnp.where(m.failed, jnp.nan, x)  # noqa: E731
+    max_att_deg = m.max_att * RAD2DEG
+    margin = jnp.minimum(1.0 - max_att_deg / max_attitude_deg, 1.0 - m.max_pos / max_position_error)
     return Metrics(
         l2_error_roll=nan_if_failed(l2e[0]),
         l2_error_pitch=nan_if_failed(l2e[1]),
@@ -176,6 +213,8 @@ def finalize_metrics(m: MetricState, duration: float, t0: float, dt: float) -> M
         max_error_roll=nan_if_failed(m.max_err[0] * RAD2DEG),
         max_error_pitch=nan_if_failed(m.max_err[1] * RAD2DEG),
         max_position_error=nan_if_failed(m.max_pos),
+        max_attitude=nan_if_failed(max_att_deg),
+        failure_margin=nan_if_failed(margin),
         chattering_roll=nan_if_failed(chat[0]),
         chattering_pitch=nan_if_failed(chat[1]),
         saturation_roll=nan_if_failed(m.sat[0] / n),

@@ -233,7 +233,7 @@ def _metrics_stage(scenario: Scenario, nominal: VehicleParams) -> Stage:
         )
         m = update_metrics(
             m, bus["t"], dt, t0, att_err, bus["torque"][0:2], pos_err, u_limit, failed_now,
-            bus.get("rate_limited"),
+            bus.get("rate_limited"), attitude=x[6:8],  # true (phi, theta): failure margin
         )  # fmt: skip
         return bus | {"failed": m.failed}, m
 
@@ -360,7 +360,8 @@ def _make_lane_loop(
             return jax.lax.scan(lambda c, k: control_step(c, k, wind), s, ks)
 
         s, traj = jax.lax.scan(gust_block, s0, jnp.arange(n_blocks, dtype=jnp.int32))
-        metrics = finalize_metrics(s.stages[-1], duration, t0, dt)
+        metrics = finalize_metrics(s.stages[-1], duration, t0, dt, scenario.max_attitude_deg,
+                                   scenario.max_position_error)  # fmt: skip
         if record_every:  # (n_blocks, gust_every, ...) -> every record_every-th step from t = 0
             traj = jax.tree.map(
                 lambda r: r.reshape((n_burn + n_steps, *r.shape[2:]))[n_burn::record_every], traj

@@ -92,6 +92,41 @@ def test_metrics_match_trapezoid_on_the_trajectory(scenario):
     maxe = np.max(np.abs(e), axis=0) * RAD2DEG
     np.testing.assert_allclose([out.metrics.max_error_roll, out.metrics.max_error_pitch], maxe,
                                rtol=1e-5)  # fmt: skip
+    # clearance metrics (docs/closed_loop.md): the largest true |phi|, |theta| in the window and
+    # min_t min(1 - max(|phi|, |theta|) / limit, 1 - |p_d - p| / limit), from the samples
+    att = np.max(np.abs(np.asarray(tr.state)[win, 6:8])) * RAD2DEG
+    np.testing.assert_allclose(out.metrics.max_attitude, att, rtol=1e-5)  # float32 deg scaling
+    att_t = np.max(np.abs(np.asarray(tr.state)[win, 6:8]), axis=1) * RAD2DEG
+    pos_t = np.linalg.norm(pe[win], axis=1)
+    margin = np.min(
+        np.minimum(1.0 - att_t / sc.max_attitude_deg, 1.0 - pos_t / sc.max_position_error)
+    )
+    np.testing.assert_allclose(out.metrics.failure_margin, margin, rtol=1e-5)
+    assert 0.0 < float(out.metrics.failure_margin) < 1.0
+
+
+def test_clearance_metrics_leave_the_other_metrics_bit_identical(monkeypatch):
+    """Accumulating the true attitude (max_attitude, failure_margin) changes no other metric by a
+    single bit: the same rollout with the attitude left out of update_metrics (its value then
+    stays 0) gives every other metric bit for bit (realistic loop, every stage on, SMC's sign;
+    the ideal loop and all seven laws were compared with the code before the change by hand)."""
+    from coaxjax import metrics, rollout
+
+    sc = load_scenario("paper_realistic").replace(duration=0.3, burn_in=0.0)
+    keys = realisation_keys(1, 0, np.arange(8))
+    for name in ("smc",):
+        gains = ctl.default_gains(name, sc.settings_for(name).get("form"))
+        with_att = jax.jit(make_batch_rollout(sc, name))(gains, keys, sc.intensity)
+        with monkeypatch.context() as mp:
+            drop = lambda *a, attitude=None, **k: metrics.update_metrics(*a, **k)  # noqa: E731
+            mp.setattr(rollout, "update_metrics", drop)
+            without = jax.jit(make_batch_rollout(sc, name))(gains, keys, sc.intensity)
+        assert np.all(np.asarray(without.max_attitude) == 0.0)  # really left out
+        assert np.all(np.asarray(with_att.max_attitude) > 0.0)
+        for k in metrics.METRIC_KEYS:
+            if k not in ("max_attitude", "failure_margin"):
+                a, b = np.asarray(getattr(with_att, k)), np.asarray(getattr(without, k))
+                np.testing.assert_array_equal(a, b, err_msg=f"{name} {k}")
 
 
 def test_one_realisation_rollout_equals_its_lane_in_the_batch(scenario):

@@ -170,6 +170,25 @@ def test_resume_keeps_finished_controllers_and_refuses_a_used_dir(run, capsys):
     )
 
 
+def test_failure_margin_ranks_as_its_minimum():
+    """The search maximises minus the margin (a failure, +inf, above everything); values are
+    reported back as margins, a failure as None."""
+    from coaxjax.metrics import Metrics
+    from coaxjax.worst_case.search import objective, reported
+
+    z = jnp.zeros(3)
+    fields = {k: z for k in Metrics._fields}
+    m = Metrics(**{**fields, "failure_margin": jnp.array([0.5, 0.2, jnp.nan]),
+                   "l2_error_roll": jnp.array([1.0, 3.0, jnp.nan]),
+                   "failed": jnp.array([False, False, True])})  # fmt: skip
+    v = np.asarray(objective(m, "failure_margin"))
+    assert v[1] > v[0] and v[2] == np.inf  # smaller margin = worse; failure worst of all
+    assert reported(float(v[1]), "failure_margin") == pytest.approx(0.2)
+    assert reported(np.inf, "failure_margin") is None
+    w = np.asarray(objective(m, "l2_error_roll"))
+    assert w[1] > w[0] and reported(float(w[1]), "l2_error_roll") == 3.0
+
+
 @pytest.mark.parametrize(
     "flags, word",
     [
@@ -247,13 +266,15 @@ def test_turbulence_gradient_on_the_equal_probability_sphere(tmp_path):
 
 @pytest.fixture(scope="module")
 def turbulence_run(tmp_path_factory):
-    """One `coaxjax worst-case --gust dryden` run (pd, budget 8, a 0.5 s flight)."""
+    """One `coaxjax worst-case --gust dryden --metric failure_margin` run (pd, budget 8, a 0.5 s
+    flight): the margin is searched as its minimum."""
     base = tmp_path_factory.mktemp("wc_turb")
     path = base / "t.toml"
     path.write_text(TURBULENCE)
     out = base / "run"
     argv = ["worst-case", "--controller", "pd", "--gust", "dryden", "--config", str(path),
-            "--budget", "8", "--seed", "2", "--out", str(out)]  # fmt: skip
+            "--budget", "8", "--seed", "2", "--metric", "failure_margin",
+            "--out", str(out)]  # fmt: skip
     assert main(argv) == 0
     return json.loads((out / "summary.json").read_text()), out, path
 
@@ -268,11 +289,18 @@ def test_turbulence_replay_through_the_cli(turbulence_run, tmp_path):
             "--seed", "2", "--out", str(tmp_path / "replay")]  # fmt: skip
     assert main(argv) == 0
     replay = json.loads((tmp_path / "replay" / "summary.json").read_text())
-    value = replay["controllers"]["pd"]["l2_error_roll"]
+    value = replay["controllers"]["pd"]["failure_margin"]
+    assert r["metric"] == "failure_margin" and 0.0 < value < 1.0
     assert value == pytest.approx(r["worst_metric"], rel=1e-6)  # float32 rounding (6e-8 ulp)
-    # the N-lane batch of the search: the same loop, float32 rounding over 500 steps
-    assert value == pytest.approx(r["search_worst"], rel=1e-4)
+    # the N-lane batch value of the point reported (the search's or the random search's): the
+    # same loop, float32 rounding over 500 steps
+    found = {"search": r["search_worst"], "random": r["random_search_worst"]}[r["found_by"]]
+    assert value == pytest.approx(found, rel=1e-4)
     assert replay["scenario"]["gust_noise_file"] == str((out / "worst_pd_xi.npy").resolve())
+    # searched as its minimum: the reported worst is the smallest margin the search evaluated
+    history = np.load(out / "worst_case.npz")["pd/search_history"]
+    assert r["search_worst"] == pytest.approx(float(np.min(history)), rel=1e-6)
+    assert r["search_worst"] <= r["search_phases"]["random"]
 
 
 def test_noise_file_of_the_key_normals_is_the_key_driven_run(tmp_path):
@@ -289,7 +317,7 @@ def test_noise_file_of_the_key_normals_is_the_key_driven_run(tmp_path):
     key = realisation_keys(5, 0, np.arange(1))
     np.save(tmp_path / "xi.npy", np.asarray(gust_normals(scenario, key)[0], np.float32))
     replay = tmp_path / "replay.toml"
-    replay.write_text(TURBULENCE.replace('drag = true', 'drag = true\nnoise_file = "xi.npy"'))
+    replay.write_text(TURBULENCE.replace("drag = true", 'drag = true\nnoise_file = "xi.npy"'))
     m_key, t_key = simulate_one(scenario, "pd", gains, 5)
     m_file, t_file = simulate_one(load_scenario(replay), "pd", gains, 5)
     np.testing.assert_array_equal(t_file["wind"], t_key["wind"])

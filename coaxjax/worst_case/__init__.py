@@ -56,7 +56,9 @@ from coaxjax.worst_case.search import (
     objective,
     point_search,
     random_search,
+    reported,
     search,
+    sense,
     split_budget,
 )
 
@@ -102,18 +104,19 @@ def _finite(v: float) -> float | None:  # JSON has no inf
     return v if math.isfinite(v) else None
 
 
-def _comparison(found: dict, rnd: dict, grid: dict | None) -> dict[str, Any]:
-    """The summary fields comparing the search with random search (and the grid)."""
+def _comparison(found: dict, rnd: dict, grid: dict | None, metric: str) -> dict[str, Any]:
+    """The summary fields comparing the search with random search (and the grid), as values
+    of the metric (ranking values converted back: `search.reported`)."""
     rec = {
-        "search_worst": _finite(found["value"]),
+        "search_worst": reported(found["value"], metric),
         "search_failed": found["value"] == math.inf,
         "simulations": found["simulations"],
-        "search_phases": {k: _finite(v) for k, v in found["phases"].items()},
+        "search_phases": {k: reported(v, metric) for k, v in found["phases"].items()},
         "budget_split": found["budget_split"],
-        "random_search_worst": _finite(rnd["value"]),
+        "random_search_worst": reported(rnd["value"], metric),
         "random_search_failed": rnd["value"] == math.inf,
         "random_search_simulations": rnd["simulations"],
-        "grid_worst": None if grid is None else _finite(grid["value"]),
+        "grid_worst": None if grid is None else reported(grid["value"], metric),
         "grid_failed": None if grid is None else grid["value"] == math.inf,
         "grid_simulations": 0 if grid is None else grid["simulations"],
     }
@@ -164,11 +167,11 @@ def discrete_controller(
     return {
         **_replayed(metrics, metric),
         "found_by": "search" if best is found else ("random" if best is rnd else "grid"),
-        **_comparison(found, rnd, grid),
+        **_comparison(found, rnd, grid, metric),
         **params_record(family, best["z"]),
         "replay": {"config": path.name, "seed": seed, "metrics": metrics},
         "wall_s": wall,
-        "_arrays": {**traj, "search_history": found["history"]},
+        "_arrays": {**traj, "search_history": sense(metric) * found["history"]},
     }
 
 
@@ -206,7 +209,7 @@ def turbulence_controller(
     return {
         **_replayed(metrics, metric),
         "found_by": "search" if best is found else "random",
-        **_comparison(found, rnd, None),
+        **_comparison(found, rnd, None, metric),
         "noise_norm": radius,
         "noise_dimension": dim,
         "probability_level": exceedance,
@@ -215,7 +218,7 @@ def turbulence_controller(
         "failure_search_simulations": failure["simulations"],
         "replay": {"config": path.name, "noise": xi_path.name, "seed": seed, "metrics": metrics},
         "wall_s": wall,
-        "_arrays": {**traj, "search_history": found["history"]},
+        "_arrays": {**traj, "search_history": sense(metric) * found["history"]},
     }
 
 

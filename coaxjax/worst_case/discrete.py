@@ -11,6 +11,7 @@ loop (one tangent per active variable, all lanes at once), sliding-mode signs sm
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import jax
@@ -22,7 +23,7 @@ from coaxjax.gusts.discrete import DEFAULTS, OneMinusCosineParams, explicit_one_
 from coaxjax.rollout import make_batch_rollout
 from coaxjax.validation import load_toml
 from coaxjax.worst_case.replay import replay_document
-from coaxjax.worst_case.search import SearchFunctions, Space, metric_values, objective
+from coaxjax.worst_case.search import SearchFunctions, Space, maximised_values, objective
 
 SCALARS = ("amplitude", "length", "hold", "onset")  # the sigmoid-mapped variables, in order
 N_VARS = len(SCALARS) + 3  # + the direction 3-vector
@@ -97,23 +98,36 @@ def sample_variables(family: Family, key: jax.Array, n: int) -> jnp.ndarray:
     return jnp.concatenate([z, jax.random.normal(k2, (n, 3))], axis=1)
 
 
-def grid_variables(family: Family, budget: int) -> np.ndarray:
+def grid_variables(family: Family, budget: int, levels: Sequence[int] | None = None) -> np.ndarray:
     """(n <= budget, 7) variables of a product grid over the active dimensions (endpoints
-    included) with the same number L >= 2 of levels per dimension, L^d <= budget. Direction:
+    included), uniform in each parameter: scalars at fractions linspace(0, 1, L) of their
+    interval (z = logit, clipped to +-Z_CLIP: the ends within 0.25 % of the bounds), direction
     azimuth (L levels over [0, 360) deg) and elevation (L levels over [-90, 90] deg) on the
-    sphere, azimuth for 'horizontal', both signs for 'vertical'."""
+    sphere, azimuth for 'horizontal', both signs for 'vertical'. levels: L per active
+    dimension (scalars in SCALARS order, then azimuth, elevation); None: the same L >= 2 on
+    every dimension with L^d <= budget."""
     scal = [i for i in range(4) if family.hi[i] > family.lo[i]]
     d = family.direction
     n_dir = {"sphere": 2, "horizontal": 1}.get(d, 0) if isinstance(d, str) else 0
     dims = len(scal) + n_dir
     signs = 2 if d == "vertical" else 1
-    levels = max(2, int(math.floor((budget / signs) ** (1.0 / max(dims, 1)) + 1e-9)))
-    logit_edge = Z_CLIP  # the grid's endpoints: sigmoid(+-Z_CLIP), within 0.25 % of the bounds
-    axes = [np.linspace(-logit_edge, logit_edge, levels) for _ in scal]
+    if levels is None:
+        level = max(2, int(math.floor((budget / signs) ** (1.0 / max(dims, 1)) + 1e-9)))
+        levels = [level] * dims
+    if len(levels) != dims or min(levels, default=2) < 1:
+        raise ValueError(f"levels must give {dims} counts >= 1 (active dimensions), got {levels}")
+
+    def logit(n: int) -> np.ndarray:
+        f = np.linspace(0.0, 1.0, n) if n > 1 else np.array([0.5])
+        with np.errstate(divide="ignore"):
+            return np.clip(np.log(f) - np.log1p(-f), -Z_CLIP, Z_CLIP)
+
+    axes = [logit(n) for n in levels[: len(scal)]]
     if n_dir:
-        axes.append(np.linspace(0.0, 2 * np.pi, levels, endpoint=False))
+        axes.append(np.linspace(0.0, 2 * np.pi, levels[len(scal)], endpoint=False))
     if n_dir == 2:
-        axes.append(np.linspace(-np.pi / 2, np.pi / 2, levels))
+        n_el = levels[len(scal) + 1]
+        axes.append(np.linspace(-np.pi / 2, np.pi / 2, n_el) if n_el > 1 else np.zeros(1))
     if signs == 2:
         axes.append(np.array([-1.0, 1.0]))
     mesh = np.stack([a.ravel() for a in np.meshgrid(*axes, indexing="ij")], axis=1)
@@ -193,7 +207,7 @@ def make_discrete_functions(
         m = smooth(
             gains, lanes_keys(z.shape[0]), family.intensity, gust_inputs=to_params(family, z)
         )
-        return metric_values(m, metric), m.failed
+        return maximised_values(m, metric), m.failed
 
     @jax.jit
     def gradient(z):

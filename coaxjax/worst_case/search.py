@@ -11,8 +11,9 @@ carries its tangents or its adjoint through one simulation and counts as one):
    iterate re-evaluated with the exact law;
 3. refine: Gaussian perturbations around the best exact point, projected, exact law.
 `random_search` draws the same number of points from an independent stream (equal budget).
-Ranking values are the metric with +inf for a failed realisation (a failure is worse than any
-finite value); docs/stress.md.
+Ranking values are the metric (minus the metric for one searched as its minimum, MINIMISED:
+the failure margin) with +inf for a failed realisation (a failure is worse than any finite
+value); docs/stress.md.
 """
 
 from __future__ import annotations
@@ -33,6 +34,8 @@ DERIVED_METRICS = {"max_attitude_error": ("max_error_roll", "max_error_pitch")}
 METRICS = tuple(k for k in METRIC_KEYS if k not in ("failed", "failure_time")) + tuple(
     DERIVED_METRICS
 )
+# metrics whose worst case is their minimum (the search maximises minus the metric)
+MINIMISED = ("failure_margin",)
 EVAL_LANES = 64  # lanes per exact-evaluation pass (a multiple of rollout.LANE_BLOCK)
 # stream tags (fold_in of the seed's key, then of 19) of the random draws: no two phases share
 STARTS_STREAM, RANDOM_SEARCH_STREAM, REFINE_STREAM, REFERENCE_STREAM = 1, 2, 3, 4
@@ -47,16 +50,31 @@ def check_metric(metric: str) -> str:
 
 
 def metric_values(m: Metrics, metric: str) -> jnp.ndarray:
-    """The metric to maximise, (N,), NaN where the realisation failed."""
+    """The metric, (N,), NaN where the realisation failed."""
     if metric in DERIVED_METRICS:
         a, b = DERIVED_METRICS[metric]
         return jnp.maximum(getattr(m, a), getattr(m, b))
     return getattr(m, metric)
 
 
+def sense(metric: str) -> float:
+    """+1 for a metric whose worst case is its maximum, -1 for one searched as its minimum."""
+    return -1.0 if metric in MINIMISED else 1.0
+
+
+def maximised_values(m: Metrics, metric: str) -> jnp.ndarray:
+    """What the search maximises, (N,): sense(metric) x the metric, NaN where failed."""
+    return sense(metric) * metric_values(m, metric)
+
+
 def objective(m: Metrics, metric: str) -> jnp.ndarray:
-    """Ranking value, (N,): the metric, +inf where the realisation failed."""
-    return jnp.where(m.failed, jnp.inf, metric_values(m, metric))
+    """Ranking value, (N,): `maximised_values`, +inf where the realisation failed."""
+    return jnp.where(m.failed, jnp.inf, maximised_values(m, metric))
+
+
+def reported(value: float, metric: str) -> float | None:
+    """A ranking value as the metric it ranks (None for a failure, +inf, or no value)."""
+    return sense(metric) * value if np.isfinite(value) else None
 
 
 def stream(seed: int, tag: int) -> jax.Array:

@@ -28,7 +28,7 @@ from coaxjax.worst_case.search import (
     SearchFunctions,
     Space,
     evaluate_many,
-    metric_values,
+    maximised_values,
     objective,
 )
 
@@ -93,7 +93,7 @@ def make_turbulence_functions(
 
     def total(z):
         m = smooth(gains, jnp.broadcast_to(key, (z.shape[0],)), x, gust_inputs=z)
-        v = metric_values(m, metric)
+        v = maximised_values(m, metric)
         ok = ~m.failed & jnp.isfinite(v)
         return jnp.sum(jnp.where(ok, v, 0.0)), (v, ok)
 
