@@ -52,7 +52,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from coaxjax import dynamics, guidance, integrators, realism
+from coaxjax import dynamics, guidance, integrators, noise_space, realism
 from coaxjax.config import Scenario
 from coaxjax.controllers import CONTROLLERS, make_axis_model, make_controller
 from coaxjax.controllers.base import AxisMeasurement, AxisReference
@@ -233,7 +233,7 @@ def _metrics_stage(scenario: Scenario, nominal: VehicleParams) -> Stage:
         )
         m = update_metrics(
             m, bus["t"], dt, t0, att_err, bus["torque"][0:2], pos_err, u_limit, failed_now,
-            bus.get("rate_limited"),
+            bus.get("rate_limited"), attitude=x[6:8],  # true (phi, theta): failure margin
         )  # fmt: skip
         return bus | {"failed": m.failed}, m
 
@@ -296,7 +296,9 @@ def _make_lane_loop(
     law = CONTROLLERS[controller](model, eps=eps, **settings)
     gust_options = {"altitude": scenario.path.altitude, **dict(scenario.gust_options)}
     override = gust_model is not None
-    if not override:
+    if not override and scenario.gust_noise_file:  # [gust] noise_file: that one realisation
+        gust_model = noise_space.replayed_gust(scenario)
+    elif not override:
         gust_model = make_gust(scenario.gust, dt=gust_every * dt, **gust_options)
     lanes_step = lambda f: jax.vmap(f, in_axes=-1, out_axes=-1)  # noqa: E731
     gust_step = gust_model.step if gust_model.lane_minor else lanes_step(gust_model.step)
@@ -358,7 +360,8 @@ def _make_lane_loop(
             return jax.lax.scan(lambda c, k: control_step(c, k, wind), s, ks)
 
         s, traj = jax.lax.scan(gust_block, s0, jnp.arange(n_blocks, dtype=jnp.int32))
-        metrics = finalize_metrics(s.stages[-1], duration, t0, dt)
+        metrics = finalize_metrics(s.stages[-1], duration, t0, dt, scenario.max_attitude_deg,
+                                   scenario.max_position_error)  # fmt: skip
         if record_every:  # (n_blocks, gust_every, ...) -> every record_every-th step from t = 0
             traj = jax.tree.map(
                 lambda r: r.reshape((n_burn + n_steps, *r.shape[2:]))[n_burn::record_every], traj
