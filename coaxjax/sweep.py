@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import itertools
 import json
 import shutil
 import time
@@ -38,7 +39,7 @@ from coaxjax.distributed import SINGLE, ProcessGroup
 from coaxjax.gusts import MAX_INTENSITY  # noqa: F401 - re-exported (sweep.MAX_INTENSITY)
 from coaxjax.metrics import METRIC_KEYS, SUMMARY_METRICS, UNITS, display_unit
 from coaxjax.resources import resolve_sweep
-from coaxjax.rollout import LANE_BLOCK, make_batch_rollout, realisation_keys
+from coaxjax.rollout import LANE_BLOCK, lane_chunk, make_batch_rollout, realisation_keys
 from coaxjax.validation import (
     ConfigError,
     as_float,
@@ -294,29 +295,38 @@ def local_mesh():
     return Mesh(np.array(jax.local_devices()), ("r",))
 
 
-def sharded_batch(batch, mesh, with_vehicles: bool):
+def sharded_batch(batch, mesh, with_vehicles: bool, per_lane_intensity: bool = False):
     """batch(gains, keys (N,), intensity[, vehicles]) as one program per device of `mesh`:
-    keys (and vehicles) split along the realisation axis "r", gains and intensity replicated,
-    Metrics leaves (N,) split alike. N must be a multiple of the mesh size. Each device runs
-    `make_batch_rollout`'s lane passes on its own share (no cross-device work)."""
+    keys (and vehicles, and the intensity when `per_lane_intensity`: then (N,)) split along the
+    realisation axis "r", gains (and a scalar intensity) replicated, Metrics leaves (N,) split
+    alike. N must be a multiple of the mesh size. Each device runs `make_batch_rollout`'s lane
+    passes on its own share (no cross-device work)."""
     from jax.sharding import PartitionSpec as P
 
     r, rep = P("r"), P()
-    in_specs = (rep, r, rep, r) if with_vehicles else (rep, r, rep)
+    i = r if per_lane_intensity else rep
+    in_specs = (rep, r, i, r) if with_vehicles else (rep, r, i)
     # check_vma off: the loop's initial carry (the start state) is the same on every device
     # and only becomes device-varying inside the scan, which the check would reject
     return jax.shard_map(batch, mesh=mesh, in_specs=in_specs, out_specs=r, check_vma=False)
 
 
 def make_cell_fn(spec: SweepSpec, controller: str, mesh=None):
-    """jit-compiled f(gains, indices (C,), j, intensity) -> dict of (C,) numpy metric arrays,
-    sharded along the realisation axis over `mesh` (C must be a multiple of its size)."""
+    """f(gains, cells, lanes) -> one dict of (C_i,) numpy metric arrays per cell, for `cells` a
+    sequence of (intensity index j, realisation indices (C_i,)) of one controller and gain set:
+    the cells run as the lanes of one jit-compiled batch of `lanes` lanes (the intensity one per
+    lane, the keys those of `realisation_keys(seed, j, indices)`; sum C_i <= lanes, the rest
+    padding), sharded along the realisation axis over `mesh`. `lanes` must be a multiple of
+    LANE_BLOCK x the mesh size, so that every lane runs in full-width vector code: the lanes
+    are independent, so each realisation's numbers are the same whatever it is batched with
+    (tests/test_sweep.py)."""
     from jax.sharding import NamedSharding
     from jax.sharding import PartitionSpec as P
 
     mesh = mesh or local_mesh()
     perturb = spec.mass_spread > 0 or spec.inertia_spread > 0
-    batch = sharded_batch(make_batch_rollout(spec.scenario, controller), mesh, perturb)
+    rollout = make_batch_rollout(spec.scenario, controller)
+    batch = sharded_batch(rollout, mesh, perturb, per_lane_intensity=True)
     shard = NamedSharding(mesh, P("r"))
 
     @jax.jit
@@ -334,15 +344,23 @@ def make_cell_fn(spec: SweepSpec, controller: str, mesh=None):
         on its first call, so the numbers are the same either way."""
         keys = jax.device_put(realisation_keys(spec.seed, 0, np.arange(lanes, dtype=np.uint32)),
                               shard)  # fmt: skip
-        ahead["fn"] = cell.lower(gains, keys, jnp.float32(0.0)).compile()
+        intensity = jax.device_put(np.zeros(lanes, np.float32), shard)
+        ahead["fn"] = cell.lower(gains, keys, intensity).compile()
         ahead["lanes"] = lanes
 
-    def run(gains, indices, j, intensity):
-        keys = realisation_keys(spec.seed, j, indices)
-        keys = jax.device_put(keys, shard)
-        fn = ahead["fn"] if ahead.get("lanes") == keys.shape[0] else cell
-        m = fn(gains, keys, jnp.float32(intensity))
-        return {k: np.asarray(getattr(m, k)) for k in METRIC_KEYS}
+    def run(gains, cells, lanes: int):
+        keys = jnp.concatenate([realisation_keys(spec.seed, j, idx) for j, idx in cells])
+        intensity = np.concatenate(
+            [np.full(len(idx), spec.intensities[j], np.float32) for j, idx in cells]
+        )
+        n = keys.shape[0]
+        pad = np.arange(lanes) % n  # padding lanes repeat the first realisations, dropped
+        keys, intensity = jax.device_put((keys[pad], intensity[pad]), shard)
+        fn = ahead["fn"] if ahead.get("lanes") == lanes else cell
+        m = fn(gains, keys, intensity)
+        arrays = {k: np.asarray(getattr(m, k))[:n] for k in METRIC_KEYS}
+        bounds = np.cumsum([0] + [len(idx) for _, idx in cells])
+        return [{k: v[a:b] for k, v in arrays.items()} for a, b in itertools.pairwise(bounds)]
 
     run.precompile = precompile
     return run
@@ -639,10 +657,11 @@ def _drop_damaged_chunks(
 
 def _all_chunks(spec: SweepSpec) -> list[tuple[str, GainSet, int, int]]:
     """Every chunk (controller, gain set, intensity index, first realisation), in run order:
-    controller-major, so that one controller's chunks are consecutive (one compilation)."""
+    controller-major, so that one controller's chunks are consecutive (one compilation), and
+    the intensities of the same realisations next to each other (they run as one call)."""
     return [(c, g, j, s) for c in spec.controllers for g in spec.gain_sets
-            for j in range(len(spec.intensities))
-            for s in range(0, spec.realisations, spec.chunk_size)]  # fmt: skip
+            for s in range(0, spec.realisations, spec.chunk_size)
+            for j in range(len(spec.intensities))]  # fmt: skip
 
 
 def pending_chunks(
@@ -679,9 +698,18 @@ def _compute_chunks(
     mesh = local_mesh()
     n_dev = mesh.size
     C, N = spec.chunk_size, spec.realisations
-    # compiled chunk shape: LANE_BLOCK lanes per device at least, so every realisation runs
-    # through full-width vector code whatever the chunk size or device count (bitwise invariance)
-    Cp = -(-C // (n_dev * LANE_BLOCK)) * n_dev * LANE_BLOCK
+    # up to `per_call` chunks of one controller, gain set and first realisation (the same
+    # realisations at different intensities) run as the lanes of one call, the intensity one
+    # per lane: as many lanes as one cache-sized pass per device holds (rollout.LANE_CHUNK),
+    # instead of one narrow call per cell
+    block = n_dev * LANE_BLOCK
+    per_call = max(1, min(len(spec.intensities), lane_chunk() * n_dev // -(-C // block * block)))
+    groups = _call_groups(todo, per_call)
+    # compiled lane count (one program for every call): the largest group's realisations,
+    # rounded up to a multiple of LANE_BLOCK per device, so that every realisation runs in
+    # full-width vector code whatever the chunk size or device count (bitwise invariance)
+    widest = max((sum(_chunk_sizes(spec, m)) for m in groups), default=1)
+    lanes = -(-widest // block) * block
     n_todo = sum(_chunk_sizes(spec, todo))
     desc = f"sweep {spec.name}" + (f" [{group.index}/{group.count}]" if group.count > 1 else "")
     bar = tqdm(total=n_todo, unit="real", desc=desc, disable=not progress, smoothing=0.1)
@@ -694,41 +722,56 @@ def _compute_chunks(
 
     def prepare(c: str, g: GainSet):
         fn = make_cell_fn(spec, c, mesh)
-        fn.precompile(gains_of(c, g), Cp)
+        fn.precompile(gains_of(c, g), lanes)
         return fn
 
     # compile the next controller in a background thread while this one computes: XLA's
-    # compiler runs on one core, so a serial compile leaves the other cores idle
+    # compiler runs on one core, so a serial compile leaves the other cores idle; the first two
+    # compile together (nothing computes yet)
     first_of = {}
     for c, g, _, _ in todo:
         first_of.setdefault(c, g)
     order = list(first_of) if max_chunks != 0 else []
-    pending = {order[0]: in_background(prepare, order[0], first_of[order[0]])} if order else {}
+    pending = {c: in_background(prepare, c, first_of[c]) for c in order[:2]}
     fns: dict[str, Any] = {}
     computed = 0
     try:  # the bar is closed (its line ended) whatever stops the loop, Ctrl-C included
-        for c, g, j, s in todo:
-            if max_chunks is not None and computed >= max_chunks:
-                break
+        for members in groups:
+            if max_chunks is not None:
+                if computed >= max_chunks:
+                    break
+                members = members[: max_chunks - computed]
+            c, g = members[0][0], members[0][1]
             if c not in fns:
                 fns = {c: pending.pop(c)()}  # one compiled controller at a time (plus the next)
                 nxt = order.index(c) + 1
                 if nxt < len(order) and order[nxt] not in pending:
                     pending[order[nxt]] = in_background(prepare, order[nxt], first_of[order[nxt]])
-            key = (c, g.name)
-            gains_of(c, g)
-            stop = min(s + C, N)
-            idx = np.arange(s, s + Cp, dtype=np.uint32)  # padded lanes are computed and dropped
+            cells = [(j, np.arange(s, min(s + C, N), dtype=np.uint32)) for _, _, j, s in members]
             # in a worker thread, so that Ctrl-C stops the run at once (coaxjax.worker)
-            m = call_interruptibly(fns[c], gains_cache[key], idx, j, spec.intensities[j])
-            path = _chunk_path(cache, c, g.name, j, s)
-            results.write_npz(path, **{k: v[: stop - s] for k, v in m.items()})
-            record(path)
-            computed += 1
-            bar.update(stop - s)
+            out = call_interruptibly(fns[c], gains_of(c, g), cells, lanes)
+            for (_, _, j, s), m in zip(members, out, strict=True):
+                stop = min(s + C, N)
+                path = _chunk_path(cache, c, g.name, j, s)
+                results.write_npz(path, **m)
+                record(path)
+                computed += 1
+                bar.update(stop - s)
     finally:
         bar.close()
     return computed
+
+
+def _call_groups(
+    todo: list[tuple[str, GainSet, int, int]], per_call: int
+) -> list[list[tuple[str, GainSet, int, int]]]:
+    """The chunks `todo` (run order) grouped into calls: chunks of the same controller, gain
+    set and first realisation (the same realisation indices at different intensities), at
+    most `per_call` per group, the groups in the order of their first chunk."""
+    buckets: dict[tuple[str, str, int], list] = {}
+    for t in todo:
+        buckets.setdefault((t[0], t[1].name, t[3]), []).append(t)
+    return [b[i : i + per_call] for b in buckets.values() for i in range(0, len(b), per_call)]
 
 
 def assemble(spec: SweepSpec, cache: Path):

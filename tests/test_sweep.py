@@ -190,3 +190,30 @@ def test_envelope_at_the_grid_top_is_marked_at_least(reference):
     assert any(edge[c][g] for c in edge for g in edge[c]), env  # the case this test is about
     section = (out / "summary.md").read_text().split("## Gust-tolerance envelope [m/s]")[1]
     assert f">= {top:g}" in section
+
+
+def test_intensities_batched_as_lanes_equal_one_cell_alone(sweep_file):
+    """The sweep runs the chunks of several intensities as the lanes of one call (intensity
+    per lane): each cell's numbers must be bitwise those of the cell alone, computed by the
+    rollout with its scalar intensity (the path before the batching), whatever it is
+    batched with or padded to."""
+    import jax
+
+    from coaxjax.rollout import make_batch_rollout, realisation_keys
+    from coaxjax.sweep import gains_for, load_sweep, make_cell_fn
+
+    spec = load_sweep(sweep_file)
+    gains = gains_for(spec, spec.gain_sets[0], "pd")
+    fn = make_cell_fn(spec, "pd")
+    idx = np.arange(0, 6, dtype=np.uint32)
+    n_dev = len(jax.local_devices())
+    lanes = 2 * 64 * n_dev  # LANE_BLOCK lanes per device, twice
+    batched = fn(gains, [(0, idx), (1, idx[2:])], lanes)
+    alone = fn(gains, [(1, idx[2:])], lanes)
+    single = jax.jit(make_batch_rollout(spec.scenario, "pd"))
+    keys = realisation_keys(spec.seed, 1, np.arange(64, dtype=np.uint32) % 4 + 2)
+    ref = single(gains, keys, np.float32(spec.intensities[1]))
+    for k in VARS:
+        np.testing.assert_array_equal(batched[1][k], alone[0][k], err_msg=k)
+        np.testing.assert_array_equal(batched[1][k], np.asarray(getattr(ref, k))[:4], err_msg=k)
+    assert batched[0]["l2_error_roll"].shape == (6,)
