@@ -29,8 +29,9 @@ SCALARS = ("amplitude", "length", "hold", "onset")  # the sigmoid-mapped variabl
 N_VARS = len(SCALARS) + 3  # + the direction 3-vector
 SEARCH_EPS = 0.01  # boundary layer of the smoothed signs for the gradients (docs/tuning.md)
 LEARNING_RATE = 0.3  # Adam step in z units (sigmoid slope <= 1/4: <= 7.5 % of an interval)
-REFINE_SIGMA = 0.15  # refinement perturbations in z units
+REFINE_SIGMA = 0.15  # refinement perturbations in z units (the first round's step)
 Z_CLIP = 6.0  # |z| bound of the scalar variables
+PATIENCE = 3  # ascent iterations without a better exact value before the refinement takes over
 
 
 class Family(NamedTuple):
@@ -174,6 +175,7 @@ def discrete_space(family: Family) -> Space:
         project=project,
         learning_rate=LEARNING_RATE,
         refine_sigma=REFINE_SIGMA,
+        patience=PATIENCE,
     )
 
 

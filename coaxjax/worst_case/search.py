@@ -85,13 +85,16 @@ def stream(seed: int, tag: int) -> jax.Array:
 class Space(NamedTuple):
     """sample(key, n) -> (n, *shape) points drawn as the family draws them; project(z) ->
     z inside the family (jnp, batch of points); learning_rate: Adam step in z units;
-    refine_sigma: refinement perturbation in z units; max_starts: gradient lanes."""
+    refine_sigma: refinement perturbation in z units; max_starts: gradient lanes; patience:
+    stop the ascent after that many iterations without a better exact value and give the
+    simulations left to the refinement (None: run every iteration of `split_budget`)."""
 
     sample: Callable[[jax.Array, int], Any]
     project: Callable[[jnp.ndarray], jnp.ndarray]
     learning_rate: float
     refine_sigma: float
     max_starts: int = 16
+    patience: int | None = None
 
 
 class SearchFunctions(NamedTuple):
@@ -167,6 +170,7 @@ def search(
     phases = {"random": best_v}
     opt = optax.adam(space.learning_rate)
     state = opt.init(z)
+    stalled, done = 0, 0
     for _ in range(b.iterations):
         _, g = fns.gradient(z)
         updates, state = opt.update(-g, state, z)  # ascent: Adam minimises -metric
@@ -174,13 +178,18 @@ def search(
         v = evaluate_many(fns, np.asarray(z))
         tick(2 * b.n_starts)
         history.append(v)
+        done += 1
         i = _argmax(v)
+        stalled += 1
         if v[i] > best_v:
-            best_z, best_v = np.asarray(z[i]), float(v[i])
+            best_z, best_v, stalled = np.asarray(z[i]), float(v[i]), 0
+        if space.patience is not None and stalled >= space.patience:
+            break  # rugged metric: the ascent wanders; the refinement climbs (docs/stress.md)
     phases["gradient"] = best_v
     # refinement: rounds of up to EVAL_LANES Gaussian perturbations around the incumbent; the
     # step halves after a round that does not improve (a (1, lambda) local random search)
-    sigma, left, r = space.refine_sigma, b.n_refine, 0
+    sigma, r = space.refine_sigma, 0
+    left = b.n_refine + 2 * b.n_starts * (b.iterations - done)  # what the ascent left
     while left > 0:
         n = min(EVAL_LANES, left)
         key = jax.random.fold_in(stream(seed, REFINE_STREAM), r)
@@ -202,7 +211,11 @@ def search(
         "simulations": budget,
         "history": np.concatenate(history),
         "phases": phases,
-        "budget_split": b._asdict(),
+        "budget_split": {
+            **b._asdict(),
+            "iterations_run": done,
+            "refinements_run": b.n_refine + 2 * b.n_starts * (b.iterations - done),
+        },  # fmt: skip
     }
 
 
