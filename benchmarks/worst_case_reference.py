@@ -45,18 +45,20 @@ from coaxjax.worst_case.search import REFERENCE_STREAM, reported, stream
 PASS_LANES = 1024  # lanes per evaluation pass (a multiple of rollout.LANE_BLOCK)
 
 
-def worst_of(evaluate, z: np.ndarray) -> tuple[float, int]:
-    """Worst ranking value (+inf: a failure) of the lanes z and its index."""
-    best, arg = -np.inf, -1
+def worst_of(evaluate, z: np.ndarray) -> tuple[float, int, int]:
+    """Worst ranking value (+inf: a failure) of the lanes z, its index and the number of
+    lanes that failed."""
+    best, arg, failed = -np.inf, -1, 0
     for i in range(0, len(z), PASS_LANES):
         part = z[i : i + PASS_LANES]
         pad = np.concatenate([part, np.repeat(part[:1], PASS_LANES - len(part), 0)])
         v = np.asarray(evaluate(jnp.asarray(pad, jnp.float32)))[: len(part)]
         v = np.where(np.isnan(v), -np.inf, v)
+        failed += int(np.sum(v == np.inf))
         j = int(np.argmax(v))
         if v[j] > best:
             best, arg = float(v[j]), i + j
-    return best, arg
+    return best, arg, failed
 
 
 def main() -> None:
@@ -104,19 +106,21 @@ def main() -> None:
             return objective(m, a.metric)
 
         t = time.perf_counter()
-        rw, ri = worst_of(evaluate, z_random) if len(z_random) else (float("nan"), -1)
-        gw, gi = worst_of(evaluate, z_grid) if len(z_grid) else (float("nan"), -1)
+        rw, ri, rf = worst_of(evaluate, z_random) if len(z_random) else (float("nan"), -1, 0)
+        gw, gi, gf = worst_of(evaluate, z_grid) if len(z_grid) else (float("nan"), -1, 0)
         rec = {
             "metric": a.metric,
             "random_worst": (reported(rw, a.metric) if np.isfinite(rw) else "failed")
             if ri >= 0
             else None,
             "random_samples": a.samples,
+            "random_failed": rf,
             "random_worst_variables": z_random[ri].tolist() if ri >= 0 else None,
             "grid_worst": (reported(gw, a.metric) if np.isfinite(gw) else "failed")
             if gi >= 0
             else None,
             "grid_points": len(z_grid),
+            "grid_failed": gf,
             "grid_levels": a.grid_levels or None,
             "random_worst_gust": params_record(family, z_random[ri]) if ri >= 0 else None,
             "grid_worst_gust": params_record(family, z_grid[gi]) if gi >= 0 else None,
