@@ -305,8 +305,9 @@ def test_turbulence_replay_through_the_cli(turbulence_run, tmp_path):
 
 def test_noise_file_of_the_key_normals_is_the_key_driven_run(tmp_path):
     """A noise file holding the normals the key-driven Dryden draws for realisation 0 of a seed
-    (noise_space.gust_normals) flies exactly the turbulence of `simulate --seed` on that seed:
-    the noise-driven filters reproduce the key-driven ones bit for bit."""
+    (noise_space.gust_normals) flies exactly the turbulence of `simulate --seed` on that seed,
+    whatever seed the replay runs with: the noise-driven filters reproduce the key-driven ones
+    bit for bit."""
     from coaxjax.noise_space import gust_normals
     from coaxjax.simulate import simulate_one
 
@@ -319,12 +320,11 @@ def test_noise_file_of_the_key_normals_is_the_key_driven_run(tmp_path):
     replay = tmp_path / "replay.toml"
     replay.write_text(TURBULENCE.replace("drag = true", 'drag = true\nnoise_file = "xi.npy"'))
     m_key, t_key = simulate_one(scenario, "pd", gains, 5)
-    m_file, t_file = simulate_one(load_scenario(replay), "pd", gains, 5)
+    # flown with another seed: were the file ignored, seed 6's turbulence would differ (the
+    # ideal loop draws nothing else from the key, so the metrics must be seed 5's too)
+    m_file, t_file = simulate_one(load_scenario(replay), "pd", gains, 6)
     np.testing.assert_array_equal(t_file["wind"], t_key["wind"])
     np.testing.assert_equal(m_file, m_key)  # NaN failure_time equal to NaN
-    # another seed: other sensor noise would not matter (ideal loop), the turbulence is the file's
-    _, t_other = simulate_one(load_scenario(replay), "pd", gains, 6)
-    np.testing.assert_array_equal(t_other["wind"], t_key["wind"])
 
 
 @pytest.mark.parametrize(
