@@ -134,7 +134,7 @@ def box_muller_at_words(k1: jnp.ndarray, k2: jnp.ndarray, k: jnp.ndarray, n: int
         k1, k2, jnp.broadcast_to(step, jnp.broadcast_shapes(i.shape, step.shape)), i >> np.uint32(1)
     )
     r = jnp.sqrt(np.float32(-2.0) * jnp.log(_unit_open_low(b1)))
-    sin, cos = fastmath.sincos(_TWO_PI * _unit(b2))
+    sin, cos = fastmath.sincos32_inline(_TWO_PI * _unit(b2))  # one kernel, one materialize
     return fastmath.materialize(r * jnp.where((i & np.uint32(1)) == 1, sin, cos))
 
 
