@@ -62,6 +62,12 @@ TARGET_COMPILE_CACHED_S = 2.0
 # Target of issue 17: the realistic loop's time per realisation-step over the ideal loop's
 TARGET_REALISTIC_OVER_IDEAL = 1.7
 REALISTIC_SCENARIO = "paper_realistic"
+# The realistic/ideal ratio is timed in one worker, the two loops interleaved, minimum wall
+# time of each (docs/performance.md): REALISTIC_ROUNDS rounds, each loop flying
+# REALISTIC_DURATION s unless --duration is given (longer runs: less relative timer and
+# scheduling noise than the 0.25 s default of the rate table)
+REALISTIC_ROUNDS = 7
+REALISTIC_DURATION = 1.0
 
 
 def import_benchmarks() -> tuple[ModuleType, ModuleType, ModuleType]:
@@ -194,6 +200,60 @@ def _jax_worker(spec: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def _jax_pair_worker(spec: dict[str, Any]) -> dict[str, Any]:
+    """The ideal (paper) and the realistic (paper_realistic) loop of one controller at one N in
+    ONE process, compiled first, then run interleaved (ideal, realistic, ideal, ...) for
+    spec["rounds"] rounds; the ratio is of the minimum wall times. Load on a shared machine only
+    ever adds time and hits both loops alike when they alternate, so min-of-interleaved is a
+    steadier ratio than medians taken in two processes minutes apart (docs/performance.md)."""
+    import jax
+
+    if "xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+        jax.config.update("jax_num_cpu_devices", os.cpu_count() or 1)  # as the CLI (sweeps)
+    import jax.numpy as jnp
+    import numpy as np
+    from jax.sharding import NamedSharding
+    from jax.sharding import PartitionSpec as P
+
+    from coaxjax import controllers as ctl
+    from coaxjax.rollout import make_batch_rollout, realisation_keys
+    from coaxjax.sweep import local_mesh, sharded_batch
+
+    mesh = local_mesh()
+    n = spec["n"]
+    n_pad = -(-n // mesh.size) * mesh.size
+    keys = jax.device_put(realisation_keys(0, 0, np.arange(n_pad)), NamedSharding(mesh, P("r")))
+    loops = {}
+    for label, name in (("ideal", "paper"), ("realistic", REALISTIC_SCENARIO)):
+        sc = _scenario(spec["duration"], name)
+        c = spec["controller"]
+        gains = ctl.default_gains(c, sc.settings_for(c).get("form"))
+        fn = jax.jit(sharded_batch(make_batch_rollout(sc, c), mesh, False))
+        args = (gains, keys, jnp.float32(sc.intensity))
+        compiled = fn.lower(*args).compile()
+        jax.block_until_ready(compiled(*args))  # warm-up
+        loops[label] = (compiled, args, sc)
+    walls: dict[str, list[float]] = {label: [] for label in loops}
+    for _ in range(spec["rounds"]):
+        for label, (compiled, args, _) in loops.items():
+            t = time.perf_counter()
+            jax.block_until_ready(compiled(*args))
+            walls[label].append(time.perf_counter() - t)
+    sc = loops["ideal"][2]
+    rs = _realisation_steps(sc, n, sc.n_steps)
+    best = {label: min(w) for label, w in walls.items()}
+    return {
+        "n": n,
+        "devices": mesh.size,
+        "duration": spec["duration"],
+        "rounds": spec["rounds"],
+        "wall_s": walls,
+        "ideal_steps_per_s": rs / best["ideal"],
+        "realistic_steps_per_s": rs / best["realistic"],
+        "realistic_time_over_ideal": best["realistic"] / best["ideal"],
+    }
+
+
 def _rates(sc: Any, n: int, steps: int, walls: list[float], cpus: list[float]) -> dict:
     import numpy as np
 
@@ -271,7 +331,10 @@ def _baseline_worker(spec: dict[str, Any]) -> dict[str, Any]:
 
 def _worker_main(arg: str) -> None:
     spec = json.loads(arg)
-    result = _jax_worker(spec) if spec["impl"] == "jax" else _baseline_worker(spec)
+    if spec["impl"] == "jax_pair":
+        result = _jax_pair_worker(spec)
+    else:
+        result = _jax_worker(spec) if spec["impl"] == "jax" else _baseline_worker(spec)
     print("BENCH-RESULT " + json.dumps(result), flush=True)
 
 
@@ -377,9 +440,10 @@ def run_bench(
 ) -> dict[str, Any]:
     """Measure and write DIR/summary.json; returns the summary (summary["message"]: the table
     or, with as_json, the JSON text). realistic: also time the JAX loop of
-    configs/scenarios/paper_realistic.toml (servos, rotor lag, IMU, estimator, delay) in the
-    same run, right after the ideal one, and report its time per realisation-step over the
-    ideal loop's."""
+    configs/scenarios/paper_realistic.toml (servos, rotor lag, IMU, estimator, delay) against
+    the ideal one at the largest N, both in one worker, interleaved, REALISTIC_ROUNDS runs of
+    REALISTIC_DURATION s each (or `duration` when given), and report the ratio of the minimum
+    times per realisation-step (`_jax_pair_worker`)."""
     from coaxjax import results
 
     names, ns, d = _validate(realisations, duration, controllers)
@@ -403,11 +467,15 @@ def run_bench(
         cold = _spawn(base | {"impl": "jax", "time": True})
         cached = _spawn(base | {"impl": "jax", "time": False})
         entry: dict[str, Any] = {"jax": cold, "jax_cached": cached}
-        if realistic:
-            spec = base | {"impl": "jax", "time": True, "scenario": REALISTIC_SCENARIO}
-            shutil.rmtree(cache_dir, ignore_errors=True)
-            cache_dir.mkdir(parents=True, exist_ok=True)
-            entry["jax_realistic"] = _spawn(spec)
+        if realistic:  # both loops in one worker, interleaved (_jax_pair_worker)
+            pair = {
+                "impl": "jax_pair",
+                "controller": name,
+                "n": max(ns),
+                "rounds": REALISTIC_ROUNDS,
+            }
+            pair["duration"] = REALISTIC_DURATION if duration is None else d
+            entry["jax_realistic"] = _spawn(pair)
         if baselines:
             entry["numpy"] = _spawn(base | {"impl": "numpy"})
             entry["numba"] = _spawn(base | {"impl": "numba"})
@@ -459,11 +527,11 @@ def _headline(entry: dict[str, Any]) -> dict[str, Any]:
             h[f"{impl}_peak_rss_mb"] = max(r["peak_rss_mb"] for r in entry[impl]["rows"])
             h[f"{impl}_cpu_per_wall"] = b["cpu_per_wall"]
             h[f"jax_over_{impl}"] = h["jax_steps_per_s"] / b["steps_per_s"]
-    if "jax_realistic" in entry:
-        r = _best(entry["jax_realistic"]["rows"])
-        h["jax_realistic_steps_per_s"] = r["steps_per_s"] if r else None
-        if r and best:  # time per realisation-step, realistic over ideal (same N, same run)
-            h["realistic_time_over_ideal"] = best["steps_per_s"] / r["steps_per_s"]
+    if "jax_realistic" in entry:  # the paired, interleaved measurement (_jax_pair_worker)
+        pair = entry["jax_realistic"]
+        h["jax_ideal_paired_steps_per_s"] = pair["ideal_steps_per_s"]
+        h["jax_realistic_steps_per_s"] = pair["realistic_steps_per_s"]
+        h["realistic_time_over_ideal"] = pair["realistic_time_over_ideal"]
     h["details"] = entry
     return h
 
@@ -560,12 +628,18 @@ def _table(s: dict[str, Any]) -> str:
         head = ["controller", "JAX ideal", "JAX realistic", "time per step, realistic / ideal"]
         rows = [
             [
-                name, _fmt(h["jax_steps_per_s"]), _fmt(h.get("jax_realistic_steps_per_s")),
+                name, _fmt(h.get("jax_ideal_paired_steps_per_s")),
+                _fmt(h.get("jax_realistic_steps_per_s")),
                 _fmt(h.get("realistic_time_over_ideal"), "{:.2f}"),
             ]
             for name, h in s["controllers"].items()
         ]  # fmt: skip
-        lines.append(f"Realistic loop ({REALISTIC_SCENARIO}), same run, largest N:")
+        pair = next(iter(s["controllers"].values()))["details"]["jax_realistic"]
+        lines.append(
+            f"Realistic loop ({REALISTIC_SCENARIO}) against the ideal one, largest N, "
+            f"{pair['duration']:g} s of flight, one worker, interleaved, minimum of "
+            f"{pair['rounds']} runs each:"
+        )
         lines.append(markdown_table(head, rows))
     return "\n".join(lines)
 

@@ -61,7 +61,14 @@ def test_bench_writes_summary_with_three_rates(bench_run):
     # --realistic: the realistic loop timed in the same run, its cost relative to the ideal
     r = pd["jax_realistic_steps_per_s"]
     assert isinstance(r, float) and math.isfinite(r) and r > 0
-    assert pd["realistic_time_over_ideal"] == pytest.approx(pd["jax_steps_per_s"] / r)
+    # both loops timed in one worker, interleaved: the ratio of their own rates
+    pair = pd["details"]["jax_realistic"]
+    assert pair["rounds"] == len(pair["wall_s"]["ideal"]) == len(pair["wall_s"]["realistic"])
+    ideal = pd["jax_ideal_paired_steps_per_s"]
+    assert pd["realistic_time_over_ideal"] == pytest.approx(ideal / r)
+    assert pd["realistic_time_over_ideal"] == pytest.approx(
+        min(pair["wall_s"]["realistic"]) / min(pair["wall_s"]["ideal"])
+    )
     assert "realistic_le_1.7x_ideal" in summary["targets"]["pd"]
     assert "Realistic loop" in (out / "summary.md").read_text()
 
