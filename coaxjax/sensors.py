@@ -47,7 +47,7 @@ class ImuParams(NamedTuple):
 
 class ImuState(NamedTuple):
     key_white: Any  # (2,) uint32 words of the white-noise key (float32) or the typed key
-    key_walk: jax.Array  # () key of the bias random-walk draws (one per block)
+    key_walk: Any  # (2,) uint32 words of the bias random-walk key (float32) or the typed key
     walk_step: jnp.ndarray  # () int32, bias random-walk steps so far
     bias: jnp.ndarray  # (5,) gyro roll/pitch axes [rad/s], accelerometer x, y, z [m/s^2]
     velocity: jnp.ndarray  # (3,) inertial velocity of the previous sample [m/s]
@@ -107,7 +107,9 @@ def make_imu(
         ])  # fmt: skip
         bias = jnp.concatenate([p.gyro_turn_on_bias * z[0:2], p.accel_turn_on_bias * z[2:5]])
         state = ImuState(k_white, k_walk, jnp.zeros((), jnp.int32), bias, v0, scales)
-        return state._replace(key_white=key_words(k_white)) if _fast(z.dtype) else state
+        if not _fast(z.dtype):
+            return state
+        return state._replace(key_white=key_words(k_white), key_walk=key_words(k_walk))
 
     def step(bus: Bus, s: ImuState):
         x, k = bus["x"], bus["k"]
@@ -123,7 +125,10 @@ def make_imu(
         return bus | {"gyro": gyro, "accel": accel}, s._replace(velocity=vel)
 
     def block(s: ImuState) -> ImuState:  # one step of both bias random walks
-        m = box_muller_at(s.key_walk, s.walk_step, 5, s.bias.dtype)  # the same generator
+        if _fast(s.bias.dtype):  # the same generator, from the key's words (contiguous rows)
+            m = box_muller_at_words(s.key_walk[0], s.key_walk[1], s.walk_step, 5)
+        else:
+            m = box_muller_at(s.key_walk, s.walk_step, 5, s.bias.dtype)
         bias = s.bias + jnp.concatenate([s.scales[1] * m[0:2], s.scales[3] * m[2:5]])
         return s._replace(bias=bias, walk_step=s.walk_step + 1)
 
