@@ -15,7 +15,7 @@ import pytest
 import coaxjax.tune.objective as objective
 from coaxjax.cli import main
 from coaxjax.tune import load_tune_config, run_tune, tune_controller
-from coaxjax.tune.pareto import equal_effort_table, error_at_effort, mark_front
+from coaxjax.tune.pareto import equal_effort_table, error_at_effort, mark_front, weight_config
 from coaxjax.tune.steps import es_init, make_open_es, make_optimizer
 
 SMALL = """
@@ -141,12 +141,48 @@ def test_openes_step_is_the_antithetic_estimate():
 
 
 @pytest.fixture(scope="module")
-def front(small, tmp_path_factory):
+def front_and_builds(small, tmp_path_factory):
+    """pd's front at weights 0.001 and 1000 (and CVaR at 1000), and how many rollouts the
+    study built (each built rollout is jitted and compiled once)."""
     text = small.read_text() + "[pareto]\nweights = [0.001, 1000.0]\ncompare_cvar = true\n"
     path = tmp_path_factory.mktemp("cfg") / "front.toml"
     path.write_text(text)
     out = tmp_path_factory.mktemp("front")
-    return out, run_tune("pd", str(path), None, None, out, False, progress=False)
+    built = []
+    real = objective.make_batch_rollout
+    mp = pytest.MonkeyPatch()
+    mp.setattr(objective, "make_batch_rollout", lambda *a, **kw: built.append(a) or real(*a, **kw))
+    try:
+        summary = run_tune("pd", str(path), None, None, out, False, progress=False)
+    finally:
+        mp.undo()
+    return out, summary, path, len(built)
+
+
+@pytest.fixture(scope="module")
+def front(front_and_builds):
+    return front_and_builds[:2]
+
+
+def test_pareto_weights_share_one_compilation_bit_identically(front_and_builds, tmp_path):
+    """The weights of one law reuse one evaluator and one training step (lambda and the
+    objective scale are traced): the study builds them once per risk measure, not once per
+    weight, and the second weight's result equals a separate tune_controller call's, bit for
+    bit (gains, learning curve, held-out evaluation and point)."""
+    out, summary, path, built = front_and_builds
+    runs = summary["controllers"]["pd"]
+    per_risk = 1 + len(runs[0]["eps_stages"])  # the evaluator and one step per boundary layer
+    assert built == 2 * per_risk  # mean and CVaR objectives; 3 * 2 * per_risk if per weight
+    cfg = weight_config(load_tune_config(path), 1000.0)
+    alone = tune_controller(cfg, "pd", tmp_path, progress=False, tag="w1")
+    shared = tune_controller(cfg, "pd", out, resume=True, progress=False, tag="w1")  # stored
+    assert shared["tuned_gains"] == runs[1]["tuned_gains"]
+    assert shared["lambda_effort"] == alone["lambda_effort"] == 1000.0
+    for key in ("tuned_gains", "final_iterate_gains", "train_objective_candidates", "train",
+                "heldout", "heldout_point", "heldout_point_start", "budget_realisation_steps",
+                "evaluation_realisation_steps", "objective_scale_j_ref"):  # fmt: skip
+        assert shared[key] == alone[key], key
+    np.testing.assert_array_equal(shared["history"], alone["history"])  # NaN == NaN here
 
 
 def test_front_on_a_small_case_is_monotone_within_its_cis(front):

@@ -181,9 +181,13 @@ def run_pareto(
         runs += [(n, w, c, f"w{i_mid}-cvar") for n in names]
     per: dict[str, list[dict]] = {n: [] for n in names}
     cvar_runs: dict[str, dict] = {}
+    # per law and risk measure, the runs differ in lambda_effort alone (a traced argument):
+    # they share one set of compiled functions (tune_controller's `functions`)
+    functions: dict[tuple[str, str], dict] = {}
     for name, w, c, tag in runs:
+        shared = functions.setdefault((name, c.objective.risk), {})
         r = tune_controller(c, name, out, resume=resume, progress=progress,
-                            max_iterations=max_iterations, tag=tag)  # fmt: skip
+                            max_iterations=max_iterations, tag=tag, functions=shared)  # fmt: skip
         if not r["complete"]:
             return {
                 "command": "tune",

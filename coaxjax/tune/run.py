@@ -66,6 +66,7 @@ def tune_controller(
     progress: bool = True,
     max_iterations: int | None = None,
     tag: str | None = None,
+    functions: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Tune one controller; returns its result dict (also stored in its checkpoint).
 
@@ -81,6 +82,12 @@ def tune_controller(
     would: the checkpoint is written and the result has complete = False.
     Iteration k uses training batch k and (ES) perturbation key k, both from (seed, k) alone,
     so a resumed run repeats the uninterrupted one exactly.
+
+    functions (a dict, empty at first): the jitted evaluator and training steps are kept in it
+    and reused by the next call given the same dict, whose config must differ from this one
+    in `objective.lambda_effort` at most (the weight and the objective scale are traced
+    arguments, never compiled in): the weights of a Pareto study compile once per law
+    (coaxjax.tune.pareto), with results bit-identical to separate calls (tests/test_pareto.py).
     """
     from tqdm import tqdm
 
@@ -112,16 +119,23 @@ def tune_controller(
     if state is not None and state["result"] is not None:
         return state["result"]
 
-    # One compiled evaluator (true law) serves the training and the held-out sets (same shape).
-    eval_cost = make_cost(cfg.scenario, controller, cfg.objective, eps=0.0)
-    evaluate = jax.jit(eval_cost)
     intens = jnp.asarray(cfg.intensities, jnp.float32)
     lam = jnp.asarray(cfg.objective.lambda_effort, jnp.float32)  # traced: one compilation
     sets = {
         "train": evaluation_keys(cfg.seed, cfg),
         "heldout": evaluation_keys(cfg.heldout_seed, cfg),
     }
-    eval_spend = traced_spend(eval_cost.ledger, eval_cost, start, sets["heldout"], intens)
+    shared = {} if functions is None else functions
+    if "evaluate" not in shared:
+        # One compiled evaluator (true law) serves the training and held-out sets (same shape)
+        eval_cost = make_cost(cfg.scenario, controller, cfg.objective, eps=0.0)
+        shared["evaluate"] = jax.jit(eval_cost)
+        shared["eval_spend"] = traced_spend(
+            eval_cost.ledger, eval_cost, start, sets["heldout"], intens
+        )
+        shared["steps"] = {}
+    evaluate, eval_spend = shared["evaluate"], shared["eval_spend"]
+    j0 = None
     if state is None:
         j0 = call_interruptibly(evaluate, start, sets["train"], intens, lam)  # compiles
         j_ref = max(float(j0.objective), 1e-6)
@@ -136,15 +150,15 @@ def tune_controller(
     theta, opt_state, k0, j_ref = (state[k] for k in ("theta", "opt_state", "iteration", "j_ref"))
     history, wall0 = state["history"], state["wall"]
     schedule = make_schedule(cfg, budget.iterations)
-    scale = jnp.asarray(j_ref, jnp.float32)
-    steps: dict[float, tuple[Callable, int]] = {}
+    scale = jnp.asarray(j_ref, jnp.float32)  # traced, as lam: the steps do not depend on j_ref
+    steps: dict[float, tuple[Callable, int]] = shared["steps"]
 
     def step_fn(eps: float) -> tuple[Callable, int]:  # one compilation per boundary layer
         if eps not in steps:
             if method == "gradient":
-                f = make_gradient_step(cfg, controller, param, optimizer, eps, j_ref)
+                f = make_gradient_step(cfg, controller, param, optimizer, eps, j_ref=1.0)
             else:
-                f = make_es_step(cfg, controller, param, optimizer, j_ref, theta0)
+                f = make_es_step(cfg, controller, param, optimizer, 1.0, theta0)
             args = (theta0, opt0, jnp.asarray(0, jnp.int32), lam, scale)
             steps[eps] = jax.jit(f), traced_spend(f.ledger, f, *args)
         return steps[eps]
@@ -203,7 +217,10 @@ def tune_controller(
         (name, which): evaluate(g, keys, intens, lam)
         for name, keys in sets.items()
         for which, g in (("start", start), ("final", final))
+        if (name, which) != ("train", "start") or j0 is None
     }
+    if j0 is not None:  # the same call as j0's (same function and inputs): not repeated
+        at["train", "start"] = j0
     # never worse on the training objective: the start gains are a candidate (in-sample set)
     j_train = {w: float(at["train", w].objective) for w in ("start", "final")}
     selected = "final" if j_train["final"] <= j_train["start"] else "start"
@@ -238,7 +255,10 @@ def tune_controller(
         "gain_sets_per_iteration": budget.gain_sets,
         "steps_per_rollout": budget.steps_per_rollout,
         "budget_realisation_steps": spent,
-        "evaluation_realisation_steps": eval_spend * (len(at) + 1 + math.ceil(K / cfg.eval_every)),
+        # train/held-out x start/final (j0 being the train/start one when this call made it;
+        # a resumed run's j0 was made before), plus the learning curve's held-out points
+        "evaluation_realisation_steps": eval_spend
+        * (len(at) + (j0 is None) + math.ceil(K / cfg.eval_every)),
         "wall_s": wall,
         "training_realisations": K * budget.intensities * budget.realisations,
         "rollouts_per_iteration": budget.gain_sets * budget.intensities * budget.realisations,
