@@ -190,6 +190,7 @@ def _cmd_worst_case(a: argparse.Namespace) -> dict[str, Any]:
         resume=a.resume,
         overwrite=a.overwrite,
         exceedance=a.exceedance,
+        gains=a.gains,
     )
 
 
@@ -370,6 +371,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="scenario TOML (default worst_case_realistic, or worst_case_turbulence for dryden)",
     )
+    p.add_argument("--gains", default=None, help="gains TOML replacing the scenario's (e.g. tune)")
     p.add_argument(
         "--exceedance",
         type=_positive_float,

@@ -352,3 +352,45 @@ def test_bad_noise_file_one_line_exit_2(content, noise_file, word, tmp_path, cap
     err = capsys.readouterr().err.strip()
     assert "gust.noise_file" in err and word in err, err
     assert "\n" not in err and "Traceback" not in err
+
+
+def test_gains_flag_searches_those_gains_and_the_replay_names_them(
+    scenario_file, run, tmp_path, capsys
+):
+    """`--gains FILE` (e.g. a tuning's gains_w<i>.toml) replaces the scenario's gains: the
+    summary reports them, the request records the file's digest, the replay TOML names the
+    file and replays the reported metric with them; a missing file, or one without the
+    controller, is bad input (exit 2, one line)."""
+    from coaxjax import results
+
+    default = run[0]["gains"]["pd"]["pd"]  # {roll: {kp, kd}, pitch: {...}}
+    stiff = {"pd": {a: {k: 2.0 * v for k, v in g.items()} for a, g in default.items()}}
+    gains = results.write_toml(tmp_path / "stiff.toml", stiff)
+    out = tmp_path / "stiff"
+    argv = ["worst-case", "--controller", "pd", "--gust", "one_minus_cosine", "--config",
+            str(scenario_file), "--budget", "16", "--seed", "3", "--gains", str(gains),
+            "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    s = json.loads((out / "summary.json").read_text())
+    for axis, g in stiff["pd"].items():  # float32 gains: equal to rounding
+        assert s["gains"]["pd"]["pd"][axis] == pytest.approx(g, rel=1e-6)
+    assert s["request"]["gains"] == str(gains) and len(s["request"]["gains_sha256"]) == 64
+    replay_cfg = out / "worst_pd.toml"
+    assert str(gains.resolve()) in replay_cfg.read_text()
+    assert main(["simulate", "--config", str(replay_cfg), "--controller", "pd", "--seed", "3",
+                 "--out", str(tmp_path / "replay")]) == 0  # fmt: skip
+    replay = json.loads((tmp_path / "replay" / "summary.json").read_text())
+    r = s["controllers"]["pd"]  # the replay runs the stiff gains: the same one-lane value
+    assert replay["controllers"]["pd"]["l2_error_roll"] == pytest.approx(
+        r["worst_metric"], rel=1e-6
+    )
+    pid_only = results.write_toml(
+        tmp_path / "pid.toml", ctl.gains_to_dict("pid", ctl.default_gains("pid"))
+    )
+    capsys.readouterr()
+    for bad, word in ((tmp_path / "none.toml", "--gains"), (pid_only, "no gains for pd")):
+        argv2 = [*argv[:-4], "--gains", str(bad), "--out", str(tmp_path / "o")]
+        assert main(argv2) == 2
+        err = capsys.readouterr().err.strip()
+        assert word in err and "\n" not in err and "Traceback" not in err
+        assert not (tmp_path / "o").exists()

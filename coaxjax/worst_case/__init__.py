@@ -263,6 +263,8 @@ def _request(scenario: Scenario, gust: str, metric: str, budget: int, seed: int,
     digest = file_digest(src) if src != "<defaults>" and Path(src).exists() else ""
     req = {"config": str(src), "config_sha256": digest, "gust": gust, "metric": metric,
            "budget": budget, "seed": seed}  # fmt: skip
+    if scenario.gains:  # the scenario's gains file or --gains
+        req |= {"gains": scenario.gains, "gains_sha256": file_digest(scenario.gains)}
     if gust == "dryden":
         req["exceedance"] = exceedance
     return req
@@ -280,6 +282,7 @@ def run_worst_case(
     overwrite: bool = False,
     progress: bool = True,
     exceedance: float = turbulence.DEFAULT_EXCEEDANCE,
+    gains: str | Path | None = None,
 ) -> dict[str, Any]:
     """`coaxjax worst-case`: the worst gust of the family for every requested controller.
 
@@ -289,6 +292,8 @@ def run_worst_case(
     trajectories and search histories, for the notebooks), DIR/worst_case.png and, per
     finished controller, DIR/controllers/<name>.json and .npz, which a `--resume` run keeps
     instead of recomputing. exceedance: p of the turbulence's equal-probability sphere.
+    gains (--gains): a gains TOML (e.g. a tuning's gains.toml or gains_w<i>.toml) replacing
+    the scenario's `gains`; the replay TOML names it.
     """
     from tqdm.auto import tqdm
 
@@ -310,6 +315,10 @@ def run_worst_case(
     if not 0.0 < exceedance < 1.0:
         raise ConfigError("--exceedance", "", f"must be a probability 0 < p < 1, got {exceedance}")
     scenario = worst_case_scenario(load_scenario(config or DEFAULT_CONFIGS[gust]), gust)
+    if gains is not None:
+        if not Path(gains).is_file():
+            raise ConfigError("--gains", "", f"no gains file {gains}")
+        scenario = scenario.replace(gains=str(gains))
     gains = resolve_gains(names, scenario.gains, scenario)
     request = _request(scenario, gust, metric, budget, seed, exceedance)
     out = Path(out)
