@@ -130,6 +130,17 @@ class Metrics(NamedTuple):
     failure_time: jnp.ndarray
 
 
+def squared_norm3(v: jnp.ndarray) -> jnp.ndarray:
+    """|v|^2 of a (3, *lanes) vector, written out as v0^2 + v1^2 + v2^2.
+
+    Not jnp.sum(v**2, axis=0): XLA's CPU reduce over the component axis is emitted differently
+    above about 600 lanes per device, which changed the position metrics by 1 ulp with the
+    lane count (so with the sweep's chunk size); the elementwise sum is the same code for
+    every lane count and equals the reduce's bits below that size
+    (tests/test_sweep.py::test_position_metrics_do_not_depend_on_the_lane_count)."""
+    return v[0] ** 2 + v[1] ** 2 + v[2] ** 2
+
+
 def init_metrics(dtype=jnp.float32) -> MetricState:
     z2 = jnp.zeros(2, dtype)
     z = jnp.zeros((), dtype)
@@ -156,7 +167,7 @@ def update_metrics(
     attitude (2, *lanes) rad: the true (phi, theta) (None: max_attitude not accumulated)."""
     active = (t >= t0 - 0.5 * dt) & ~m.failed
     w = jnp.where(active, dt, 0.0)
-    pe2 = jnp.sum(pos_err**2, axis=0)
+    pe2 = squared_norm3(pos_err)
     first = t < t0 + 0.5 * dt  # no variation counted across the start of the window
     tv_inc = jnp.where(active & ~first, jnp.abs(u - m.prev_u), 0.0)
     newly = failed_now & ~m.failed

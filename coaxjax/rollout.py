@@ -59,7 +59,14 @@ from coaxjax.controllers.base import AxisMeasurement, AxisReference
 from coaxjax.gusts import make_gust
 from coaxjax.gusts.base import GustModel
 from coaxjax.loop import Bus, Stage, chain, stateless
-from coaxjax.metrics import Metrics, MetricState, finalize_metrics, init_metrics, update_metrics
+from coaxjax.metrics import (
+    Metrics,
+    MetricState,
+    finalize_metrics,
+    init_metrics,
+    squared_norm3,
+    update_metrics,
+)
 from coaxjax.vehicle import VehicleParams
 
 TRAJECTORY_FIELDS = (
@@ -228,7 +235,7 @@ def _metrics_stage(scenario: Scenario, nominal: VehicleParams) -> Stage:
         failed_now = (
             ~jnp.all(jnp.isfinite(x_new), axis=0)
             | jnp.any(jnp.abs(x_new[6:8]) > max_att, axis=0)
-            | (jnp.sqrt(jnp.sum(pos_err**2, axis=0)) > max_pos)
+            | (jnp.sqrt(squared_norm3(pos_err)) > max_pos)
             | dynamics.gimbal_singular(x_new)
         )
         m = update_metrics(

@@ -217,3 +217,24 @@ def test_intensities_batched_as_lanes_equal_one_cell_alone(sweep_file):
         np.testing.assert_array_equal(batched[1][k], alone[0][k], err_msg=k)
         np.testing.assert_array_equal(batched[1][k], np.asarray(getattr(ref, k))[:4], err_msg=k)
     assert batched[0]["l2_error_roll"].shape == (6,)
+
+
+def test_position_metrics_do_not_depend_on_the_lane_count(sweep_file):
+    """Every metric of a realisation is bitwise the same in a narrow call (64 lanes per device)
+    and a wide one (1536 per device: XLA emits a reduce over the (3, N) position-error
+    components differently above ~600 lanes per device, which moved the position metrics by
+    1 ulp with the chunk size before metrics.squared_norm3)."""
+    import jax
+
+    from coaxjax.metrics import METRIC_KEYS
+    from coaxjax.sweep import gains_for, load_sweep, make_cell_fn
+
+    spec = load_sweep(sweep_file)
+    gains = gains_for(spec, spec.gain_sets[0], "pd")
+    fn = make_cell_fn(spec, "pd")
+    n_dev = len(jax.local_devices())
+    cells = [(1, np.arange(0, 64, dtype=np.uint32))]
+    narrow = fn(gains, cells, 64 * n_dev)[0]
+    wide = fn(gains, cells, 1536 * n_dev)[0]
+    for k in METRIC_KEYS:
+        np.testing.assert_array_equal(narrow[k], wide[k], err_msg=k)
