@@ -9,25 +9,28 @@
 #
 # Usage, from the repository root after `make .venv/.installed`, on a quiet 2-core machine:
 #   bash benchmarks/distributed_scaling.sh [OUT]      # default out/scaling
-# Target (issue 21): 2 processes reach >= 90 % of the single-process 2-core throughput.
+# Target (issue 21): 2 processes reach >= 90 % of the single-process 2-core throughput
+# (measured in session 5: 0.59 at REALISATIONS=2048, 0.82 at 8192, 0.91 at 32768; docs/distributed.md).
 set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
 OUT="${1:-out/scaling}"
 REPS="${REPS:-2}"
+REALISATIONS="${REALISATIONS:-8192}"
 BIN="${BIN:-.venv/bin/coaxjax}"
 PY="${PY:-.venv/bin/python}"
 mkdir -p "$OUT"
-export JAX_COMPILATION_CACHE_DIR="$ROOT/$OUT/jax_cache"
-cat > "$OUT/scaling.toml" <<'TOML'
-# pd at two intensities, 2048 realisations of 10 s (+1 s burn-in), chunks of 512
+OUT="$(cd "$OUT" && pwd)"
+export JAX_COMPILATION_CACHE_DIR="$OUT/jax_cache"
+cat > "$OUT/scaling.toml" <<TOML
+# pd at two intensities, $REALISATIONS realisations of 10 s (+1 s burn-in), chunks of 512
 [sweep]
 name = "scaling"
 controllers = ["pd"]
 gust = "dryden"
 intensities = [0.5, "light"]
-realisations = 2048
+realisations = $REALISATIONS
 duration = 10.0
 burn_in = 1.0
 scenario = "paper"
