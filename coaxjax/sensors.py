@@ -4,14 +4,21 @@ the control rate.
 Noise model (Kalibr "IMU noise model", the one rotors_simulator's gazebo_imu_plugin implements):
 each axis reads the truth plus a bias plus white noise,
   gyro   = omega + b_g + sigma_g / sqrt(dt) n,     b_g(j+1) = b_g(j) + sigma_bg sqrt(T) n'
-  accel  = f_b   + b_a + sigma_a / sqrt(dt) n'',   b_a(j+1) = b_a(j) + sigma_ba sqrt(T) n'''
-(the biases step once per period T, the gust period: `make_imu`)
+  accel  = f_b   + b_a + sigma_a / sqrt(T) n''_j,  b_a(j+1) = b_a(j) + sigma_ba sqrt(T) n'''
+(the biases step once per period T, the gust period: `make_imu`; the gyro's white noise is
+drawn at every control step, the accelerometer's once per period T and held over it)
 with sigma_g [rad/s/sqrt(Hz)] and sigma_a [m/s^2/sqrt(Hz)] the noise densities, sigma_bg
 [rad/s^2/sqrt(Hz)] and sigma_ba [m/s^3/sqrt(Hz)] the bias random walks, the biases starting at a
 turn-on value drawn N(0, sigma_on) per realisation, and n, n', ... independent standard normals.
 The sampled white noise has the two-sided PSD sigma^2 (variance sigma^2 / dt over the band
 +-1 / (2 dt); a one-sided estimate such as scipy.signal.welch's reads 2 sigma^2), and the bias
 an Allan deviation rising as sigma_b (tau / 3)^(1/2) (IEEE Std 952, rate random walk).
+The accelerometer's held noise (variance sigma_a^2 / T, held for T) has the PSD
+sigma_a^2 sinc^2(f T): the configured density within 1 % below 0.055 / T (5.5 Hz for the
+10 ms gust period), falling to 0 at 1 / T. Its only reader, the complementary filter, passes
+the accelerometer below 1 / (2 pi tau) = 0.32 Hz (tau = 0.5 s), where the two agree; drawing
+it per period rather than per step saves three of the five normals per step, which were the
+largest cost of the realistic loop (docs/closed_loop.md, docs/performance.md).
 The accelerometer measures the specific force in body axes, f_b = R^T (a + g e_z), with the
 inertial acceleration a taken as the mean over the last control period, (v_k - v_(k-1)) / dt.
 
@@ -52,6 +59,7 @@ class ImuState(NamedTuple):
     bias: jnp.ndarray  # (5,) gyro roll/pitch axes [rad/s], accelerometer x, y, z [m/s^2]
     velocity: jnp.ndarray  # (3,) inertial velocity of the previous sample [m/s]
     scales: jnp.ndarray  # (4,) per-sample sigmas: gyro white, gyro walk, accel white, walk
+    accel_offset: jnp.ndarray  # (3,) accelerometer bias + this period's held white noise
 
 
 def specific_force(trig, accel, g: float) -> jnp.ndarray:
@@ -81,14 +89,19 @@ def make_imu(
     draw(key, name, value) -> per-realisation setting, or None.
 
     Reads k, x (12, N), trig; writes gyro (2, N) [rad/s] and accel (3, N) [m/s^2].
-    White noise is drawn at every control step; the bias random walks advance once per
-    block_dt with increments sigma sqrt(block_dt) (the walk sampled at that period and held:
-    the same Allan deviation for averaging times above block_dt, tests/test_realism.py), which
-    keeps the per-step draws to the five white-noise normals (docs/closed_loop.md).
+    The gyro's white noise is drawn at every control step (two normals); the accelerometer's
+    once per block_dt, held, with the variance sigma^2 / block_dt that keeps its density
+    (module docstring); the bias random walks advance once per block_dt with increments
+    sigma sqrt(block_dt) (the walk sampled at that period and held: the same Allan deviation
+    for averaging times above block_dt, tests/test_realism.py). The block hook draws the
+    eight normals of a period: rows 0-4 the bias steps, rows 5-7 the accelerometer's noise.
+    Call `block` before the first step (the loop does): until then the accelerometer reads
+    its bias without white noise.
     """
     names = ImuParams._fields
     white = 1.0 / math.sqrt(dt)
     walk = math.sqrt(block_dt)
+    held = 1.0 / math.sqrt(block_dt)  # the accelerometer's white noise, held over block_dt
 
     def init(gains, key, intensity):
         skey = jax.random.fold_in(key, SENSOR_STREAM)
@@ -100,36 +113,40 @@ def make_imu(
         )
         z = jax.random.normal(k_on, (5,))
         v0 = jnp.asarray(velocity0, z.dtype)
-        # per-sample standard deviations: white noise sigma / sqrt(dt), bias step sigma sqrt(T)
+        # per-sample standard deviations: gyro white noise sigma / sqrt(dt), accelerometer
+        # white noise sigma / sqrt(T) (held over T), bias steps sigma sqrt(T)
         scales = jnp.stack([
             p.gyro_noise_density * white, p.gyro_random_walk * walk,
-            p.accel_noise_density * white, p.accel_random_walk * walk,
+            p.accel_noise_density * held, p.accel_random_walk * walk,
         ])  # fmt: skip
         bias = jnp.concatenate([p.gyro_turn_on_bias * z[0:2], p.accel_turn_on_bias * z[2:5]])
-        state = ImuState(k_white, k_walk, jnp.zeros((), jnp.int32), bias, v0, scales)
+        state = ImuState(k_white, k_walk, jnp.zeros((), jnp.int32), bias, v0, scales, bias[2:5])
         if not _fast(z.dtype):
             return state
         return state._replace(key_white=key_words(k_white), key_walk=key_words(k_walk))
 
     def step(bus: Bus, s: ImuState):
         x, k = bus["x"], bus["k"]
-        # this step's white noise (5, N): Box-Muller pairs of the counter (key, k), computed once
+        # this step's gyro white noise (2, N): the Box-Muller pair of the counter (key, k)
         if _fast(x.dtype):
-            n = box_muller_at_words(s.key_white[0], s.key_white[1], k, 5)
+            n = box_muller_at_words(s.key_white[0], s.key_white[1], k, 2)
         else:
-            n = box_muller_at(s.key_white, k, 5, x.dtype)
-        gyro = x[9:11] + s.bias[0:2] + s.scales[0] * n[0:2]
+            n = box_muller_at(s.key_white, k, 2, x.dtype)
+        gyro = x[9:11] + s.bias[0:2] + s.scales[0] * n
         vel = x[3:6]
         f = specific_force(bus["trig"], (vel - s.velocity) / dt, g)
-        accel = fastmath.materialize(f + s.bias[2:5] + s.scales[2] * n[2:5])
+        accel = fastmath.materialize(f + s.accel_offset)
         return bus | {"gyro": gyro, "accel": accel}, s._replace(velocity=vel)
 
-    def block(s: ImuState) -> ImuState:  # one step of both bias random walks
-        if _fast(s.bias.dtype):  # the same generator, from the key's words (contiguous rows)
-            m = box_muller_at_words(s.key_walk[0], s.key_walk[1], s.walk_step, 5)
+    def block(s: ImuState) -> ImuState:
+        # one step of both bias random walks (rows 0-4) and the accelerometer's white noise of
+        # the period (rows 5-7), from the same generator on the key's words (contiguous rows)
+        if _fast(s.bias.dtype):
+            m = box_muller_at_words(s.key_walk[0], s.key_walk[1], s.walk_step, 8)
         else:
-            m = box_muller_at(s.key_walk, s.walk_step, 5, s.bias.dtype)
+            m = box_muller_at(s.key_walk, s.walk_step, 8, s.bias.dtype)
         bias = s.bias + jnp.concatenate([s.scales[1] * m[0:2], s.scales[3] * m[2:5]])
-        return s._replace(bias=bias, walk_step=s.walk_step + 1)
+        offset = bias[2:5] + s.scales[2] * m[5:8]
+        return s._replace(bias=bias, walk_step=s.walk_step + 1, accel_offset=offset)
 
     return Stage(init, step, block)

@@ -151,6 +151,30 @@ def test_gyro_white_noise_psd_matches_density():
     assert abs(lo / hi - 1.0) < 10 * se
 
 
+def test_accel_white_noise_is_held_per_period_with_the_density():
+    """The accelerometer's white noise is drawn once per gust period T and held (variance
+    sigma^2 / T): its PSD is the zero-order hold's sigma^2 sinc^2(f T) (two-sided), the
+    configured density at the low frequencies that the complementary filter passes."""
+    sigma = 4e-3  # ADIS16448 (rotors_simulator default), m/s^2/sqrt(Hz)
+    _, accel = _imu_record(ZERO._replace(accel_noise_density=sigma), 16, 8000)
+    noise = accel - accel.mean(axis=0)  # at rest: (0, 0, g) plus the noise
+    held = noise.reshape(-1, BLOCK, *noise.shape[1:])
+    np.testing.assert_array_equal(held, np.broadcast_to(held[:, :1], held.shape))
+    period = BLOCK * DT
+    f, p = scipy.signal.welch(noise, fs=1.0 / DT, nperseg=1000, axis=0)  # one-sided PSD
+    ref = 2.0 * sigma**2 * np.sinc(f * period) ** 2  # np.sinc(x) = sin(pi x) / (pi x)
+    low = (f > 0) & (f < 5.0)  # below 0.05 / T: sinc^2 > 0.99
+    lane_means = (p[low] / ref[low, None, None]).mean(axis=0).ravel()
+    # as the gyro test: 5 standard errors of the mean over the 48 independent records
+    se = lane_means.std(ddof=1) / np.sqrt(lane_means.size)
+    assert abs(lane_means.mean() - 1.0) < 5 * se, (lane_means.mean(), se)
+    assert se < 0.05
+    # the hold's shape: at 0.3 / T (30 Hz) the density has fallen to sinc^2(0.3) = 0.86 of it
+    band = (f > 25.0) & (f < 35.0)
+    ratio = (p[band] / ref[band, None, None]).mean()
+    assert abs(ratio - 1.0) < 0.1, ratio
+
+
 def _allan(y, m):
     """Overlapping Allan deviation of rate samples y (n, lanes) at cluster size m
     (IEEE Std 952-1997, annex C), averaged over lanes."""
