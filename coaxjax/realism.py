@@ -19,7 +19,8 @@ defaults and their sources (docs/closed_loop.md, "The realistic loop"):
                           noise 3.3937e-4 rad/s/sqrt(Hz) (= 2 x 35 deg/h/sqrt(Hz)),
                           bias walk 3.8785e-5 rad/s^2/sqrt(Hz), turn-on bias 0.0087 rad/s
   accelerometer           same source: noise 4e-3 m/s^2/sqrt(Hz), bias walk 6e-3 m/s^3/sqrt(Hz),
-                          turn-on bias 0.196 m/s^2
+                          turn-on bias 0.196 m/s^2; the white noise drawn once per gust period
+                          and held (density kept below 5 Hz: coaxjax.sensors)
   complementary filter    tau = 0.5 s (a = 0.98 at 100 Hz, Colton, "The balance filter", 2007)
   delay                   2 control periods (2 ms): an IMU-read-to-PWM latency (our assumption)
 
