@@ -1,7 +1,5 @@
 """`python -m coaxjax` is the `coaxjax` console script."""
 
-import sys
+from coaxjax.cli import console_main
 
-from coaxjax.cli import main
-
-sys.exit(main())
+console_main()

@@ -469,8 +469,34 @@ def _interrupted_message(args: argparse.Namespace, argv: Sequence[str] | None) -
     )
 
 
+def console_main() -> None:
+    """The `coaxjax` console script and `python -m coaxjax`: Ctrl-C (`handle_ctrl_c`), the
+    CLI's runtime defaults (`configure_jax`), then `main` on sys.argv, then exit with its
+    status."""
+    handle_ctrl_c()
+    configure_jax()
+    sys.exit(main())
+
+
+def handle_ctrl_c() -> None:
+    """SIGINT raises KeyboardInterrupt in this process, whatever disposition it inherited.
+
+    Python installs that handler only when SIGINT is not ignored at start-up, and a process
+    started by one that ignores SIGINT inherits the ignoring (POSIX exec). A native library in
+    a long-lived parent (a test worker, a notebook kernel) can leave SIGINT, SIGHUP and SIGQUIT
+    ignored there; every `coaxjax` it then starts would swallow Ctrl-C and run on for minutes.
+    The commands' contract is that Ctrl-C stops them at once with exit 130 and the line that
+    continues them (docs/run_directories.md), so the CLI sets the handler itself.
+    """
+    import signal
+
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the `coaxjax` console script; returns the exit status."""
+    """Run one command (argv without the program name; None: sys.argv[1:]) and return its exit
+    status. It leaves the process's JAX configuration as it finds it (in-process callers,
+    tests); the console script sets the CLI's runtime defaults first (`console_main`)."""
     try:
         args = build_parser().parse_args(argv)
     except UsageError as err:
@@ -478,7 +504,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except SystemExit as err:  # --help
         return int(err.code or 0)
-    configure_jax()
     try:
         summary = args.handler(args)
     except (ConfigError, UsageError) as err:
@@ -510,4 +535,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    console_main()

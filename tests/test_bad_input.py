@@ -81,16 +81,28 @@ def _cli(capsys, *argv: str) -> tuple[int, str]:
     return rc, capsys.readouterr().err
 
 
-def _proc(*argv: str, **kw) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", "coaxjax", *map(str, argv)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            **kw)  # fmt: skip
+# exec(python -m coaxjax) from a process that ignores SIGHUP, SIGINT and SIGQUIT: the state
+# a parent passed on in the failures this reproduces (a native library had left a pytest-xdist
+# worker so), which exec keeps; no preexec_fn (a fork of the multithreaded test process)
+IGNORING_PARENT = (
+    "import os, signal, sys\n"
+    "for s in (signal.SIGHUP, signal.SIGINT, signal.SIGQUIT): signal.signal(s, signal.SIG_IGN)\n"
+    "os.execv(sys.executable, [sys.executable, '-m', 'coaxjax', *sys.argv[1:]])\n"
+)
+
+
+def _proc(*argv: str, ignoring_parent: bool = False) -> subprocess.Popen:
+    """`python -m coaxjax *argv`; ignoring_parent: started from a process that ignores SIGINT
+    (IGNORING_PARENT), which the child inherits."""
+    launcher = ["-c", IGNORING_PARENT] if ignoring_parent else ["-m", "coaxjax"]
+    return subprocess.Popen([sys.executable, *launcher, *map(str, argv)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
 
 
 @contextlib.contextmanager
-def _background(*argv: str):
-    """`coaxjax *argv` in a process of its own, killed if the block leaves it running."""
-    proc = _proc(*argv)
+def _background(*argv: str, ignoring_parent: bool = False):
+    """`coaxjax *argv` in a process of its own (`_proc`), killed if the block leaves it running."""
+    proc = _proc(*argv, ignoring_parent=ignoring_parent)
     try:
         yield proc
     finally:
@@ -189,7 +201,8 @@ def test_second_run_is_refused_and_ctrl_c_stops_at_once(tmp_path, capsys):
     long = tmp_path / "long.toml"
     long.write_text(LONG_SWEEP)
     out = tmp_path / "o"
-    with _background("sweep", long, "--out", out) as first:
+    # started with SIGINT ignored, as a parent can pass it on: Ctrl-C must still stop it
+    with _background("sweep", long, "--out", out, ignoring_parent=True) as first:
         _wait_for(lambda: any((out / "chunks").glob("*/manifest.json")), first)
         before = _snapshot(out)
         # a second process (`python -m coaxjax`), then the test's own process, which is also
@@ -213,7 +226,8 @@ def test_ctrl_c_stops_tuning_at_once(tmp_path):
     cfg.write_text(TUNE.replace("duration = 0.5", "duration = 3000.0").replace(
         "realisations = 8\nseed", "realisations = 256\nseed"))  # fmt: skip
     out = tmp_path / "o"
-    with _background("tune", "--controller", "pd", "--config", cfg, "--out", out) as proc:
+    argv = ("tune", "--controller", "pd", "--config", cfg, "--out", out)
+    with _background(*argv, ignoring_parent=True) as proc:  # as the sweep's, above
         _wait_for(lambda: (out / LOCK_NAME).is_file() and (out / LOCK_NAME).read_text(), proc)
         time.sleep(2.0)  # inside the first (compiling, then minutes-long) evaluation
         err = _interrupt(proc)
