@@ -34,6 +34,8 @@ from coaxjax.gusts import gust_parameters, make_gust
 from coaxjax.metrics import METRIC_KEYS
 from coaxjax.rollout import make_batch_rollout, realisation_keys
 
+pytestmark = pytest.mark.slow  # docs/development.md: the slow tier
+
 common, numpy_loop, numba_loop = import_benchmarks()
 
 NAMES = list(ctl.CONTROLLERS)

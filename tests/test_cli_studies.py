@@ -45,6 +45,7 @@ def test_simulate_writes_metrics_trajectory_and_figures(short, tmp_path):
         assert (tmp_path / f).stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_paper_tables(short, tmp_path):
     assert main(["paper", "--config", str(short), "--realisations", "3", "--out",
                  str(tmp_path)]) == 0  # fmt: skip

@@ -114,6 +114,7 @@ def test_assignment_is_contiguous_balanced_and_complete():
     assert assign_chunks([5], 3) == [range(0), range(0, 1), range(0)]  # more processes than work
 
 
+@pytest.mark.slow
 def test_two_processes_match_one_process(sweep_file, reference, tmp_path):
     out = tmp_path / "two"
     (rc0, stdout0, _), (_, stdout1, _) = _two_processes(sweep_file, out)
@@ -122,6 +123,7 @@ def test_two_processes_match_one_process(sweep_file, reference, tmp_path):
     assert not list((out / "chunks").glob("*/parts/*"))  # parts merged into the manifest
 
 
+@pytest.mark.slow
 def test_interrupted_single_process_run_resumes_under_two(sweep_file, reference, tmp_path):
     out = tmp_path / "resume"
     partial = run_sweep(sweep_file, out, progress=False, max_chunks=3)
@@ -130,6 +132,7 @@ def test_interrupted_single_process_run_resumes_under_two(sweep_file, reference,
     _same(load_results(out), reference)
 
 
+@pytest.mark.slow
 def test_parts_of_an_interrupted_multi_process_run_resume_under_one(
     sweep_file, reference, tmp_path
 ):

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # docs/development.md: the slow tier
+
 SOURCE = Path(__file__).resolve().parent.parent
 # What a wheel is built from (pyproject.toml, setup.py and the folders setup.py ships).
 SOURCE_PATHS = ("pyproject.toml", "setup.py", "MANIFEST.in", "README.md", "coaxjax", "configs",

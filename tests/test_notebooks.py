@@ -65,6 +65,7 @@ def test_cli_bad_name_exits_2_with_one_line(capsys):
     assert len(err) == 1 and "no_such_notebook" in err[0] and "statistical_comparison" in err[0]
 
 
+@pytest.mark.slow
 def test_kernel_runs_this_interpreter(tmp_path):
     from nbclient import NotebookClient
 
@@ -108,6 +109,7 @@ EXPECTED = {
 }  # fmt: skip
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", NAMES)
 def test_notebook_executes_at_small_size(executed, name):
     nb, out = executed(name)
