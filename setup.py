@@ -1,6 +1,6 @@
 """Build hook: the top-level configs/, sweeps/ and benchmarks/ go into the wheel as package data.
 
-They stay where they are in the source tree (the single source of truth, DESIGN.md section 2);
+They stay where they are in the source tree (the single source of truth, docs/architecture.md);
 `build_py` copies them to coaxjax/_builtin/ of the build, which `coaxjax.resources` reads with
 importlib.resources once installed. An editable install skips the copy: it reads the source tree.
 Everything else about the package is declared in pyproject.toml.

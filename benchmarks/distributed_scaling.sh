@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Scaling of `coaxjax sweep --distributed` on one machine (issue 21, docs/distributed.md):
+# Scaling of `coaxjax sweep --distributed` on one machine (docs/distributed.md):
 # 1 process on 2 cores (2 CPU devices) against 2 processes pinned to 1 core each (1 device
 # each, the coordination service on localhost), the same sweep, the compilation cache warmed by
 # a first run of each configuration, then REPS timed repetitions alternating. Reports the
@@ -9,8 +9,8 @@
 #
 # Usage, from the repository root after `make .venv/.installed`, on a quiet 2-core machine:
 #   bash benchmarks/distributed_scaling.sh [OUT]      # default out/scaling
-# Target (issue 21): 2 processes reach >= 90 % of the single-process 2-core throughput
-# (measured in session 5: 0.59 at REALISATIONS=2048, 0.82 at 8192, 0.91 at 32768; docs/distributed.md).
+# Target: 2 processes reach >= 90 % of the single-process 2-core throughput
+# (measured: 0.59 at REALISATIONS=2048, 0.82 at 8192, 0.91 at 32768; docs/distributed.md).
 set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"

@@ -1,5 +1,5 @@
 """The paired tests and the worst-case risk comparison quoted in README.md ("Fair comparison")
-and docs/tuning.md sections 11-12 (issue 18).
+and docs/tuning.md sections 11-12.
 
   python benchmarks/fair_comparison_study.py paired SWEEP_DIR OUT.json
       SWEEP_DIR: `coaxjax sweep sweeps/pareto_paired.toml` (hand and gains_w<i>.toml sets on

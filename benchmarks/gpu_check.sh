@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# GPU check of coaxjax (issue 21): a fresh virtual environment with the CUDA build of JAX, the
+# GPU check of coaxjax: a fresh virtual environment with the CUDA build of JAX, the
 # closed-loop and sweep tests on the GPU, and `coaxjax bench` at N = 1e5 and 1e6 for every
 # controller. Figures go to $OUT (default benchmarks/gpu_results/<date>-<host>): gpu.txt
 # (nvidia-smi), tests.txt, bench_1e5/summary.json, bench_1e6/summary.json and figures.md
@@ -7,7 +7,7 @@
 #
 # Usage, from the repository root on a machine with an NVIDIA GPU and CUDA 12 drivers:
 #   bash benchmarks/gpu_check.sh                # or: OUT=/some/dir bash benchmarks/gpu_check.sh
-# Target (issue 21): >= 1e9 realisation-steps/s at N = 1e6 on one H100-class GPU, every law.
+# Target: >= 1e9 realisation-steps/s at N = 1e6 on one H100-class GPU, every law.
 # Needs network access to PyPI (pip install "jax[cuda12]"), or a local wheel index in PIP_*.
 set -euo pipefail
 

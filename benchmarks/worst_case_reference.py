@@ -1,4 +1,4 @@
-"""Reference for `coaxjax worst-case` (issue 19 targets): the worst of many random gusts of the
+"""Reference for `coaxjax worst-case` (docs/stress.md): the worst of many random gusts of the
 same bounded 1-cosine family (1e5 per controller in the target) and, optionally, of a dense
 product grid, evaluated with the exact laws on the realisation `coaxjax worst-case --seed S`
 uses. Not a test (minutes to hours): run once and quote its numbers (docs/stress.md).

@@ -53,13 +53,13 @@ MAX_REALISATIONS = 10_000_000
 MAX_DURATION = 3600.0
 WORKER_TIMEOUT_S = 3600.0
 BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
-# Targets of issue 9 (reported against, never assumed)
+# Throughput targets (reported against, never assumed)
 TARGET_JAX_STEPS_PER_S = 2e7
 TARGET_OVER_NUMPY = 10.0
 TARGET_OVER_NUMBA = 2.0
 TARGET_COMPILE_COLD_S = 10.0
 TARGET_COMPILE_CACHED_S = 2.0
-# Target of issue 17: the realistic loop's time per realisation-step over the ideal loop's
+# Realistic-loop target: the realistic loop's time per realisation-step over the ideal loop's
 TARGET_REALISTIC_OVER_IDEAL = 1.7
 REALISTIC_SCENARIO = "paper_realistic"
 # The realistic/ideal ratio is timed in one worker, the two loops interleaved, minimum wall
@@ -537,7 +537,7 @@ def _headline(entry: dict[str, Any]) -> dict[str, Any]:
 
 
 def _targets(per: dict[str, Any]) -> dict[str, Any]:
-    """Issue-9 targets evaluated on the measurements (JAX rate at N >= 1e4 only)."""
+    """Throughput targets evaluated on the measurements (JAX rate at N >= 1e4 only)."""
     out: dict[str, Any] = {}
     for name, h in per.items():
         big = (h["n"] or 0) >= 10_000
@@ -551,7 +551,7 @@ def _targets(per: dict[str, Any]) -> dict[str, Any]:
         if h.get("jax_over_numpy") is not None:
             t["jax_ge_10x_numpy"] = h["jax_over_numpy"] >= TARGET_OVER_NUMPY
             t["jax_ge_2x_numba"] = h["jax_over_numba"] >= TARGET_OVER_NUMBA
-        if h.get("jax_over_numba_f32") is not None:  # issue 21: JAX >= the f32 SIMD loop
+        if h.get("jax_over_numba_f32") is not None:  # JAX >= the f32 SIMD loop
             t["jax_ge_numba_f32"] = h["jax_over_numba_f32"] >= 1.0
         if h.get("realistic_time_over_ideal") is not None:
             t["realistic_le_1.7x_ideal"] = (

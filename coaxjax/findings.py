@@ -2,7 +2,7 @@
 
 A finding says that some laws (the `winners`) have the smallest (or largest) value of one metric
 among the seven. On n gust realisations shared by every law (common random numbers), it is
-decided by (DESIGN.md section 8, docs/statistics.md "Findings"):
+decided by (docs/statistics.md "Findings"):
   1. the Friedman test over the seven (blocks = realisations, `coaxjax.stats.friedman`, blocks
      with a failure dropped); without a significant Friedman test no pair is tested;
   2. the Wilcoxon signed-rank test of every pair the claim needs (each winner against each

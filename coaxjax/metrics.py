@@ -134,8 +134,8 @@ def squared_norm3(v: jnp.ndarray) -> jnp.ndarray:
     """|v|^2 of a (3, *lanes) vector, written out as v0^2 + v1^2 + v2^2.
 
     Not jnp.sum(v**2, axis=0): XLA's CPU reduce over the component axis is emitted differently
-    above about 600 lanes per device, which changed the position metrics by 1 ulp with the
-    lane count (so with the sweep's chunk size); the elementwise sum is the same code for
+    above about 600 lanes per device, which would make the position metrics differ by 1 ulp
+    with the lane count (so with the sweep's chunk size); the elementwise sum is the same code for
     every lane count and equals the reduce's bits below that size
     (tests/test_sweep.py::test_position_metrics_do_not_depend_on_the_lane_count)."""
     return v[0] ** 2 + v[1] ** 2 + v[2] ** 2
@@ -210,8 +210,9 @@ def finalize_metrics(
     l2e = jnp.sqrt(m.err2 / span) * RAD2DEG
     l2u = jnp.sqrt(m.eff2 / span)
     chat = m.tv / span
-    # A failed realisation reports NaN for every metric (DESIGN.md 8): its partial sums over a
-    # cut-short window would otherwise look small; `failed` and `failure_time` say what happened.
+    # A failed realisation reports NaN for every metric (docs/statistics.md section 2): its
+    # partial sums over a cut-short window would otherwise look small; `failed` and
+    # `failure_time` say what happened.
     nan_if_failed = lambda x: jnp.where(m.failed, jnp.nan, x)  # noqa: E731
     max_att_deg = m.max_att * RAD2DEG
     margin = jnp.minimum(1.0 - max_att_deg / max_attitude_deg, 1.0 - m.max_pos / max_position_error)

@@ -33,8 +33,8 @@ Burn-in (`scenario.burn_in` > 0, docs/closed_loop.md "Metric window"): the scan 
 t = -burn_in on the lead-in p_d(t) = p_d(0) + t p_d'(0) (the path's tangent, constant velocity:
 for a path that starts at rest, holding its start point), in the same wind and turbulence with
 every controller, filter and integrator state running, so the vehicle reaches p_d(0) with the
-path's velocity, as it used to start; metrics accumulate only from t0 >= 0, so no law is judged
-on the transient from its zero-initialised states.
+path's velocity, the state a run without burn-in starts in; metrics accumulate only from
+t0 >= 0, so no law is judged on the transient from its zero-initialised states.
 
 One control period is a chain of stages (coaxjax.loop, composed like optax.chain), each an
 (init, step) pair with its own state in the carry: guidance -> [sensors -> estimator] ->
@@ -416,8 +416,8 @@ def make_rollout(
 # 50 000, docs/performance.md). Larger batches run as sequential passes of LANE_CHUNK lanes.
 LANE_CHUNK = 4096
 # On a GPU the lanes are its threads: sequential passes of a few thousand lanes would leave most
-# of it idle, so accelerators run up to 2^20 lanes per pass (unmeasured here: no GPU was at
-# hand, benchmarks/gpu_check.sh measures it). CPU results are unaffected by this setting.
+# of it idle, so accelerators run up to 2^20 lanes per pass (chosen without a measurement;
+# benchmarks/gpu_check.sh measures it). CPU results are unaffected by this setting.
 ACCELERATOR_LANE_CHUNK = 1 << 20
 
 
@@ -483,7 +483,7 @@ def make_batch_rollout(
 
 
 def realisation_keys(seed: int, intensity_index: int, indices: jnp.ndarray) -> jnp.ndarray:
-    """Key of realisation i at intensity j from (seed, j, i) alone (DESIGN.md section 9).
+    """Key of realisation i at intensity j from (seed, j, i) alone (docs/statistics.md section 1).
 
     The same keys serve every controller and gain set: common random numbers.
     """

@@ -6,8 +6,8 @@ Every function takes plain numpy arrays of per-realisation values. Conventions:
 * Lower is better for every metric (errors, efforts, chattering), so a negative paired
   difference ``a - b`` means controller ``a`` did better than ``b`` on that gust.
 * Paired comparisons use common random numbers: entry ``i`` of every controller's array was
-  produced by the same gust realisation (same key, DESIGN.md section 9), so differences are
-  taken realisation by realisation.
+  produced by the same gust realisation (same key, docs/statistics.md section 1), so
+  differences are taken realisation by realisation.
 * Failed realisations (``failed`` mask, or a non-finite value) never enter a location
   statistic. Two-sample paired functions DROP every pair in which either side failed and
   report how many they dropped (``n_dropped``); the failures themselves are compared with

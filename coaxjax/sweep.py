@@ -1,7 +1,7 @@
 """Monte Carlo sweeps (`coaxjax sweep`): controllers x gust intensities x gain sets x
 realisations, chunked, sharded over local devices, resumable, with common random numbers.
 
-Semantics (DESIGN.md section 9):
+Semantics (docs/statistics.md section 1, docs/run_directories.md):
 * the gust key of realisation i at intensity index j is fold_in(fold_in(key(seed), j), i), so
   every controller and gain set sees the same gusts (paired comparisons) and results do not
   depend on chunk size, device count or resume point;

@@ -1,4 +1,4 @@
-"""Hostile input and faults against the CLI (issue 14): one line on stderr naming the file, key
+"""Hostile input and faults against the CLI: one line on stderr naming the file, key
 or flag, exit status 2, and every earlier output intact. Concurrency, SIGINT, SIGKILL during a
 write and damaged files are exercised with real processes (`python -m coaxjax`)."""
 
@@ -57,8 +57,10 @@ realisations = 8
 eval_every = 2
 """
 VARS = ("l2_error_roll", "l2_error_pitch", "l2_effort_roll", "rms_position_error", "failed")
-PROMPT_S = 30.0  # an interrupted run must be gone well before its chunk (minutes) would end;
-# generous because five test suites share two cores
+# an interrupted run must be gone within PROMPT_S of SIGINT, long before its chunk (minutes)
+# would end: a sweep exits 0.08 s after SIGINT at load average 4 on two cores
+# (docs/run_directories.md); 10 s leaves room for a machine far busier than that
+PROMPT_S = 10.0
 
 
 def _snapshot(out: Path) -> dict[str, bytes]:

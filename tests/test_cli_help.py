@@ -1,4 +1,4 @@
-"""`coaxjax --help` describes the tool and every command; `coaxjax --version` (issue 13)."""
+"""`coaxjax --help` describes the tool and every command; `coaxjax --version`."""
 
 from __future__ import annotations
 

@@ -108,8 +108,7 @@ def test_metrics_match_trapezoid_on_the_trajectory(scenario):
 def test_clearance_metrics_leave_the_other_metrics_bit_identical(monkeypatch):
     """Accumulating the true attitude (max_attitude, failure_margin) changes no other metric by a
     single bit: the same rollout with the attitude left out of update_metrics (its value then
-    stays 0) gives every other metric bit for bit (realistic loop, every stage on, SMC's sign;
-    the ideal loop and all seven laws were compared with the code before the change by hand)."""
+    stays 0) gives every other metric bit for bit (realistic loop, every stage on, SMC's sign)."""
     from coaxjax import metrics, rollout
 
     sc = load_scenario("paper_realistic").replace(duration=0.3, burn_in=0.0)

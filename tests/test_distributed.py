@@ -1,4 +1,4 @@
-"""Multi-process sweeps (issue 21, docs/distributed.md): two CPU processes on localhost under
+"""Multi-process sweeps (docs/distributed.md): two CPU processes on localhost under
 jax.distributed give results bit-identical to the one-process run, and a run interrupted under
 one process count resumes under the other.
 

@@ -1,4 +1,4 @@
-"""The import graph of `coaxjax` has no cycles (issue 13).
+"""The import graph of `coaxjax` has no cycles.
 
 Every `import` statement counts, module level or inside a function (a lazy import that closes a
 cycle still means two modules depend on each other). `from pkg import name` is an edge to the
@@ -102,7 +102,8 @@ def test_no_import_cycles():
 
 
 # docs/architecture.md, bottom to top. A module may import its own layer or the ones below.
-# Modules not named here (new packages) are not checked until they are added.
+# Every module must be named here (test_every_module_has_a_layer_and_a_row), by its own name or
+# its package's.
 LAYERS = (
     ("validation", "resources", "vehicle", "fastmath", "integrators", "metrics", "stats",
      "distributed",
@@ -137,3 +138,35 @@ def test_imports_point_down_the_layers():
         if layer_of(a) is not None and layer_of(b) is not None and layer_of(b) > layer_of(a)
     ]
     assert not upward, "imports against the layers of docs/architecture.md: " + ", ".join(upward)
+
+
+ARCHITECTURE = PACKAGE_DIR.parent / "docs" / "architecture.md"
+
+
+def documented(module: str, doc: str) -> bool:
+    """Whether docs/architecture.md's module map names `module`: a top-level module as
+    `name.py` (or `name/` for a package), a package's module as `pkg/name.py` or as `name` in
+    backticks on the row of `pkg/`."""
+    parts = module.split(".")[1:]
+    if len(parts) == 1:
+        return f"`{parts[0]}.py`" in doc or f"`{parts[0]}/`" in doc
+    pkg, name = parts[0], ".".join(parts[1:])
+    if f"`{pkg}/{name}.py`" in doc:
+        return True
+    rows = [ln for ln in doc.splitlines() if ln.startswith("|") and f"`{pkg}/`" in ln]
+    return any(f"`{name}`" in row or f"`{name}.py`" in row for row in rows)
+
+
+def test_every_module_has_a_layer_and_a_row():
+    """A new module fails here until LAYERS places it and docs/architecture.md describes it."""
+    mods = [m for m in module_files() if m != "coaxjax"]
+    assert not [m for m in mods if layer_of(m) is None], "modules missing from LAYERS"
+    doc = ARCHITECTURE.read_text()
+    missing = [m for m in mods if m != "coaxjax.__main__" and not documented(m, doc)]
+    assert not missing, "modules missing from docs/architecture.md's module map: " + ", ".join(
+        missing
+    )
+    # the checker can fail: an invented module is neither placed nor documented
+    assert layer_of("coaxjax.no_such_module") is None
+    assert not documented("coaxjax.no_such_module", doc)
+    assert not documented("coaxjax.tune.no_such_module", doc)

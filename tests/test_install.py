@@ -1,4 +1,4 @@
-"""The package works once installed, outside the source tree (issue 13).
+"""The package works once installed, outside the source tree.
 
 A wheel is built from a copy of the sources (offline: no build isolation, no index, no
 dependencies fetched; setuptools comes with the `test` extra), installed with

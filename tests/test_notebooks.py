@@ -2,7 +2,8 @@
 small size (coaxjax.notebooks.SMALL) in a kernel of this environment's interpreter.
 
 Executing the three notebooks takes a few minutes on two cores (XLA compilation of one closed
-loop per controller dominates); each notebook is executed once per session and shared.
+loop per controller dominates); each notebook is executed once and shared by this module's
+tests.
 """
 
 import hashlib

@@ -1,4 +1,4 @@
-"""Fair comparison (issue 18, docs/tuning.md "Budget", "Never worse", "Pareto fronts"): the
+"""Fair comparison (docs/tuning.md "Budget", "Never worse", "Pareto fronts"): the
 gradient and ES methods spend the same realisation-steps (counted where the rollout is called,
 independently of the tuner's own ledger), the returned gains are never worse than the hand
 gains on the training objective, evosax's OpenES step is the antithetic estimate of

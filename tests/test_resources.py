@@ -1,5 +1,5 @@
 """Built-in files and user paths (coaxjax.resources): a bare name is a shipped file, anything
-else resolves against the current directory, never the source tree (issue 13)."""
+else resolves against the current directory, never the source tree."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Mean wind, Taylor's hypothesis and the metric window (issue 15; docs/gusts.md "Mean wind",
+"""Mean wind, Taylor's hypothesis and the metric window (docs/gusts.md "Mean wind",
 docs/closed_loop.md "Metric window")."""
 
 from __future__ import annotations
@@ -61,7 +61,7 @@ def test_filter_time_constant_uses_reported_airspeed():
     u = u - u.mean(axis=1, keepdims=True)
     rho = np.sum(u[:, 1:] * u[:, :-1]) / np.sum(u[:, :-1] ** 2)
     expect = math.exp(-dt * rep["airspeed"] / rep["L_u"])
-    old_floor = math.exp(-dt * 2.0 / rep["L_u"])  # what the old 2 m/s floor would give
+    old_floor = math.exp(-dt * 2.0 / rep["L_u"])  # what a 2 m/s airspeed floor would give
     # sd of the lag-1 estimate ~ sqrt((1 - rho^2) / n), n = 64 * 1999 pairs: 4 sd
     tol = 4 * math.sqrt((1 - expect**2) / u[:, 1:].size) * 2  # x2: keys' means removed, bias
     assert abs(rho - expect) < tol

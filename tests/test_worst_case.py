@@ -1,6 +1,7 @@
-"""Worst-case gust search (coaxjax.worst_case, issue 19): the explicit 1-cosine model equals the
-random one, the forward-mode gradient through the loop matches central differences, the search
-beats random search at equal budget, and the written scenario replays the reported metric."""
+"""Worst-case gust search (coaxjax.worst_case, docs/stress.md): the explicit 1-cosine model
+equals the random one, the forward-mode gradient through the loop matches central differences,
+the search beats random search at equal budget, and the written scenario replays the reported
+metric."""
 
 from __future__ import annotations
 

@@ -57,7 +57,7 @@ def sign(x: jnp.ndarray, eps: float = 0.0) -> jnp.ndarray:
     """sign(x) (exact, sign(0) = 0) when eps == 0, else the boundary layer tanh(x / eps).
 
     `eps` is a static Python float closed over by the factory: exact for evaluation, smoothed
-    only while tuning (DESIGN.md section 10).
+    only while tuning (docs/tuning.md, "Boundary layer (eps) schedule").
     """
     if eps == 0.0:
         return jnp.sign(x)

@@ -3,7 +3,7 @@
 Pure functions over NamedTuple states, elementwise, so the same code differentiates one signal
 (scalars) or roll and pitch at once (leaves of shape (2,)). The signal is sampled every `dt`
 (sample-and-hold) and the differentiator integrates with explicit Euler in `n_sub` (static)
-sub-steps of dt / n_sub with the sample held (DESIGN.md section 6).
+sub-steps of dt / n_sub with the sample held (docs/controllers.md).
 
 Order 1 (paper eqs. 28-29 with kappa_0 = 1.5 L^(1/2), kappa_1 = 1.1 L):
   z0' = v0 = -1.5 L^(1/2) |z0 - f|^(1/2) sign(z0 - f) + z1

@@ -349,7 +349,8 @@ def dryden(
     scales: 'mil' (MIL-F-8785C altitude formulas) or 'uav' (Beard & McLain L_u = L_v = 200 m,
     L_w = 50 m); mean_wind: (3,) steady wind [m/s] added to the output (not scaled by intensity);
     axis_azimuth [deg]: direction of the u axis (None: along the mean wind); taylor_check:
-    whether `check_taylor` refuses V < 3 sigma_u (set false only to reproduce old set-ups);
+    whether `check_taylor` refuses V < 3 sigma_u (set false only to reproduce set-ups that
+    violate it);
     stationary_start: x_0 drawn from the stationary distribution (default) or at rest (False).
     init(key, intensity = sigma_w [m/s]) -> TurbulenceState; step -> ((3,) wind [m/s], state).
     """

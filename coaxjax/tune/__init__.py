@@ -1,4 +1,4 @@
-"""Gain auto-tuning with optax (`coaxjax tune`, DESIGN.md section 10; docs/tuning.md).
+"""Gain auto-tuning with optax (`coaxjax tune`, docs/tuning.md).
 
 Objective, per gust realisation i (units chosen so the terms are comparable, docs/tuning.md):
   c_i = L2[e_roll]^2 + L2[e_pitch]^2                                  [deg^2], eq. (54)
@@ -28,7 +28,7 @@ its own compilation. Method "es": evosax's OpenES (antithetic evolution-strategy
 the gradient of the true law, eps = 0) with the same chain as its optimizer. Every evaluation
 uses the true law; results are reported on held-out gust seeds disjoint from the training seeds.
 
-Budget (issue 18): every controller and method simulates the same number of realisation-steps
+Budget: every controller and method simulates the same number of realisation-steps
 (`TuneConfig.budget_for`; the ES runs its 2P gain sets on fewer gusts per step), counted where
 the rollout is called; the returned gains are the better of the hand gains and the final
 iterate on the training objective. `pareto`: error-effort fronts over K effort weights.

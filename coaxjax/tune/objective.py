@@ -101,7 +101,7 @@ def make_cost(
     (`make_batch_rollout` accepts an (N,) intensity). With population=True the gains carry a
     leading axis of S gain sets and the S x J x N (gain set, realisation) pairs are the lanes
     (gains per lane, `gains_axis=0`); the Evaluation's leaves then lead with S.
-    vmap_intensities=True is the former layout (a vmap over the J intensities of N-lane
+    vmap_intensities=True is the alternative layout (a vmap over the J intensities of N-lane
     rollouts), kept to measure the difference (docs/tuning.md, "Intensity per lane").
     f.ledger (SpendLedger) counts the realisation-steps each trace simulates.
     """
