@@ -170,25 +170,45 @@ def crude_monte_carlo(
 
 
 def _open_run(out: Path, settings: dict[str, Any], resume: bool, overwrite: bool) -> None:
-    """Check that `out` (locked) may take this run: empty, or --overwrite (cleared), or
-    --resume of a run with the same settings (DIR/run.json)."""
+    """Check that `out` (locked) may take this run: empty, or --overwrite of a run of the same
+    command (its files removed, nothing else), or --resume of a run with the same settings
+    (DIR/run.json)."""
     import shutil
 
     from coaxjax import results, rundir
+    from coaxjax.controllers import CONTROLLERS
 
     run_file = out / "run.json"
     if rundir.holds_run(out):
         if overwrite:
+            if _run_command(run_file) != settings["command"]:
+                command = settings["command"]
+                raise ConfigError("--overwrite", "", f"{out} holds no coaxjax {command} run "
+                                  f"({run_file} missing or of another command): nothing in it "
+                                  "is deleted; choose another --out")  # fmt: skip
+            # only what this command writes: run.json, summary.*, one folder per controller
             for p in out.iterdir():
-                if p.name != rundir.LOCK_NAME:
-                    shutil.rmtree(p) if p.is_dir() else p.unlink()
+                if p.is_dir() and not p.is_symlink() and p.name in CONTROLLERS:
+                    shutil.rmtree(p)
+                elif p.name in ("run.json", "summary.json", "summary.md") and p.is_file():
+                    p.unlink()
         elif not resume:
             raise ConfigError("--out", "", f"{out} already holds a run; use --resume to continue "
                               "it or --overwrite to replace it")  # fmt: skip
         elif not run_file.is_file() or json.loads(run_file.read_text()) != settings:
             raise ConfigError("--resume", "", f"{out} holds a run with other settings (see "
                               f"{run_file}); use --overwrite or another --out")  # fmt: skip
+    rundir.remove_stale_temporaries(out)  # of a killed write; only once the run goes ahead
     results.write_json(run_file, settings)
+
+
+def _run_command(run_file: Path) -> str | None:
+    """The `command` recorded in a run.json, or None where there is no readable one."""
+    try:
+        data = json.loads(run_file.read_text())
+    except (OSError, ValueError):
+        return None
+    return data.get("command") if isinstance(data, dict) else None
 
 
 def _per_controller(out: Path, names: Sequence[str], compute: Callable[[str, Path], dict]):

@@ -6,9 +6,13 @@ Contract:
   ancestor that is a file); raises ConfigError otherwise.
 * `lock(DIR)`: context manager holding an exclusive `flock` on DIR/.coaxjax.lock for the whole
   run. A second run into DIR is refused with ConfigError naming DIR. The kernel drops the lock
-  when the process dies (SIGKILL included), so a lock is never stale. On entry, the temporary
-  files `.<name>.*.tmp` that an atomic write killed midway left behind (results.atomic_path)
-  are removed: with the lock held no other writer can own them.
+  when the process dies (SIGKILL included), so a lock is never stale. The lock file is opened
+  without following a symbolic link and must be a regular file with one link: the pid written
+  into it can never land in a file it points to.
+* `remove_stale_temporaries(DIR)`: the temporary files `.<name>.<8 random>.tmp` that an atomic
+  write killed midway left behind (results.atomic_path); a caller removes them with the lock
+  held (no other writer can own them then) and only once it has decided to run, never before
+  refusing a directory.
 * `holds_run(DIR)`: whether DIR already holds outputs (anything but the lock file).
 * `file_digest(path)`: sha256 of a file's bytes (fingerprints of input files, chunk checksums).
 """
@@ -20,6 +24,8 @@ import errno
 import fcntl
 import hashlib
 import os
+import re
+import stat
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -27,6 +33,14 @@ from coaxjax.validation import ConfigError
 
 LOCK_NAME = ".coaxjax.lock"
 TMP_PATTERN = ".*.tmp"  # results.atomic_path: mkstemp(prefix=f".{name}.", suffix=".tmp")
+# the names mkstemp gives (tempfile's 8 characters from [a-z0-9_]): a user's own ".draft.tmp"
+# or "x.tmp" is not one of them
+_TMP_NAME = re.compile(r"\..+\.[a-z0-9_]{8}\.tmp")
+
+
+def is_temporary(path: Path) -> bool:
+    """Whether `path`'s name is one that results.atomic_path gives its temporary files."""
+    return _TMP_NAME.fullmatch(path.name) is not None
 
 
 def check_out(path: str | Path, flag: str = "--out") -> Path:
@@ -45,14 +59,15 @@ def holds_run(out: Path) -> bool:
     """True when `out` exists and holds anything besides the lock file and stale .tmp files."""
     if not out.is_dir():
         return False
-    return any(p.name != LOCK_NAME and not p.match(TMP_PATTERN) for p in out.iterdir())
+    return any(p.name != LOCK_NAME and not is_temporary(p) for p in out.iterdir())
 
 
 def remove_stale_temporaries(out: Path) -> list[Path]:
-    """Delete the `.<name>.*.tmp` files under `out` (call only with the lock held)."""
+    """Delete atomic_path's temporary files under `out` (call only with the lock held, once
+    the run is not refused)."""
     removed = []
     for p in sorted(out.rglob(TMP_PATTERN)):
-        if p.is_file() and p.name != LOCK_NAME:
+        if is_temporary(p) and p.is_file() and not p.is_symlink():
             p.unlink(missing_ok=True)
             removed.append(p)
     return removed
@@ -60,16 +75,33 @@ def remove_stale_temporaries(out: Path) -> list[Path]:
 
 @contextlib.contextmanager
 def lock(out: Path, flag: str = "--out") -> Iterator[Path]:
-    """Create `out`, hold an exclusive lock on it while the block runs, clean stale .tmp files.
+    """Create `out` and hold an exclusive lock on it while the block runs.
 
-    Raises ConfigError(flag) when another process holds the lock (a run in progress).
+    Raises ConfigError(flag) when another process holds the lock (a run in progress), or when
+    DIR/.coaxjax.lock is a symbolic link, not a regular file, or has other hard links.
     """
     out = check_out(out, flag)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise ConfigError(flag, "", f"cannot create {out}: {err.strerror}") from None
-    fd = os.open(out / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+    path = out / LOCK_NAME
+    try:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK, 0o644)
+    except OSError as err:
+        why = (
+            "is a symbolic link"
+            if err.errno == errno.ELOOP
+            else f"cannot be opened: {err.strerror}"
+        )
+        raise ConfigError(flag, "", f"{path} {why}; coaxjax writes its lock only into a file of "
+                          "its own: remove it") from None  # fmt: skip
+    st = os.fstat(fd)
+    if not stat.S_ISREG(st.st_mode) or st.st_nlink != 1:
+        os.close(fd)
+        what = "is not a regular file" if not stat.S_ISREG(st.st_mode) else "has other hard links"
+        raise ConfigError(flag, "", f"{path} {what}; coaxjax writes its lock only into a file of "
+                          "its own: remove it")  # fmt: skip
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -85,7 +117,6 @@ def lock(out: Path, flag: str = "--out") -> Iterator[Path]:
             ) from None
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
-        remove_stale_temporaries(out)
         yield out
     finally:
         os.close(fd)  # releases the flock

@@ -504,12 +504,13 @@ def _run_locked(
     group: ProcessGroup = SINGLE,
 ) -> dict[str, Any]:
     from coaxjax import distributed, results
-    from coaxjax.rundir import file_digest
+    from coaxjax.rundir import file_digest, remove_stale_temporaries
 
     warnings: list[str] = []
     cache = out / CHUNK_DIR / spec.fingerprint()
     manifest_path = cache / "manifest.json"
-    manifest = _prepare_cache(spec, out, cache, resume, overwrite, warnings)
+    manifest = _prepare_cache(spec, out, cache, resume, overwrite, warnings)  # or refuse
+    remove_stale_temporaries(out)  # of a killed write; only once the run goes ahead
     spec = dataclasses.replace(spec, chunk_size=int(manifest["chunk_size"]))
     _merge_parts(cache, manifest, spec.fingerprint(), warnings)  # of an interrupted run
     _drop_damaged_chunks(spec, cache, manifest, warnings)

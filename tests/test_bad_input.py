@@ -289,6 +289,78 @@ def test_overwrite_replaces_a_finished_run(finished, sweep_file, tmp_path, capsy
     assert load_results(out).attrs["seed"] == 4
 
 
+@pytest.mark.parametrize("command", ["sweep", "tune"])
+def test_a_symlinked_lock_is_refused_and_its_target_untouched(command, sweep_file, tmp_path,
+                                                              capsys):  # fmt: skip
+    victim = tmp_path / "victim.txt"
+    victim.write_text("data\n")
+    out = tmp_path / "d"
+    out.mkdir()
+    (out / LOCK_NAME).symlink_to(victim)
+    if command == "sweep":
+        argv = ["sweep", sweep_file, "--out", out]
+    else:
+        cfg = tmp_path / "tune.toml"
+        cfg.write_text(TUNE)
+        argv = ["tune", "--controller", "pd", "--config", cfg, "--out", out]
+    rc, err = _cli(capsys, *argv)
+    assert rc == 2
+    _one_line(err, "--out", LOCK_NAME, "symbolic link")
+    assert victim.read_text() == "data\n"
+    # a hard link to the victim is refused the same way (the lock would be the victim itself)
+    (out / LOCK_NAME).unlink()
+    (out / LOCK_NAME).hardlink_to(victim)
+    rc, err = _cli(capsys, *argv)
+    assert rc == 2
+    _one_line(err, "--out", "hard links")
+    assert victim.read_text() == "data\n"
+
+
+def test_a_refused_run_deletes_none_of_the_users_tmp_files(finished, sweep_file, tmp_path,
+                                                           capsys):  # fmt: skip
+    out = tmp_path / "o"
+    shutil.copytree(finished, out)
+    mine = [out / ".draft.tmp", out / "sub" / "x.tmp"]
+    mine[1].parent.mkdir()
+    for p in mine:
+        p.write_text("mine")
+    rc, err = _cli(capsys, "sweep", sweep_file, "--out", out)  # no --resume: refused
+    assert rc == 2
+    _one_line(err, "already holds a run")
+    assert all(p.read_text() == "mine" for p in mine)
+    # a run that goes ahead removes only the temporaries of an atomic write (8 random chars)
+    stale = out / ".summary.json.ab12cd_9.tmp"
+    stale.write_text("half")
+    rc, err = _cli(capsys, "sweep", sweep_file, "--out", out, "--resume")
+    assert rc == 0, err
+    assert not stale.exists() and all(p.read_text() == "mine" for p in mine)
+
+
+def test_rare_event_overwrite_deletes_only_its_own_files(tmp_path, capsys):
+    from coaxjax import rare_study
+
+    out = tmp_path / "thesis"
+    out.mkdir()
+    (out / "thesis.tex").write_text("mine")
+    argv = ["rare-event", "--controller", "pd", "--duration", "0.5", "--burn-in", "0",
+            "--intensity", "light", "--event", "failed", "--out", out, "--overwrite"]  # fmt: skip
+    rc, err = _cli(capsys, *argv)
+    assert rc == 2
+    _one_line(err, "--overwrite", "holds no coaxjax rare-event run", "nothing in it is deleted")
+    assert (out / "thesis.tex").read_text() == "mine"
+    # over a run of its own: its controller folders, run.json and summary go, the rest stays
+    results.write_json(out / "run.json", {"command": "rare-event"})
+    (out / "pd").mkdir()
+    (out / "pd" / "result.json").write_text("{}")
+    (out / "summary.json").write_text("{}")
+    (out / "notes").mkdir()
+    settings = {"command": "rare-event", "controllers": ["pd"]}
+    rare_study._open_run(out, settings, resume=False, overwrite=True)
+    assert not (out / "pd").exists() and not (out / "summary.json").exists()
+    assert (out / "thesis.tex").read_text() == "mine" and (out / "notes").is_dir()
+    assert json.loads((out / "run.json").read_text()) == settings
+
+
 # ----------------------------------------------------------------------------- 4. seed ranges
 
 SEED_CASES = [

@@ -308,7 +308,7 @@ def run_tune(
     pareto (--pareto K) or a [pareto] table in the config: the Pareto study instead
     (coaxjax.tune.pareto.run_pareto: every controller at K effort weights).
     """
-    from coaxjax.rundir import check_out, holds_run, lock
+    from coaxjax.rundir import check_out, holds_run, lock, remove_stale_temporaries
     from coaxjax.simulate import resolve_controllers
 
     cfg = load_tune_config(config, iterations, realisations, pareto)
@@ -348,6 +348,7 @@ def run_tune(
                     "checkpoint made with another tuning config, budget or "
                     "start gains; rerun with the same options, or with --overwrite",
                 )
+        remove_stale_temporaries(out)  # of a killed write; only once the run goes ahead
         if cfg.pareto_weights:
             summary = run_pareto(cfg, names, out, resume, progress, max_iterations, tune_controller)
         else:

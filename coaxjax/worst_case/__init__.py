@@ -300,7 +300,7 @@ def run_worst_case(
     from coaxjax import controllers as ctl
     from coaxjax import results
     from coaxjax.config import load_scenario
-    from coaxjax.rundir import holds_run, lock
+    from coaxjax.rundir import holds_run, lock, remove_stale_temporaries
     from coaxjax.simulate import resolve_controllers, resolve_gains, write_trajectories
     from coaxjax.worker import call_interruptibly
 
@@ -326,6 +326,7 @@ def run_worst_case(
         if holds_run(out) and not (resume or overwrite):
             raise ConfigError("--out", "", f"{out} already holds a run; continue it with "
                               "--resume or replace it with --overwrite")  # fmt: skip
+        remove_stale_temporaries(out)  # of a killed write; only once the run goes ahead
         # --overwrite recomputes every controller and replaces its files one by one (as tune
         # does): the old results stay until the new ones are written
         done_dir = out / "controllers"
