@@ -21,7 +21,8 @@ extrapolated.
 Each implementation runs in its own fresh subprocess (`python -m coaxjax.bench --worker ...`),
 so peak memory is the subprocess's peak resident set (`resource.getrusage`, maxrss) and the
 JAX compile times are honest: "cold" compiles into an empty persistent compilation cache
-(DIR/jax_cache, `jax_persistent_cache_min_compile_time_secs = 0`), "cached" is a second fresh
+(a temporary directory of its own outside DIR, removed afterwards; nothing in DIR is deleted;
+`jax_persistent_cache_min_compile_time_secs = 0`), "cached" is a second fresh
 process compiling the same function from that cache. Compile time is lowering + XLA
 compilation of `jit(make_batch_rollout)` for one N.
 """
@@ -36,6 +37,7 @@ import resource
 import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 from types import ModuleType
@@ -450,7 +452,8 @@ def run_bench(
     if baselines:
         check_baselines()
     out = Path(out)
-    cache_dir = out / "jax_cache"
+    # the cold compile's empty cache: a directory of the benchmark's own, never one in DIR
+    cache_dir = Path(tempfile.mkdtemp(prefix="coaxjax-bench-jax-cache-"))
     before = machine_info()
     t_start = time.perf_counter()
     per: dict[str, Any] = {}

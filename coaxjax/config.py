@@ -249,8 +249,9 @@ def parse_intensities(
 ) -> tuple[list[float], list[str]]:
     """A study file's list of gust intensities (numbers [m/s] or preset names of `gust`) ->
     (values [m/s], labels: the preset name or the number as written). Each entry is checked
-    and capped by `gusts.resolve_intensity`; Taylor's hypothesis at the scenario's mean wind
-    is the caller's (`Scenario.check_intensity`). ConfigError names `key[i]`."""
+    and capped by `gusts.resolve_intensity`, and no intensity may appear twice (a preset and its
+    value count as the same); Taylor's hypothesis at the scenario's mean wind is the caller's
+    (`Scenario.check_intensity`). ConfigError names `key[i]`."""
     if not isinstance(raw, list) or not raw:
         raise ConfigError(path, key, "must be a non-empty list of numbers [m/s] or preset names")
     values, labels = [], []
@@ -258,6 +259,10 @@ def parse_intensities(
         if not isinstance(v, str):
             as_float(v, path, f"{key}[{i}]")  # a number or a preset name, nothing else
         value = float(resolve_intensity(gust, v, path, f"{key}[{i}]"))  # capped: MAX_INTENSITY
+        if value in values:  # a second cell of the same intensity would only repeat the first
+            j = values.index(value)
+            raise ConfigError(path, f"{key}[{i}]", f"{v!r} is {value:g} m/s, the intensity of "
+                              f"{key}[{j}] ({raw[j]!r}): give each intensity once")  # fmt: skip
         values.append(value)
         labels.append(v if isinstance(v, str) else f"{value:g}")
     return values, labels

@@ -574,6 +574,17 @@ def test_intensity_has_one_ceiling(argv, key, tmp_path, capsys):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("dup", ["[0.5, 0.5]", '["light", 0.7716666666666667]'])
+def test_an_intensity_given_twice_is_refused(dup, tmp_path, capsys):
+    path = tmp_path / "s.toml"
+    path.write_text(SWEEP.replace('[0.0, "light"]', dup))
+    out = tmp_path / "o"
+    rc, err = _cli(capsys, "sweep", path, "--out", out)
+    assert rc == 2
+    _one_line(err, str(path), "sweep.intensities[1]", "sweep.intensities[0]", "once")
+    assert not out.exists()
+
+
 # ------------------------------------------------------------------------------- 10. --out
 
 

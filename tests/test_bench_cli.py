@@ -16,6 +16,8 @@ from coaxjax.cli import main
 @pytest.fixture(scope="module")
 def bench_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench")
+    (out / "jax_cache").mkdir()  # a user's own folder in DIR: the benchmark must not touch it
+    (out / "jax_cache" / "mine.txt").write_text("mine")
     argv = [
         "bench",
         "--realisations",
@@ -54,6 +56,8 @@ def test_bench_writes_summary_with_three_rates(bench_run):
     # the cold run filled the persistent compilation cache that the second process read
     assert pd["details"]["jax"]["cache_entries"] > 0
     assert pd["compile_cold_s"] > 0 and pd["compile_cached_s"] > 0
+    # the cold cache is a directory of its own: nothing of DIR's was deleted
+    assert (out / "jax_cache" / "mine.txt").read_text() == "mine"
     assert pd["jax_peak_rss_mb"] > 0
     # baselines never run more steps than the JAX horizon (10 control steps here)
     assert all(r["steps"] <= 10 for r in pd["details"]["numpy"]["rows"])
