@@ -141,7 +141,7 @@ def _process_group(a: argparse.Namespace):
     if not a.distributed:
         given = [f for f, v in flags.items() if v is not None]
         if given:
-            raise UsageError(f"coaxjax {a.command}: {given[0]} needs --distributed")
+            raise UsageError(f"{given[0]} needs --distributed")
         return distributed.SINGLE
     return distributed.initialize(a.coordinator, a.num_processes, a.process_id)
 

@@ -502,7 +502,13 @@ def resolve_wind(
     try:
         gust_parameters(gust, intensity, **opts)
     except ConfigError as err:
-        k = key if err.key == "airspeed" else "gust." + err.key if err.key else "gust"
+        # the key the user wrote: the altitude comes from [path] unless [gust] sets its own
+        if err.key == "airspeed":
+            k = key
+        elif err.key == "altitude" and "altitude" not in options:
+            k = "path.altitude"
+        else:
+            k = "gust." + err.key if err.key else "gust"
         raise ConfigError(source, k, err.message) from None
     check_taylor(gust, intensity, source, key, **opts)
     return out

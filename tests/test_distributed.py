@@ -181,6 +181,7 @@ def test_bad_distributed_flags(argv, needle, sweep_file, tmp_path, capsys):
     assert main(["sweep", str(sweep_file), "--out", str(tmp_path / "o"), *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert needle in err and len(err.splitlines()) == 1, err
+    assert err.startswith("coaxjax sweep: ") and err.count("coaxjax sweep:") == 1, err
     assert not (tmp_path / "o").exists()
 
 

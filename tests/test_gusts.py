@@ -620,3 +620,21 @@ def test_make_gust_rejects_unknown_names_and_options():
         make_gust("dryden", dt=0.01, frequency=2.0)
     with pytest.raises(ConfigError, match="analytic_psd"):
         analytic_psd("step", [1.0], intensity=1.0)
+
+
+@pytest.mark.parametrize("own", [False, True])
+def test_a_scenario_altitude_error_names_the_key_that_set_it(own):
+    """The turbulence takes its altitude from [path] unless [gust] sets one: the message names
+    whichever the file wrote."""
+    from coaxjax.config import scenario_from_dict
+    from coaxjax.resources import resolve_path
+    from coaxjax.validation import load_toml
+
+    data = load_toml(resolve_path("paper", "scenarios"))
+    data["path"]["altitude"] = 500.0  # above the MIL-F-8785C low-altitude model
+    if own:
+        data["gust"]["altitude"] = 400.0
+    with pytest.raises(ConfigError) as info:
+        scenario_from_dict(data, "x.toml")
+    assert info.value.key == ("gust.altitude" if own else "path.altitude"), str(info.value)
+    assert "low-altitude" in str(info.value)
