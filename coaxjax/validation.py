@@ -61,6 +61,10 @@ def get_table(table: Mapping[str, Any], key: str, source: Any, prefix: str = "")
     return value
 
 
+FLOAT32_MAX = 3.4028234663852886e38  # numpy.finfo(numpy.float32).max
+FLOAT32_TINY = 1.1754943508222875e-38  # the smallest normal float32 (XLA flushes subnormals)
+
+
 def as_float(
     value: Any,
     source: Any,
@@ -70,8 +74,11 @@ def as_float(
     nonnegative: bool = False,
     low: float | None = None,
     high: float | None = None,
+    float32: bool = False,
 ) -> float:
-    """A finite float, with optional sign and range checks."""
+    """A finite float, with optional sign and range checks. float32: the value is used in
+    float32 (gains, tuning weights), so it must be 0 or a normal float32 number: |x| between
+    FLOAT32_TINY and FLOAT32_MAX (a larger one becomes inf, a smaller one is flushed to 0)."""
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ConfigError(source, key, f"must be a number, got {type(value).__name__} {value!r}")
     value = float(value)
@@ -85,6 +92,10 @@ def as_float(
         raise ConfigError(source, key, f"must be >= {low}, got {value}")
     if high is not None and value > high:
         raise ConfigError(source, key, f"must be <= {high}, got {value}")
+    if float32 and value != 0.0 and not FLOAT32_TINY <= abs(value) <= FLOAT32_MAX:
+        raise ConfigError(source, key, f"must be representable in float32, the precision it is "
+                          f"used in (0 or {FLOAT32_TINY:.4g} <= |x| <= {FLOAT32_MAX:.4g}), got "
+                          f"{value:g}")  # fmt: skip
     return value
 
 

@@ -548,6 +548,30 @@ def test_gains_file_without_the_controller(tmp_path, capsys):
     assert _snapshot(out) == {"keep.txt": b"precious"}
 
 
+@pytest.mark.parametrize("value", [1e40, 1e-50])
+def test_a_gain_outside_float32_is_refused(value, tmp_path, capsys):
+    """Gains run in float32: 1e40 would be inf and 1e-50 (which passes "> 0") would be 0."""
+    gains = tmp_path / "g.toml"
+    d = ctl.gains_to_dict("pd", ctl.default_gains("pd"))
+    d["pd"]["roll"]["kp"] = value
+    results.write_toml(gains, d)
+    out = tmp_path / "o"
+    rc, err = _cli(capsys, "simulate", "--controller", "pd", "--gains", gains, "--out", out)
+    assert rc == 2
+    _one_line(err, str(gains), "pd.roll.kp", "representable in float32")
+    assert not out.exists()
+
+
+def test_a_tuning_weight_outside_float32_is_refused_before_anything_is_written(tmp_path, capsys):
+    cfg = tmp_path / "t.toml"
+    cfg.write_text(TUNE + "[objective]\nlambda_effort = 1e300\n")
+    out = tmp_path / "o"
+    rc, err = _cli(capsys, "tune", "--controller", "pd", "--config", cfg, "--out", out)
+    assert rc == 2
+    _one_line(err, str(cfg), "objective.lambda_effort", "representable in float32")
+    assert not out.exists()
+
+
 # ---------------------------------------------------------------------- 9. intensity ceiling
 
 

@@ -43,7 +43,7 @@ def _parse_axes(table: Mapping[str, Any], gains_cls: type, source: Any, prefix: 
             key = f"{prefix}{axis}.{f}"
             if f not in sub:
                 raise ConfigError(source, key, f"missing gain (need: {', '.join(fields)})")
-            values[f][i] = as_float(sub[f], source, key, positive=True)
+            values[f][i] = as_float(sub[f], source, key, positive=True, float32=True)
     return gains_cls(**{f: jnp.asarray(values[f], jnp.float32) for f in fields})
 
 

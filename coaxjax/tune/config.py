@@ -209,7 +209,8 @@ def load_tune_config(
 
     def num(table: str, key: str, field: str | None = None, **kw: Any) -> float:
         default = dflt[field or key].default if table != "objective" else getattr(odflt, key)
-        return as_float(t[table].get(key, default), path, f"{table}.{key}", **kw)
+        # every tuning number enters the float32 computation
+        return as_float(t[table].get(key, default), path, f"{table}.{key}", float32=True, **kw)
 
     def integer(table: str, key: str, field: str | None = None, minimum: int = 1) -> int:
         value = t[table].get(key, dflt[field or key].default)
