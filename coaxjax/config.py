@@ -194,8 +194,17 @@ class Scenario:
         return self.replace(gust=gust, gust_options=opts, gust_noise_file=None)
 
     def with_burn_in(self, value: Any, source: Any, key: str) -> Scenario:
-        """The scenario with burn-in `value` [s] (>= 0, a whole multiple of gust_dt)."""
+        """The scenario with burn-in `value` [s] (>= 0, a whole multiple of gust_dt, at most
+        MAX_CONTROL_STEPS control steps, the bound of the flight itself)."""
         value = as_float(value, source, key, nonnegative=True)
+        if value / self.control_dt > MAX_CONTROL_STEPS:
+            raise ConfigError(
+                source,
+                key,
+                f"{value:g} s is {value / self.control_dt:.3g} control steps of "
+                f"{self.control_dt:g} s; at most {MAX_CONTROL_STEPS:.0e} allowed (burn_in <= "
+                f"{MAX_CONTROL_STEPS * self.control_dt:g} s)",
+            )
         blocks = value / self.gust_dt
         if abs(blocks - round(blocks)) > 1e-6:
             raise ConfigError(
@@ -355,7 +364,9 @@ def scenario_from_dict(data: Mapping[str, Any], source: Any) -> Scenario:
     gdt = fields.get("gust_dt", Scenario.gust_dt)
     check_duration(duration, dt, gdt, fields.get("t0", 0.0), source, "scenario.duration")
     if "burn_in" in fields:
-        burn = Scenario(gust_dt=gdt).with_burn_in(fields["burn_in"], source, "scenario.burn_in")
+        burn = Scenario(gust_dt=gdt, control_dt=dt).with_burn_in(
+            fields["burn_in"], source, "scenario.burn_in"
+        )
         fields["burn_in"] = burn.burn_in
 
     path = get_table(data, "path", source)

@@ -438,6 +438,32 @@ def test_duration_limits_are_the_scenarios(command, value, fragment, tmp_path, c
     assert _snapshot(out) == {"keep.txt": b"precious"}
 
 
+@pytest.mark.parametrize("command", ["sweep", "tune", "rare-event", "scenario"])
+def test_burn_in_has_the_durations_bound(command, tmp_path, capsys):
+    """1e9 s of burn-in (1e12 control steps) overflowed the step counter or aborted XLA."""
+    path = tmp_path / "b.toml"
+    if command == "sweep":
+        path.write_text(SWEEP.replace("burn_in = 0.5", "burn_in = 1e9"))
+        argv, where = ["sweep", path], (str(path), "sweep.burn_in")
+    elif command == "tune":
+        path.write_text(TUNE.replace("burn_in = 0.5", "burn_in = 1e9"))
+        argv = ["tune", "--controller", "pd", "--config", path]
+        where = (str(path), "tuning.burn_in")
+    elif command == "rare-event":
+        argv = ["rare-event", "--controller", "pd", "--intensity", "light", "--event", "failed",
+                "--burn-in", "1e9"]  # fmt: skip
+        where = ("--burn-in",)
+    else:
+        text = (Path(__file__).parents[1] / "configs" / "scenarios" / "paper.toml").read_text()
+        path.write_text(text.replace("burn_in = 5.0", "burn_in = 1e9"))
+        argv, where = ["simulate", "--controller", "pd", "--config", path], ("scenario.burn_in",)
+    out = tmp_path / "o"
+    rc, err = _cli(capsys, *argv, "--out", out)
+    assert rc == 2
+    _one_line(err, *where, "control steps", "at most 1e+07")
+    assert not out.exists()
+
+
 def test_scenario_duration_uses_the_same_check(tmp_path, capsys):
     path = tmp_path / "s.toml"
     path.write_text("[scenario]\nduration = 1e12\n")
