@@ -407,6 +407,8 @@ def scenario_from_dict(data: Mapping[str, Any], source: Any) -> Scenario:
     fields |= resolve_wind(
         data, source, name, intensity, gust.get("intensity"), options, fields["path"].altitude
     )
+    if name == "one_minus_cosine" and "onset" in options:
+        _check_onset(options["onset"], fields.get("burn_in", 0.0), duration, source)
 
     for table, cls, key in (
         ("outer_loop", guidance.OuterLoopGains, "outer_loop"),
@@ -523,6 +525,19 @@ def resolve_wind(
         raise ConfigError(source, k, err.message) from None
     check_taylor(gust, intensity, source, key, **opts)
     return out
+
+
+def _check_onset(onset: Any, burn_in: float, duration: float, source: Any) -> None:
+    """A 1-cosine onset interval [s] (counted from the start of the run, burn-in included) must
+    start inside the run: a gust drawn to start after it never acts, and a search over that
+    interval would report a worst gust that never happens."""
+    end = burn_in + duration
+    lo, hi = (float(v) for v in onset)
+    if hi >= end:
+        raise ConfigError(source, "gust.onset", f"[{lo:g}, {hi:g}] s reaches past the end of the "
+                          f"run at {end:g} s (burn-in {burn_in:g} s + duration {duration:g} s; "
+                          "the onset counts from the start of the run): every onset must be "
+                          f"below {end:g} s")  # fmt: skip
 
 
 def default_scenario() -> Scenario:

@@ -635,6 +635,22 @@ def test_an_intensity_given_twice_is_refused(dup, tmp_path, capsys):
     assert not out.exists()
 
 
+def test_a_1_cosine_onset_after_the_run_is_refused(tmp_path, capsys):
+    """onset [6, 13] s in a 2.5 s run (no burn-in): a search would report a gust that never
+    acts. The onset counts from the start of the run, burn-in included."""
+    text = Path(__file__).parents[1] / "configs" / "scenarios" / "worst_case_realistic.toml"
+    path = tmp_path / "wc.toml"
+    path.write_text(text.read_text().replace("duration = 10.0", "duration = 2.5")
+                    .replace("burn_in = 5.0", "burn_in = 0.0"))  # fmt: skip
+    out = tmp_path / "o"
+    argv = ["worst-case", "--controller", "pd", "--gust", "one_minus_cosine", "--config", path,
+            "--budget", "8", "--out", out]  # fmt: skip
+    rc, err = _cli(capsys, *argv)
+    assert rc == 2
+    _one_line(err, str(path), "gust.onset", "past the end of the run at 2.5 s")
+    assert not out.exists()
+
+
 # ------------------------------------------------------------------------------- 10. --out
 
 
