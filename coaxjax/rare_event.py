@@ -204,8 +204,11 @@ def subset_simulation(
         levels[-1]["scale"] = float(lam)
     cov = math.sqrt(delta2)
     ev = _take_events(u, aux, y, threshold, keep_events)
+    ci = lognormal_ci(prob, cov)
+    if not converged:  # prob estimates P(Y > b_last) >= P(Y > b): only an upper bound on P
+        ci = (0.0, ci[1])
     return Estimate(
-        float(prob), cov, lognormal_ci(prob, cov), sims, "subset", converged, levels, *ev,
+        float(prob), cov, ci, sims, "subset", converged, levels, *ev,
         {"cov_correlated_levels": delta_sum, "samples_per_level": n, "p0": p0},
     )  # fmt: skip
 

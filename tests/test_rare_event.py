@@ -82,6 +82,11 @@ def test_subset_budget_stops_with_an_upper_estimate():
     e = subset_simulation(linear(unit_vector(10)), make_draw(0, 10), beta, n=500, budget=1500)
     assert not e.converged and e.simulations <= 1500
     assert e.probability == pytest.approx(0.1**3)  # P(Y > b_3) >= P(Y > beta)
+    # no sample reached the event: its CI starts at 0 and ends at the upper estimate's bound
+    assert e.ci[0] == 0.0 and e.ci[1] > e.probability
+    # an impossible event (a bound no response can reach) is never given a CI above 0
+    never = subset_simulation(linear(unit_vector(10)), make_draw(1, 10), 1e30, n=500, budget=1500)
+    assert not never.converged and never.ci[0] == 0.0
 
 
 def test_cross_entropy_is_unbiased_on_a_normal_tail():
