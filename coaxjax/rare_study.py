@@ -169,15 +169,14 @@ def crude_monte_carlo(
 # --- run directories (per-controller resume) -----------------------------------------------
 
 
-def _open_run(out: Path, settings: dict[str, Any], resume: bool, overwrite: bool) -> None:
+def _open_run(out: Path, settings: dict[str, Any], resume: bool, overwrite: bool) -> list[str]:
     """Check that `out` (locked) may take this run: empty, or --overwrite of a run of the same
     command (its files removed, nothing else), or --resume of a run with the same settings
-    (DIR/run.json)."""
-    import shutil
-
+    (DIR/run.json; a damaged one: the run starts over, with a warning). Returns the
+    warnings."""
     from coaxjax import results, rundir
-    from coaxjax.controllers import CONTROLLERS
 
+    warnings: list[str] = []
     run_file = out / "run.json"
     if rundir.holds_run(out):
         if overwrite:
@@ -186,20 +185,33 @@ def _open_run(out: Path, settings: dict[str, Any], resume: bool, overwrite: bool
                 raise ConfigError("--overwrite", "", f"{out} holds no coaxjax {command} run "
                                   f"({run_file} missing or of another command): nothing in it "
                                   "is deleted; choose another --out")  # fmt: skip
-            # only what this command writes: run.json, summary.*, one folder per controller
-            for p in out.iterdir():
-                if p.is_dir() and not p.is_symlink() and p.name in CONTROLLERS:
-                    shutil.rmtree(p)
-                elif p.name in ("run.json", "summary.json", "summary.md") and p.is_file():
-                    p.unlink()
+            _remove_own_files(out)
         elif not resume:
             raise ConfigError("--out", "", f"{out} already holds a run; use --resume to continue "
                               "it or --overwrite to replace it")  # fmt: skip
+        elif run_file.is_file() and _run_command(run_file) is None:  # unreadable: start over
+            warnings.append(f"{run_file}: damaged; every controller is computed again")
+            _remove_own_files(out)
         elif not run_file.is_file() or json.loads(run_file.read_text()) != settings:
             raise ConfigError("--resume", "", f"{out} holds a run with other settings (see "
                               f"{run_file}); use --overwrite or another --out")  # fmt: skip
     rundir.remove_stale_temporaries(out)  # of a killed write; only once the run goes ahead
     results.write_json(run_file, settings)
+    return warnings
+
+
+def _remove_own_files(out: Path) -> None:
+    """What rare-event and envelope write into DIR: run.json, summary.*, one folder per
+    controller; nothing else in DIR is touched."""
+    import shutil
+
+    from coaxjax.controllers import CONTROLLERS
+
+    for p in out.iterdir():
+        if p.is_dir() and not p.is_symlink() and p.name in CONTROLLERS:
+            shutil.rmtree(p)
+        elif p.name in ("run.json", "summary.json", "summary.md") and p.is_file():
+            p.unlink()
 
 
 def _run_command(run_file: Path) -> str | None:
@@ -211,8 +223,11 @@ def _run_command(run_file: Path) -> str | None:
     return data.get("command") if isinstance(data, dict) else None
 
 
-def _per_controller(out: Path, names: Sequence[str], compute: Callable[[str, Path], dict]):
-    """result.json of each controller: computed, or read back where a run left it."""
+def _per_controller(
+    out: Path, names: Sequence[str], compute: Callable[[str, Path], dict], warnings: list[str]
+) -> dict[str, dict]:
+    """result.json of each controller: computed, or read back where a run left it (a damaged
+    one is computed again, with a line in `warnings`)."""
     from coaxjax import results
 
     per = {}
@@ -220,8 +235,13 @@ def _per_controller(out: Path, names: Sequence[str], compute: Callable[[str, Pat
         d = out / name
         f = d / "result.json"
         if f.is_file():
-            per[name] = json.loads(f.read_text())
-            continue
+            try:
+                per[name] = json.loads(f.read_text())
+                if not isinstance(per[name], dict):
+                    raise ValueError("not a result record")
+                continue
+            except ValueError as err:
+                warnings.append(f"{f}: damaged ({type(err).__name__}); {name} computed again")
         d.mkdir(exist_ok=True)
         per[name] = compute(name, d)
         results.write_json(f, per[name])
@@ -305,8 +325,8 @@ def run_rare_event(
         return estimate_dict(est, event)
 
     with rundir.lock(out):
-        _open_run(out, settings, resume, overwrite)
-        per = _per_controller(out, names, compute)
+        warnings = _open_run(out, settings, resume, overwrite)
+        per = _per_controller(out, names, compute, warnings)
         summary = {
             "command": "rare-event",
             "scenario": sc.to_dict(),
@@ -323,7 +343,7 @@ def run_rare_event(
                 *[f"{n}/events.npz" for n in names],
             ],  # fmt: skip
         }
-        warnings = estimate_warnings(per, shape)
+        warnings += estimate_warnings(per, shape)
         if warnings:
             summary["warnings"] = warnings
         results.write_summary(out, summary)
@@ -431,8 +451,8 @@ def run_envelope(
         return {**envelope_dict(env), "limit": text, "probability": probability}
 
     with rundir.lock(out):
-        _open_run(out, settings, resume, overwrite)
-        per = _per_controller(out, names, compute)
+        warnings = _open_run(out, settings, resume, overwrite)
+        per = _per_controller(out, names, compute, warnings)
         summary = {
             "command": "envelope",
             "scenario": sc.to_dict(),
@@ -448,5 +468,7 @@ def run_envelope(
                 *[f"{n}/tolerated.npz" for n in names],
             ],  # fmt: skip
         }
+        if warnings:
+            summary["warnings"] = warnings
         results.write_summary(out, summary)
     return summary

@@ -553,6 +553,56 @@ def test_checkpoint_with_wrong_arrays_exits_2_naming_it(tuned, tmp_path, capsys)
     assert _snapshot(out) == before
 
 
+@pytest.mark.parametrize("damage", ["garbage", "truncate"])
+def test_damaged_worst_case_files_are_searched_again(damage, tmp_path):
+    """controllers/<name>.json or .npz that cannot be read: the controller is searched again
+    with a warning naming the file, not a traceback."""
+    from coaxjax.worst_case import _finished
+
+    record, arrays = tmp_path / "pd.json", tmp_path / "pd.npz"
+    results.write_json(record, {"request": {"a": 1}, "result": {"worst": 1.0}})
+    results.write_npz(arrays, x=np.arange(3.0))
+    warnings: list[str] = []
+    rec, arr = _finished(record, arrays, warnings)
+    assert rec["result"] == {"worst": 1.0} and list(arr["x"]) == [0.0, 1.0, 2.0] and not warnings
+    for victim in (record, arrays):
+        good = victim.read_bytes()
+        victim.write_bytes(b"{not json" if damage == "garbage" else good[: len(good) // 2])
+        assert _finished(record, arrays, warnings) is None
+        assert str(victim) in warnings[-1] and "searched again" in warnings[-1]
+        victim.write_bytes(good)
+
+
+def test_damaged_rare_event_files_are_computed_again(tmp_path):
+    from coaxjax import rare_study
+
+    out = tmp_path / "r"
+    settings = {"command": "rare-event", "controllers": ["pd", "smc"]}
+    (out / "pd").mkdir(parents=True)
+    (out / "pd" / "result.json").write_text("{truncat")
+    (out / "smc").mkdir()
+    (out / "smc" / "result.json").write_text('{"probability": 0.5}')
+    (out / "run.json").write_text("\x00garbage")
+    warnings = rare_study._open_run(out, settings, resume=True, overwrite=False)
+    assert "run.json" in warnings[0] and "computed again" in warnings[0]
+    assert not (out / "pd").exists() and not (out / "smc").exists()  # a run of unknown settings
+    assert json.loads((out / "run.json").read_text()) == settings
+    # a damaged result.json under a good run.json: that controller alone is computed again
+    for name, text in (("pd", "{truncat"), ("smc", '{"probability": 0.5}')):
+        (out / name).mkdir()
+        (out / name / "result.json").write_text(text)
+    computed = []
+
+    def compute(name, d):
+        computed.append(name)
+        return {"probability": 0.25}
+
+    per = rare_study._per_controller(out, ["pd", "smc"], compute, warnings)
+    assert computed == ["pd"] and per == {"pd": {"probability": 0.25}, "smc": {"probability": 0.5}}
+    assert "pd" in warnings[-1] and "result.json" in warnings[-1]
+    assert json.loads((out / "pd" / "result.json").read_text()) == {"probability": 0.25}
+
+
 # ------------------------------------------------------ 8. gains files without the controller
 
 

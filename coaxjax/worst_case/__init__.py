@@ -335,16 +335,16 @@ def run_worst_case(
         bar = tqdm(
             total=len(names) * budget, unit="sim", desc="worst-case search", disable=not progress
         )
+        warnings: list[str] = []
         for name in names:
             done = done_dir / f"{name}.json"
-            if resume and done.exists():
-                rec = json.loads(done.read_text())
+            kept = _finished(done, done_dir / f"{name}.npz", warnings) if resume else None
+            if kept is not None:
+                rec, arrays[name] = kept
                 if rec.get("request") != request:
                     raise ConfigError("--resume", "", f"{out} holds a run of another request "
                                       f"({rec.get('request')}); use --overwrite")  # fmt: skip
                 per[name] = rec["result"]
-                data = np.load(out / "controllers" / f"{name}.npz")
-                arrays[name] = {k: data[k] for k in data.files}
                 bar.update(budget)
                 continue
             bar.set_postfix_str(name)
@@ -395,5 +395,29 @@ def run_worst_case(
         }
         results.write_text(out / "summary.md", summary_table(summary))
         summary["files"].append("summary.md")
+        summary["warnings"] = warnings
         results.write_summary(out, summary)
     return summary
+
+
+def _finished(record: Path, arrays: Path, warnings: list[str]) -> tuple[dict, dict] | None:
+    """A finished controller's record and arrays (DIR/controllers/<name>.json and .npz), or
+    None where there is none or either cannot be read: then the controller is searched again,
+    with a line in `warnings` naming the file."""
+    import zipfile
+
+    if not record.exists():
+        return None
+    try:
+        rec = json.loads(record.read_text())
+        if not isinstance(rec, dict) or "result" not in rec:
+            raise ValueError("not a worst-case record")
+    except (OSError, ValueError) as err:
+        warnings.append(f"{record}: damaged ({type(err).__name__}); searched again")
+        return None
+    try:
+        with np.load(arrays) as data:
+            return rec, {k: data[k] for k in data.files}
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
+        warnings.append(f"{arrays}: damaged or missing ({type(err).__name__}); searched again")
+        return None
