@@ -419,6 +419,10 @@ def _prepare_cache(
 
     fp = spec.fingerprint()
     manifest_path = cache / "manifest.json"
+    chunks = out / CHUNK_DIR
+    if chunks.is_symlink() or (chunks.exists() and not chunks.is_dir()):
+        raise ConfigError("--out", "", f"{chunks} is a symbolic link or not a folder: coaxjax "
+                          "writes and deletes its chunks only inside DIR; remove it")  # fmt: skip
     if resume and manifest_path.exists():
         try:
             return _read_manifest(manifest_path, fp)
@@ -564,9 +568,16 @@ def _run_locked(
     }
     results.write_summary(out, summary)
     for other in (out / CHUNK_DIR).iterdir():  # caches of the replaced run: now superseded
-        if other != cache:
-            shutil.rmtree(other) if other.is_dir() else other.unlink()
+        # only a chunk cache of this tool (a folder with its manifest), never a user's file
+        if other != cache and _is_chunk_cache(other):
+            shutil.rmtree(other)
     return summary
+
+
+def _is_chunk_cache(path: Path) -> bool:
+    """Whether `path` is a chunk cache this tool wrote: a real folder (not a symbolic link)
+    named by a fingerprint, holding a manifest.json."""
+    return path.is_dir() and not path.is_symlink() and (path / "manifest.json").is_file()
 
 
 def _run_worker_process(

@@ -279,14 +279,30 @@ def test_overwrite_keeps_old_results_until_the_new_ones_are_complete(finished, t
 def test_overwrite_replaces_a_finished_run(finished, sweep_file, tmp_path, capsys):
     out = tmp_path / "o"
     shutil.copytree(finished, out)
+    (out / "chunks" / "mine.txt").write_text("mine")  # a user's file: not the tool's to delete
     other = tmp_path / "other.toml"
     other.write_text(SWEEP.replace("seed = 3", "seed = 4"))
     rc, err = _cli(capsys, "sweep", other, "--out", out, "--overwrite")
     assert rc == 0, err
     s = json.loads((out / "summary.json").read_text())
     assert s["complete"] and s["sweep"]["seed"] == 4
-    assert [p.name for p in (out / "chunks").iterdir()] == [s["fingerprint"]]
+    names = sorted(p.name for p in (out / "chunks").iterdir())
+    assert names == sorted([s["fingerprint"], "mine.txt"])  # the old cache went, mine stayed
     assert load_results(out).attrs["seed"] == 4
+
+
+def test_overwrite_never_follows_a_symlinked_chunk_folder(sweep_file, tmp_path, capsys):
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    (elsewhere / "thesis.tex").write_text("mine")
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "results.nc").write_text("an old run")
+    (out / "chunks").symlink_to(elsewhere)
+    rc, err = _cli(capsys, "sweep", sweep_file, "--out", out, "--overwrite")
+    assert rc == 2
+    _one_line(err, "--out", "chunks", "symbolic link")
+    assert (elsewhere / "thesis.tex").read_text() == "mine"
 
 
 @pytest.mark.parametrize("command", ["sweep", "tune"])
