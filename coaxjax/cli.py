@@ -49,6 +49,17 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _realisations(text: str) -> int:
+    from coaxjax.validation import MAX_REALISATIONS, REALISATIONS_WHY
+
+    value = _positive_int(text)
+    if value > MAX_REALISATIONS:
+        raise argparse.ArgumentTypeError(
+            f"must be <= {MAX_REALISATIONS:g} ({REALISATIONS_WHY}), got {text!r}"
+        )
+    return value
+
+
 def _seed(text: str) -> int:
     from coaxjax.validation import SEED_LIMIT, as_seed
 
@@ -332,13 +343,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gains", default=None, help="gains TOML (e.g. from coaxjax tune)")
 
     p = add("paper", _cmd_paper, "the paper's Tables 1-2 and Figures 2-21, nominal and Monte Carlo")
-    p.add_argument("--realisations", type=_positive_int, default=100)
+    p.add_argument("--realisations", type=_realisations, default=100)
     p.add_argument("--gains", default=None, help="gains TOML (e.g. from coaxjax tune)")
     p.add_argument("--config", default="paper", help="scenario TOML")
 
     p = add("sweep", _cmd_sweep, "Monte Carlo sweep over controllers, gust intensities, gain sets")
     p.add_argument("sweep", type=Path, help="sweep definition TOML (sweeps/*.toml)")
-    p.add_argument("--realisations", type=_positive_int, default=None, help="override per cell")
+    p.add_argument("--realisations", type=_realisations, default=None, help="override per cell")
     p.add_argument("--chunk-size", type=_positive_int, default=None, help="realisations per chunk")
     p.add_argument("--resume", action="store_true", help="continue an interrupted sweep in --out")
     p.add_argument("--overwrite", action="store_true", help="replace the run already in --out")
@@ -348,7 +359,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", required=True, help="controller name or 'all'")
     p.add_argument("--config", default=None, help="tuning TOML (configs/tuning/*.toml)")
     p.add_argument("--iterations", type=_positive_int, default=None)
-    p.add_argument("--realisations", type=_positive_int, default=None)
+    p.add_argument("--realisations", type=_realisations, default=None)
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--overwrite", action="store_true", help="replace the run already in --out")
     p.add_argument(
@@ -389,7 +400,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overwrite", action="store_true", help="replace the run already in --out")
 
     p = add("bench", _cmd_bench, "throughput of the JAX path against NumPy and Numba baselines")
-    p.add_argument("--realisations", type=_positive_int, nargs="+", default=None)
+    p.add_argument("--realisations", type=_realisations, nargs="+", default=None)
     p.add_argument("--duration", type=_positive_float, default=None, help="simulated s per run")
     p.add_argument("--controller", default="all", help="controller name or 'all'")
     p.add_argument("--no-baselines", action="store_true", help="time only the JAX path")
@@ -418,7 +429,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--controller", required=True, help="controller name or 'all'")
     p.add_argument("--limit", required=True, help="'METRIC <= VALUE' a realisation must meet")
     p.add_argument("--probability", type=_positive_float, default=0.95, help="q in (0, 1)")
-    p.add_argument("--realisations", type=_positive_int, default=1000)
+    p.add_argument("--realisations", type=_realisations, default=1000)
     help_ = "top of the search [m/s] (default: the Taylor limit V / (3 r_u))"
     p.add_argument("--max-intensity", type=_positive_float, default=None, help=help_)
     p.add_argument("--steps", type=_positive_int, default=12, help="bisection steps")

@@ -250,6 +250,7 @@ class Scenario:
         return d
 
 
+MAX_PLANT_SUBSTEPS = 100  # 10 us sub-steps at the 1 ms control period: far below any lag here
 MAX_CONTROL_STEPS = 10_000_000  # one rollout: beyond ~10 min of compute per realisation batch
 
 
@@ -331,8 +332,9 @@ def scenario_from_dict(data: Mapping[str, Any], source: Any) -> Scenario:
         fields["burn_in"] = as_float(sc["burn_in"], source, "scenario.burn_in", nonnegative=True)
     if "plant_substeps" in sc:
         fields["plant_substeps"] = as_int(
-            sc["plant_substeps"], source, "scenario.plant_substeps", minimum=1
-        )
+            sc["plant_substeps"], source, "scenario.plant_substeps", minimum=1,
+            maximum=MAX_PLANT_SUBSTEPS, why="RK4 sub-steps per control period",
+        )  # fmt: skip
     if "integrator" in sc:
         fields["integrator"] = as_str(sc["integrator"], source, "scenario.integrator", INTEGRATORS)
     if "vehicle" in sc:

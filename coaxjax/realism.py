@@ -51,6 +51,8 @@ from coaxjax.validation import (
     get_table,
 )
 
+MAX_DELAY_STEPS = 1000  # 1 s at the 1 ms control period: any delay beyond fails the loop
+
 PRESETS = ("ideal", "realistic")
 ESTIMATORS = ("truth", "complementary")
 PARAMS_STREAM = 0x9A4A05  # fold_in tag of the per-realisation loop-parameter draws
@@ -201,7 +203,8 @@ def loop_from_dict(data, source: Any) -> LoopSpec:
             elif key == "kind":
                 fields[field] = as_str(value, source, where, ESTIMATORS)
             elif key == "steps":
-                fields[field] = as_int(value, source, where, minimum=0)
+                fields[field] = as_int(value, source, where, minimum=0, maximum=MAX_DELAY_STEPS,
+                                       why="control periods of transport delay")  # fmt: skip
             elif field in _NONNEGATIVE:
                 fields[field] = as_float(value, source, where, nonnegative=True)
             else:

@@ -41,6 +41,8 @@ from coaxjax.metrics import METRIC_KEYS, SUMMARY_METRICS, UNITS, display_unit
 from coaxjax.resources import resolve_sweep
 from coaxjax.rollout import LANE_BLOCK, lane_chunk, make_batch_rollout, realisation_keys
 from coaxjax.validation import (
+    MAX_REALISATIONS,
+    REALISATIONS_WHY,
     ConfigError,
     as_float,
     as_int,
@@ -157,7 +159,8 @@ def load_sweep(path: str | Path, realisations: int | None = None) -> SweepSpec:
     controllers = tuple(resolve_controllers(names, str(path)))
     gust = as_str(sw["gust"], path, "sweep.gust", list(GUSTS))
     intensities, labels = parse_intensities(sw["intensities"], gust, path, "sweep.intensities")
-    n = as_int(sw["realisations"], path, "sweep.realisations", minimum=1)
+    n = as_int(sw["realisations"], path, "sweep.realisations", minimum=1,
+               maximum=MAX_REALISATIONS, why=REALISATIONS_WHY)  # fmt: skip
     if realisations is not None:
         n = realisations
     scenario = load_scenario(as_str(sw.get("scenario", "paper"), path, "sweep.scenario"))
@@ -208,7 +211,10 @@ def load_sweep(path: str | Path, realisations: int | None = None) -> SweepSpec:
             sets.append(GainSet(nm, file or None))
         if len({s.name for s in sets}) != len(sets):
             raise ConfigError(path, "gains.sets", "gain-set names must be unique")
-    samples = as_int(g.get("samples", 0), path, "gains.samples", minimum=0)
+    why = "gain sets, each a full set of cells"
+    samples = as_int(
+        g.get("samples", 0), path, "gains.samples", minimum=0, maximum=MAX_GAIN_SAMPLES, why=why
+    )
     spread = as_float(g.get("spread", 0.2), path, "gains.spread", nonnegative=True, high=1.0)
     for k in range(samples):
         sets.append(GainSet(f"sample{k:03d}", sets[0].file, sample=k, spread=spread))
@@ -366,6 +372,7 @@ def make_cell_fn(spec: SweepSpec, controller: str, mesh=None):
     return run
 
 
+MAX_GAIN_SAMPLES = 10_000  # sampled gain sets of a sweep (each one multiplies every cell)
 CHUNK_DIR = "chunks"  # DIR/chunks/<fingerprint>/: the chunk cache of one sweep
 # what a damaged npz or JSON file raises on reading (truncated, overwritten, wrong shapes)
 DAMAGED_FILE_ERRORS = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)

@@ -99,13 +99,32 @@ def as_float(
     return value
 
 
-def as_int(value: Any, source: Any, key: str, *, minimum: int | None = None) -> int:
-    """An integer (not a bool, not a float), optionally >= minimum."""
+def as_int(
+    value: Any,
+    source: Any,
+    key: str,
+    *,
+    minimum: int | None = None,
+    maximum: int | None = None,
+    why: str = "",
+) -> int:
+    """An integer (not a bool, not a float), optionally >= minimum and <= maximum (why: the
+    reason for the maximum, said in the message)."""
     if isinstance(value, bool) or not isinstance(value, int):
         raise ConfigError(source, key, f"must be an integer, got {type(value).__name__} {value!r}")
     if minimum is not None and value < minimum:
         raise ConfigError(source, key, f"must be >= {minimum}, got {value}")
+    if maximum is not None and value > maximum:
+        because = f" ({why})" if why else ""
+        raise ConfigError(source, key, f"must be <= {maximum:g}{because}, got {value:g}")
     return value
+
+
+# Sizes bounded before any work (docs/run_directories.md, "Ranges checked up front"). A
+# realisation count above this holds per-cell arrays (keys, metrics) of gigabytes and weeks of
+# simulation: split it over seeds instead.
+MAX_REALISATIONS = 10_000_000
+REALISATIONS_WHY = "realisations per cell or call; split larger studies over seeds"
 
 
 SEED_LIMIT = 2**31  # seeds are 0 <= seed < 2^31: a jax.random.key seed and a NetCDF3 int attr

@@ -454,6 +454,45 @@ def test_duration_limits_are_the_scenarios(command, value, fragment, tmp_path, c
     assert _snapshot(out) == {"keep.txt": b"precious"}
 
 
+@pytest.mark.parametrize(
+    "case,key,fragment",
+    [
+        ("plant_substeps", "scenario.plant_substeps", "must be <= 100"),
+        ("delay", "delay.steps", "must be <= 1000"),
+        ("samples", "gains.samples", "must be <= 10000"),
+        ("realisations", "sweep.realisations", "must be <= 1e+07"),
+        ("cli", "--realisations", "must be <= 1e+07"),
+        ("tune", "tuning.iterations", "< 2^32"),
+    ],
+)  # fmt: skip
+def test_sizes_are_bounded_before_any_work(case, key, fragment, tmp_path, capsys):
+    """Sizes that ran out of memory, hit RESOURCE_EXHAUSTED or ran silently for ever."""
+    path = tmp_path / "s.toml"
+    paper = Path(__file__).parents[1] / "configs" / "scenarios" / "paper_realistic.toml"
+    if case in ("plant_substeps", "delay"):
+        text = paper.read_text()
+        text = (text.replace("plant_substeps = 1", "plant_substeps = 1000000") if case ==
+                "plant_substeps" else text.replace("steps = 2 ", "steps = 100000000 "))  # fmt: skip
+        path.write_text(text)
+        argv = ["simulate", "--controller", "pd", "--config", path]
+    elif case == "samples":
+        path.write_text(SWEEP + "[gains]\nsamples = 1000000000\n")
+        argv = ["sweep", path]
+    elif case == "realisations":
+        path.write_text(SWEEP.replace("realisations = 4", "realisations = 1099511627776"))
+        argv = ["sweep", path]
+    elif case == "cli":
+        argv = ["paper", "--realisations", str(2**40)]
+    else:
+        path.write_text(TUNE.replace("iterations = 3", "iterations = 1000000000"))
+        argv = ["tune", "--controller", "pd", "--config", path]
+    out = tmp_path / "o"
+    rc, err = _cli(capsys, *argv, "--out", out)
+    assert rc == 2, err
+    _one_line(err, key, fragment)
+    assert not out.exists()
+
+
 @pytest.mark.parametrize("command", ["sweep", "tune", "rare-event", "scenario"])
 def test_burn_in_has_the_durations_bound(command, tmp_path, capsys):
     """1e9 s of burn-in (1e12 control steps) overflowed the step counter or aborted XLA."""

@@ -30,6 +30,7 @@ from coaxjax.config import (
     resolve_path,
 )
 from coaxjax.gusts import MAX_INTENSITY  # noqa: F401 - re-exported (tune.MAX_INTENSITY)
+from coaxjax.validation import MAX_REALISATIONS, REALISATIONS_WHY
 
 METHODS = ("gradient", "es")
 RISKS = ("mean", "cvar")
@@ -212,9 +213,12 @@ def load_tune_config(
         # every tuning number enters the float32 computation
         return as_float(t[table].get(key, default), path, f"{table}.{key}", float32=True, **kw)
 
-    def integer(table: str, key: str, field: str | None = None, minimum: int = 1) -> int:
+    def integer(
+        table: str, key: str, field: str | None = None, minimum: int = 1, maximum: int | None = None
+    ) -> int:
         value = t[table].get(key, dflt[field or key].default)
-        return as_int(value, path, f"{table}.{key}", minimum=minimum)
+        why = REALISATIONS_WHY if maximum == MAX_REALISATIONS else ""
+        return as_int(value, path, f"{table}.{key}", minimum=minimum, maximum=maximum, why=why)
 
     def choice(table: str, key: str, choices: Sequence[str], field: str | None = None) -> str:
         default = dflt[field or key].default if table != "objective" else getattr(odflt, key)
@@ -238,9 +242,14 @@ def load_tune_config(
     iters = integer("tuning", "iterations")
     if iterations is not None:
         iters = as_int(iterations, "--iterations", "", minimum=1)
-    n = integer("tuning", "realisations")
+    n = integer("tuning", "realisations", maximum=MAX_REALISATIONS)
     if realisations is not None:
-        n = as_int(realisations, "--realisations", "", minimum=1)
+        n = as_int(realisations, "--realisations", "", minimum=1, maximum=MAX_REALISATIONS,
+                   why=REALISATIONS_WHY)  # fmt: skip
+    if iters * n >= 2**32:  # training realisation k N + i is a uint32 index
+        raise ConfigError(path, "tuning.iterations", f"iterations x realisations = {iters * n:g} "
+                          "must be < 2^32: the training realisations' uint32 index would wrap "
+                          "and repeat gusts")  # fmt: skip
     methods = []
     for name, value in t["methods"].items():
         if name not in ctl.CONTROLLERS:
@@ -281,7 +290,7 @@ def load_tune_config(
         return eps
 
     pairs = integer("es", "pairs", "es_pairs")
-    es_n = integer("es", "realisations", "es_realisations", minimum=0)
+    es_n = integer("es", "realisations", "es_realisations", minimum=0, maximum=MAX_REALISATIONS)
     uses_es = choice("tuning", "method", METHODS) == "es" or any(m == "es" for _, m in methods)
     if uses_es:  # equal compute: 2P gain sets x es_n gusts x ES iterations = iterations x n
         per = es_n or n // (2 * pairs)
@@ -335,7 +344,9 @@ def load_tune_config(
             t["pareto"].get("compare_cvar", False), path, "pareto.compare_cvar"
         ),
         heldout_seed=heldout_seed,
-        heldout_realisations=integer("heldout", "realisations", "heldout_realisations"),
+        heldout_realisations=integer(
+            "heldout", "realisations", "heldout_realisations", maximum=MAX_REALISATIONS
+        ),
         eval_every=integer("heldout", "eval_every"),
         source=str(path),
     )
