@@ -497,11 +497,20 @@ def handle_ctrl_c() -> None:
     a long-lived parent (a test worker, a notebook kernel) can leave SIGINT, SIGHUP and SIGQUIT
     ignored there; every `coaxjax` it then starts would swallow Ctrl-C and run on for minutes.
     The commands' contract is that Ctrl-C stops them at once with exit 130 and the line that
-    continues them (docs/run_directories.md), so the CLI sets the handler itself.
+    continues them (docs/run_directories.md), so the CLI sets the handler itself. The handler
+    also records the interrupt (`worker.INTERRUPTED`): a KeyboardInterrupt raised while the
+    main thread runs a garbage-collector callback (JAX's) is printed as "Exception ignored"
+    and lost, and the record lets the waits and `main` stop all the same.
     """
     import signal
 
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+    from coaxjax import worker
+
+    def on_sigint(signum: int, frame: Any) -> None:
+        worker.INTERRUPTED.set()
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGINT, on_sigint)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -515,15 +524,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except SystemExit as err:  # --help
         return int(err.code or 0)
+    from coaxjax import worker
+
     try:
         summary = args.handler(args)
+        if worker.INTERRUPTED.is_set():  # a Ctrl-C that a gc callback swallowed (handle_ctrl_c)
+            raise KeyboardInterrupt
     except (ConfigError, UsageError) as err:
         print(f"coaxjax {args.command}: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"coaxjax {args.command}: {_interrupted_message(args, argv)}", file=sys.stderr)
-        from coaxjax import worker
-
         if worker.busy():  # an abandoned XLA computation: do not wait for it at shutdown
             import os
 

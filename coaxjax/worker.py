@@ -20,6 +20,17 @@ from typing import Any, TypeVar
 
 T = TypeVar("T")
 _active: set[threading.Thread] = set()
+# set by the CLI's SIGINT handler (cli.handle_ctrl_c): a Ctrl-C whose KeyboardInterrupt was
+# lost (raised inside a garbage-collector callback) still stops the waits below
+INTERRUPTED = threading.Event()
+
+
+def _wait(done: threading.Event) -> None:
+    """Wait for `done`, returning to the interpreter every 0.2 s so that signals get through;
+    KeyboardInterrupt once a Ctrl-C was recorded (INTERRUPTED)."""
+    while not done.wait(0.2):
+        if INTERRUPTED.is_set():
+            raise KeyboardInterrupt
 
 
 def call_interruptibly(fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
@@ -43,8 +54,7 @@ def call_interruptibly(fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
     worker = threading.Thread(target=target, name="coaxjax-compute", daemon=True)
     _active.add(worker)
     worker.start()
-    while not done.wait(0.5):  # Event.wait returns to the interpreter: signals get through
-        pass
+    _wait(done)
     if "error" in box:
         raise box["error"]
     return box["value"]
@@ -76,8 +86,7 @@ def in_background(fn: Callable[..., T], *args: Any) -> Callable[[], T]:
     worker.start()
 
     def result() -> T:
-        while not done.wait(0.5):  # Event.wait returns to the interpreter: signals get through
-            pass
+        _wait(done)
         if "error" in box:
             raise box["error"]
         return box["value"]

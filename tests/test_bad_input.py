@@ -236,6 +236,29 @@ def test_ctrl_c_stops_tuning_at_once(tmp_path):
     _one_line(err, "interrupted", "--resume", str(out))
 
 
+def test_a_recorded_ctrl_c_stops_the_waits_and_the_command(tmp_path, capsys):
+    """A KeyboardInterrupt raised inside a garbage-collector callback is lost ("Exception
+    ignored"); the CLI's handler also records the interrupt, and that alone stops a wait for a
+    worker and makes the command end interrupted (exit 130), not 0."""
+    from coaxjax import worker
+
+    worker.INTERRUPTED.set()
+    try:
+        t = time.monotonic()
+        with pytest.raises(KeyboardInterrupt):
+            worker.call_interruptibly(time.sleep, 1.0)
+        assert time.monotonic() - t < 0.9
+        while worker.busy():  # let the abandoned sleep end (main would os._exit otherwise)
+            time.sleep(0.05)
+        out = tmp_path / "g"
+        rc = main(["gust", "--model", "step", "--duration", "1", "--dt", "0.01", "--intensity",
+                   "1", "--out", str(out)])  # fmt: skip
+        assert rc == 130
+        _one_line(capsys.readouterr().err, "interrupted")
+    finally:
+        worker.INTERRUPTED.clear()
+
+
 # ------------------------------------------------------- 3. a directory that holds another run
 
 
