@@ -262,18 +262,22 @@ def test_a_recorded_ctrl_c_stops_the_waits_and_the_command(tmp_path, capsys):
 # ------------------------------------------------------- 3. a directory that holds another run
 
 
+def _sweep_or_tune(command: str, sweep_file: Path, tmp_path: Path, out: Path) -> list:
+    """The argv of a small `sweep` (sweep_file) or `tune` (TUNE, pd) into `out`."""
+    if command == "sweep":
+        return ["sweep", sweep_file, "--out", out]
+    cfg = tmp_path / "tune.toml"
+    cfg.write_text(TUNE)
+    return ["tune", "--controller", "pd", "--config", cfg, "--out", out]
+
+
 @pytest.mark.parametrize("command", ["sweep", "tune"])
 def test_rerun_into_a_finished_run_needs_overwrite(command, finished, sweep_file, tmp_path,
                                                    capsys):  # fmt: skip
     out = tmp_path / "o"
     shutil.copytree(finished, out)
     before = _snapshot(out)
-    if command == "sweep":
-        argv = ["sweep", sweep_file, "--out", out]
-    else:
-        cfg = tmp_path / "tune.toml"
-        cfg.write_text(TUNE)
-        argv = ["tune", "--controller", "pd", "--config", cfg, "--out", out]
+    argv = _sweep_or_tune(command, sweep_file, tmp_path, out)
     rc, err = _cli(capsys, *argv)
     assert rc == 2
     _one_line(err, "--out", str(out), "already holds a run", "--overwrite")
@@ -336,12 +340,7 @@ def test_a_symlinked_lock_is_refused_and_its_target_untouched(command, sweep_fil
     out = tmp_path / "d"
     out.mkdir()
     (out / LOCK_NAME).symlink_to(victim)
-    if command == "sweep":
-        argv = ["sweep", sweep_file, "--out", out]
-    else:
-        cfg = tmp_path / "tune.toml"
-        cfg.write_text(TUNE)
-        argv = ["tune", "--controller", "pd", "--config", cfg, "--out", out]
+    argv = _sweep_or_tune(command, sweep_file, tmp_path, out)
     rc, err = _cli(capsys, *argv)
     assert rc == 2
     _one_line(err, "--out", LOCK_NAME, "symbolic link")
