@@ -236,6 +236,17 @@ def test_ctrl_c_stops_tuning_at_once(tmp_path):
     _one_line(err, "interrupted", "--resume", str(out))
 
 
+def test_the_console_script_handles_ctrl_c_before_any_heavy_import():
+    """Ctrl-C during start-up: the console script's module (and the package) import no JAX or
+    NumPy, so its handler is in place before the imports that take seconds, which then run
+    inside main (exit 130 with one line instead of a traceback)."""
+    code = ("import sys, coaxjax.cli; heavy = [m for m in sys.modules if m.split('.')[0] in "
+            "('jax', 'numpy', 'scipy', 'matplotlib')]; print(heavy)")  # fmt: skip
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "[]", proc.stdout
+
+
 def test_a_recorded_ctrl_c_stops_the_waits_and_the_command(tmp_path, capsys):
     """A KeyboardInterrupt raised inside a garbage-collector callback is lost ("Exception
     ignored"); the CLI's handler also records the interrupt, and that alone stops a wait for a
