@@ -457,34 +457,36 @@ def run_bench(
     before = machine_info()
     t_start = time.perf_counter()
     per: dict[str, Any] = {}
-    for name in names:
-        shutil.rmtree(cache_dir, ignore_errors=True)  # cold: an empty persistent cache
-        cache_dir.mkdir(parents=True, exist_ok=True)
-        base = {
-            "controller": name,
-            "realisations": ns,
-            "duration": d,
-            "repeats": repeats,
-            "cache_dir": str(cache_dir.resolve()),
-        }
-        cold = _spawn(base | {"impl": "jax", "time": True})
-        cached = _spawn(base | {"impl": "jax", "time": False})
-        entry: dict[str, Any] = {"jax": cold, "jax_cached": cached}
-        if realistic:  # both loops in one worker, interleaved (_jax_pair_worker)
-            pair = {
-                "impl": "jax_pair",
+    try:  # the temporary cache goes whatever stops the loop
+        for name in names:
+            shutil.rmtree(cache_dir, ignore_errors=True)  # cold: an empty persistent cache
+            cache_dir.mkdir(parents=True, exist_ok=True)
+            base = {
                 "controller": name,
-                "n": max(ns),
-                "rounds": REALISTIC_ROUNDS,
+                "realisations": ns,
+                "duration": d,
+                "repeats": repeats,
+                "cache_dir": str(cache_dir.resolve()),
             }
-            pair["duration"] = REALISTIC_DURATION if duration is None else d
-            entry["jax_realistic"] = _spawn(pair)
-        if baselines:
-            entry["numpy"] = _spawn(base | {"impl": "numpy"})
-            entry["numba"] = _spawn(base | {"impl": "numba"})
-            entry["numba_f32"] = _spawn(base | {"impl": "numba_f32"})
-        per[name] = _headline(entry)
-    shutil.rmtree(cache_dir, ignore_errors=True)
+            cold = _spawn(base | {"impl": "jax", "time": True})
+            cached = _spawn(base | {"impl": "jax", "time": False})
+            entry: dict[str, Any] = {"jax": cold, "jax_cached": cached}
+            if realistic:  # both loops in one worker, interleaved (_jax_pair_worker)
+                pair = {
+                    "impl": "jax_pair",
+                    "controller": name,
+                    "n": max(ns),
+                    "rounds": REALISTIC_ROUNDS,
+                }
+                pair["duration"] = REALISTIC_DURATION if duration is None else d
+                entry["jax_realistic"] = _spawn(pair)
+            if baselines:
+                entry["numpy"] = _spawn(base | {"impl": "numpy"})
+                entry["numba"] = _spawn(base | {"impl": "numba"})
+                entry["numba_f32"] = _spawn(base | {"impl": "numba_f32"})
+            per[name] = _headline(entry)
+    finally:
+        shutil.rmtree(cache_dir, ignore_errors=True)
     summary: dict[str, Any] = {
         "command": "bench",
         "scenario": "paper",

@@ -86,21 +86,21 @@ def lock(out: Path, flag: str = "--out") -> Iterator[Path]:
     except OSError as err:
         raise ConfigError(flag, "", f"cannot create {out}: {err.strerror}") from None
     path = out / LOCK_NAME
+    why = None
     try:
         fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK, 0o644)
     except OSError as err:
-        why = (
-            "is a symbolic link"
-            if err.errno == errno.ELOOP
-            else f"cannot be opened: {err.strerror}"
-        )
+        loop = err.errno == errno.ELOOP
+        why = "is a symbolic link" if loop else f"cannot be opened: {err.strerror}"
+    else:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode) or st.st_nlink != 1:
+            os.close(fd)
+            why = (
+                "is not a regular file" if not stat.S_ISREG(st.st_mode) else "has other hard links"
+            )
+    if why is not None:
         raise ConfigError(flag, "", f"{path} {why}; coaxjax writes its lock only into a file of "
-                          "its own: remove it") from None  # fmt: skip
-    st = os.fstat(fd)
-    if not stat.S_ISREG(st.st_mode) or st.st_nlink != 1:
-        os.close(fd)
-        what = "is not a regular file" if not stat.S_ISREG(st.st_mode) else "has other hard links"
-        raise ConfigError(flag, "", f"{path} {what}; coaxjax writes its lock only into a file of "
                           "its own: remove it")  # fmt: skip
     try:
         try:

@@ -213,12 +213,15 @@ def load_tune_config(
         # every tuning number enters the float32 computation
         return as_float(t[table].get(key, default), path, f"{table}.{key}", float32=True, **kw)
 
-    def integer(
-        table: str, key: str, field: str | None = None, minimum: int = 1, maximum: int | None = None
-    ) -> int:
+    def integer(table: str, key: str, field: str | None = None, minimum: int = 1) -> int:
         value = t[table].get(key, dflt[field or key].default)
-        why = REALISATIONS_WHY if maximum == MAX_REALISATIONS else ""
-        return as_int(value, path, f"{table}.{key}", minimum=minimum, maximum=maximum, why=why)
+        return as_int(value, path, f"{table}.{key}", minimum=minimum)
+
+    def count(table: str, key: str, field: str | None = None, minimum: int = 1) -> int:
+        """A realisation count: at most MAX_REALISATIONS."""
+        value = t[table].get(key, dflt[field or key].default)
+        return as_int(value, path, f"{table}.{key}", minimum=minimum, maximum=MAX_REALISATIONS,
+                      why=REALISATIONS_WHY)  # fmt: skip
 
     def choice(table: str, key: str, choices: Sequence[str], field: str | None = None) -> str:
         default = dflt[field or key].default if table != "objective" else getattr(odflt, key)
@@ -242,7 +245,7 @@ def load_tune_config(
     iters = integer("tuning", "iterations")
     if iterations is not None:
         iters = as_int(iterations, "--iterations", "", minimum=1)
-    n = integer("tuning", "realisations", maximum=MAX_REALISATIONS)
+    n = count("tuning", "realisations")
     if realisations is not None:
         n = as_int(realisations, "--realisations", "", minimum=1, maximum=MAX_REALISATIONS,
                    why=REALISATIONS_WHY)  # fmt: skip
@@ -290,7 +293,7 @@ def load_tune_config(
         return eps
 
     pairs = integer("es", "pairs", "es_pairs")
-    es_n = integer("es", "realisations", "es_realisations", minimum=0, maximum=MAX_REALISATIONS)
+    es_n = count("es", "realisations", "es_realisations", minimum=0)
     uses_es = choice("tuning", "method", METHODS) == "es" or any(m == "es" for _, m in methods)
     if uses_es:  # equal compute: 2P gain sets x es_n gusts x ES iterations = iterations x n
         per = es_n or n // (2 * pairs)
@@ -344,9 +347,7 @@ def load_tune_config(
             t["pareto"].get("compare_cvar", False), path, "pareto.compare_cvar"
         ),
         heldout_seed=heldout_seed,
-        heldout_realisations=integer(
-            "heldout", "realisations", "heldout_realisations", maximum=MAX_REALISATIONS
-        ),
+        heldout_realisations=count("heldout", "realisations", "heldout_realisations"),
         eval_every=integer("heldout", "eval_every"),
         source=str(path),
     )
