@@ -153,6 +153,7 @@ class Scenario:
     gust_noise_file: str | None = None  # [gust] noise_file: one turbulence realisation's xi
     mean_wind: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s, inertial, from [wind]
     wind: Any = None  # wind.WindSpec of the [wind] table (None: no mean wind)
+    wind_airspeed: bool = False  # the gust's airspeed is |mean_wind| (not set in [gust])
     outer_loop: Any = None  # guidance.OuterLoopGains
     altitude_loop: Any = None  # guidance.AltitudeGains
     yaw_loop: Any = None  # guidance.YawGains
@@ -212,13 +213,53 @@ class Scenario:
             )
         return self.replace(burn_in=value)
 
+    @property
+    def wind_from_intensity(self) -> bool:
+        """Whether the mean wind is that of each intensity (`[wind] speed = "from_intensity"`)."""
+        return self.wind is not None and self.wind.speed is None
+
+    def at_intensity(self, intensity: float, source: Any, key: str) -> Scenario:
+        """The scenario at gust intensity `intensity` [m/s] with the wind that belongs to it.
+
+        With `speed = "from_intensity"` the mean wind (and the gust's airspeed, where it is the
+        wind's) is re-derived for this intensity (MIL-F-8785C 3.7.2.3: W20 = sigma_w / 0.1);
+        with a fixed speed only the intensity changes. Taylor's hypothesis is checked at that
+        wind (ConfigError(source, key, ...))."""
+        if not self.wind_from_intensity:
+            self.check_intensity(intensity, source, key)
+            return self.replace(intensity=float(intensity))
+        opts = dict(self.gust_options)
+        if self.wind_airspeed:
+            opts.pop("airspeed", None)
+        try:
+            fields = wind_fields(self.wind, self.gust, float(intensity), opts, self.path.altitude)
+        except ConfigError as err:
+            raise ConfigError(source, key, err.message) from None
+        sc = self.replace(intensity=float(intensity), **fields)
+        sc.check_intensity(intensity, source, key)
+        return sc
+
+    def pinned_at(self, intensity: float, source: Any, key: str) -> Scenario:
+        """The scenario with its mean wind fixed at the wind of `intensity` [m/s] for every
+        intensity (a study that varies the turbulence in one wind); the same numbers at that
+        intensity as `at_intensity`, bit for bit."""
+        if not self.wind_from_intensity:
+            return self
+        sc = self.at_intensity(intensity, source, key)
+        speed = math.hypot(*sc.mean_wind)  # the speed at the flight altitude, as computed
+        return sc.replace(intensity=self.intensity,
+                          wind=sc.wind._replace(speed=speed, reference="altitude"))  # fmt: skip
+
     def check_intensity(self, intensity: float, source: Any, key: str) -> None:
         """Refuse an intensity at which the scenario's turbulence violates Taylor (3 sigma_u)."""
         opts = {"altitude": self.path.altitude, **dict(self.gust_options)}
         check_taylor(self.gust, intensity, source, key, **opts)
 
     def turbulence(self, intensity: float | None = None) -> dict[str, Any]:
-        """The summary.json `turbulence` block at `intensity` (default: the scenario's)."""
+        """The summary.json `turbulence` block at `intensity` (default: the scenario's), in
+        the wind of that intensity (`at_intensity`) where the wind is that of each intensity."""
+        if intensity is not None and self.wind_from_intensity and intensity != self.intensity:
+            return self.at_intensity(intensity, "turbulence", "intensity").turbulence()
         opts = {"altitude": self.path.altitude, **dict(self.gust_options)}
         x = self.intensity if intensity is None else intensity
         rep = turbulence_report(self.gust, x, opts, self.t0, self.burn_in)
@@ -276,6 +317,36 @@ def parse_intensities(
         values.append(value)
         labels.append(v if isinstance(v, str) else f"{value:g}")
     return values, labels
+
+
+def lane_winds(
+    scenario: Scenario, intensities: Any, source: Any, key: str
+) -> tuple[Scenario, ...] | None:
+    """The winds of a batch that mixes `intensities` [m/s]: one pinned scenario per intensity
+    (`Scenario.at_intensity`, Taylor checked, ConfigError naming `key[i]`) when the scenario's
+    wind is that of each intensity, else None (one wind for all: the scenario's, each intensity
+    checked against it). Pass to `make_batch_rollout(winds=...)` with the lane's intensity index
+    as wind_index when there are several."""
+    cells = tuple(
+        scenario.at_intensity(x, source, f"{key}[{i}]") for i, x in enumerate(intensities)
+    )
+    return cells if scenario.wind_from_intensity else None
+
+
+def wind_of(scenario: Scenario, value: Any, source: Any, key: str) -> Scenario:
+    """A study's `wind_of` key: every intensity flies in the mean wind of intensity `value` (a
+    number [m/s] or a preset name of the scenario's gust), `Scenario.pinned_at`; the string
+    "each" keeps the wind of each intensity. Refused where the scenario's wind is fixed."""
+    if isinstance(value, str) and value.strip() == "each":
+        return scenario
+    if not scenario.wind_from_intensity:
+        raise ConfigError(source, key, "the scenario's [wind] speed is fixed, so every "
+                          "intensity already flies in that one wind; wind_of needs speed = "
+                          '"from_intensity"')  # fmt: skip
+    if not isinstance(value, str):
+        as_float(value, source, key)
+    x = float(resolve_intensity(scenario.gust, value, source, key))
+    return scenario.pinned_at(x, source, key)
 
 
 def check_duration(
@@ -502,13 +573,8 @@ def resolve_wind(
     if "wind" in data:
         spec = wind_mod.wind_from_dict(get_table(data, "wind", source), source)
         wind_mod.check_consistent(spec, preset, source)
-        alt = options.get("altitude", altitude)
-        W = wind_mod.mean_wind_vector(spec, intensity, alt)
-        out["wind"], out["mean_wind"] = spec, W
-        if math.hypot(*W) > 0.0:
-            options.setdefault("airspeed", math.hypot(*W))
-        if gust in TURBULENCE:
-            options.setdefault("axis_azimuth", spec.direction)
+        out = wind_fields(spec, gust, intensity, options, altitude)
+        options = dict(out.pop("gust_options"))
     out["gust_options"] = tuple(sorted(options.items()))
     if gust == "none":
         return out
@@ -527,6 +593,34 @@ def resolve_wind(
         raise ConfigError(source, k, err.message) from None
     check_taylor(gust, intensity, source, key, **opts)
     return out
+
+
+def wind_fields(
+    spec: Any, gust: str, intensity: float, options: Mapping[str, Any], altitude: float
+) -> dict[str, Any]:
+    """Scenario fields of the wind `spec` (a wind.WindSpec) at gust intensity `intensity`:
+    wind, mean_wind, wind_airspeed and gust_options (`options` plus the airspeed |W| unless
+    they set one, and for turbulence the u axis along the wind).
+
+    Calm air (intensity 0 with `speed = "from_intensity"`: no mean wind, sigma = 0): the
+    turbulence filters still need a sweep speed to be built and get wind.CALM_AIRSPEED; their
+    output is scaled by sigma = 0, so every gust sample is exactly 0 (docs/gusts.md)."""
+    options = dict(options)
+    alt = options.get("altitude", altitude)
+    W = wind_mod.mean_wind_vector(spec, intensity, alt)
+    derived = "airspeed" not in options
+    if derived and math.hypot(*W) > 0.0:
+        options["airspeed"] = math.hypot(*W)
+    elif derived and spec.speed is None and intensity == 0.0 and gust != "none":
+        options["airspeed"] = wind_mod.CALM_AIRSPEED
+    if gust in TURBULENCE:
+        options.setdefault("axis_azimuth", spec.direction)
+    return {
+        "wind": spec,
+        "mean_wind": W,
+        "wind_airspeed": derived and "airspeed" in options,
+        "gust_options": tuple(sorted(options.items())),
+    }
 
 
 def _check_onset(onset: Any, burn_in: float, duration: float, source: Any) -> None:

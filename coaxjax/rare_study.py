@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from coaxjax import rare_event
-from coaxjax.config import Scenario, check_duration, load_scenario
+from coaxjax.config import Scenario, check_duration, lane_winds, load_scenario
 from coaxjax.envelope import envelope_dict, search_envelope
 from coaxjax.metrics import METRIC_KEYS, UNITS, Metrics
 from coaxjax.noise_space import gust_noise_shape, gust_normals, make_noise_driven_gust
@@ -387,16 +387,31 @@ def replay_events(out: str | Path, controller: str) -> Metrics:
     return jax.jit(batch)(gains, keys, float(data["intensity"]), None, jnp.asarray(data["normals"]))
 
 
-def taylor_limit(sc: Scenario) -> float:
-    """The largest intensity the scenario's Taylor check allows (V >= 3 sigma_u), capped at
-    gusts.MAX_INTENSITY."""
+def intensity_limit(sc: Scenario) -> float:
+    """The largest intensity the scenario's turbulence allows, capped at gusts.MAX_INTENSITY.
+
+    A fixed mean wind: Taylor's check (V >= 3 sigma_u). The wind of each intensity (V grows with
+    sigma_w, V / sigma_u fixed): the gust step, dt <= (fastest filter time constant) / 5 with
+    every time constant L / V shrinking as 1 / sigma_w."""
     from coaxjax.gusts import MAX_INTENSITY, gust_parameters
 
-    opts = {"altitude": sc.path.altitude, **dict(sc.gust_options)}
-    p = gust_parameters(sc.gust, 1.0, **opts)
+    ref = sc.at_intensity(1.0, "--max-intensity", "") if sc.wind_from_intensity else sc
+    opts = {"altitude": ref.path.altitude, **dict(ref.gust_options)}
+    p = gust_parameters(ref.gust, 1.0, **opts)
+    if sc.wind_from_intensity and "max_dt" in p:
+        return min(MAX_INTENSITY, p["max_dt"] / sc.gust_dt * (1 - 1e-9))
     if p.get("taylor_min_ratio", 0.0) > 0:
         return min(MAX_INTENSITY, p["taylor_ratio"] / p["taylor_min_ratio"] * (1 - 1e-9))
     return MAX_INTENSITY
+
+
+def envelope_grid(sc: Scenario, high: float, steps: int) -> tuple[Scenario, ...] | None:
+    """The winds of an envelope search: bisection from [0, high] in `steps` halvings only ever
+    flies the intensities high m / 2^steps, so with the wind of each intensity the search is
+    one batch over that grid's 2^steps + 1 pinned scenarios (`config.lane_winds`; the lane's
+    index is m). None with a fixed wind."""
+    grid = high * np.arange(2**steps + 1) / 2**steps
+    return lane_winds(sc, grid, "--max-intensity", "grid")
 
 
 def run_envelope(
@@ -424,9 +439,10 @@ def run_envelope(
     if not 0.0 < probability < 1.0:
         raise ConfigError("--probability", "", f"must be in (0, 1), got {probability:g}")
     sc = study_scenario(config, None, duration, burn_in)
-    high = taylor_limit(sc) if max_intensity is None else float(max_intensity)
+    high = intensity_limit(sc) if max_intensity is None else float(max_intensity)
     if max_intensity is not None:
-        sc.check_intensity(high, "--max-intensity", "")
+        sc.at_intensity(high, "--max-intensity", "")  # Taylor's check at its wind
+    winds = envelope_grid(sc, high, steps)
     names = resolve_controllers(controller)
     gain_sets = resolve_gains(names, gains or sc.gains, sc)
     out = Path(out)
@@ -438,10 +454,15 @@ def run_envelope(
     keys = realisation_keys(seed, 0, np.arange(realisations))
 
     def compute(name: str, d: Path) -> dict[str, Any]:
-        batch = jax.jit(make_batch_rollout(sc, name))
+        batch = jax.jit(make_batch_rollout(sc, name, winds=winds))
 
         def passes(levels: np.ndarray) -> np.ndarray:
-            run = lambda: batch(gain_sets[name], keys, jnp.asarray(levels, jnp.float32))  # noqa: E731
+            lanes = {}
+            if winds is not None:  # the grid point m of each lane, and its wind
+                m = np.rint(np.asarray(levels) / high * 2**steps).astype(np.int32)
+                levels, lanes = high * m / 2**steps, {"wind_index": jnp.asarray(m)}
+            x = jnp.asarray(levels, jnp.float32)
+            run = lambda: batch(gain_sets[name], keys, x, **lanes)  # noqa: E731
             return ~(event_score(worker.call_interruptibly(run), metric) > threshold)
 
         with _progress((steps + 2) * realisations, f"envelope {name}", progress) as bar:

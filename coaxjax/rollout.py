@@ -56,7 +56,7 @@ from coaxjax import dynamics, guidance, integrators, noise_space, realism
 from coaxjax.config import Scenario
 from coaxjax.controllers import CONTROLLERS, make_axis_model, make_controller
 from coaxjax.controllers.base import AxisMeasurement, AxisReference
-from coaxjax.gusts import make_gust
+from coaxjax.gusts import make_lane_gust
 from coaxjax.gusts.base import GustModel
 from coaxjax.loop import Bus, Stage, chain, stateless
 from coaxjax.metrics import (
@@ -264,11 +264,16 @@ def _make_lane_loop(
     eps: float,
     record_every: int,
     gust_model: GustModel | None = None,
+    winds: tuple[Scenario, ...] | None = None,
 ):
-    """loop(gains, keys (N,), intensity () or (N,), vehicles, gains_axis, gust_inputs=None) ->
+    """loop(gains, keys (N,), intensity () or (N,), vehicles, gains_axis, gust_inputs=None,
+    wind_index=None) ->
     (Metrics (N,), x (12, N), Trajectory with (n, ..., N) leaves or None), the closed loop on N
     lanes at once. gust_model (optional) replaces the scenario's gust; its init then takes the
-    per-lane gust_inputs (leading axis N) in place of the keys.
+    per-lane gust_inputs (leading axis N) in place of the keys. winds (optional): K > 1
+    scenarios that pin the winds a batch mixes (`Scenario.at_intensity`: mean wind and gust
+    airspeed; every other setting is `scenario`'s); wind_index (N,) int then picks each lane's
+    (gusts.make_lane_gust), and a lane's numbers are those of a run of its pinned scenario.
 
     Layout (the point of this function, docs/performance.md): every signal is component-major,
     lane-minor, e.g. the state is (12, N) and the roll/pitch signals (2, N), so each step is a
@@ -301,12 +306,15 @@ def _make_lane_loop(
     # the same law on lane-minor signals: design-model leaves (2, 1) broadcast against (2, N)
     model = jax.tree.map(lambda a: a[:, None], make_axis_model(nominal))
     law = CONTROLLERS[controller](model, eps=eps, **settings)
-    gust_options = {"altitude": scenario.path.altitude, **dict(scenario.gust_options)}
+    cells = tuple(winds) if winds else (scenario,)  # the winds of the batch (K of them)
     override = gust_model is not None
+    if len(cells) > 1 and (override or scenario.gust_noise_file):
+        raise ValueError("winds needs the scenario's own gust model (no override, no noise_file)")
     if not override and scenario.gust_noise_file:  # [gust] noise_file: that one realisation
         gust_model = noise_space.replayed_gust(scenario)
     elif not override:
-        gust_model = make_gust(scenario.gust, dt=gust_every * dt, **gust_options)
+        opts = [{"altitude": c.path.altitude, **dict(c.gust_options)} for c in cells]
+        gust_model = make_lane_gust(scenario.gust, dt=gust_every * dt, cells=opts)
     lanes_step = lambda f: jax.vmap(f, in_axes=-1, out_axes=-1)  # noqa: E731
     gust_step = gust_model.step if gust_model.lane_minor else lanes_step(gust_model.step)
     guidance_stage = _guidance_stage(scenario)
@@ -317,12 +325,14 @@ def _make_lane_loop(
     )  # (sensors, estimator) or ()
     actuation = realism.actuation_stages(spec, nominal, dt)  # (servo, rotor, delay) or ()
     metrics_stage = _metrics_stage(scenario, nominal)
-    has_mean_wind = any(v != 0.0 for v in scenario.mean_wind)  # static: no cost without wind
-    mean_wind = jnp.asarray(scenario.mean_wind)[:, None]  # (3, 1) [m/s], inertial
+    has_mean_wind = any(v != 0.0 for c in cells for v in c.mean_wind)  # static: no cost without
+    mean_winds = jnp.asarray([c.mean_wind for c in cells]).T  # (3, K) [m/s], inertial
 
-    def loop(gains, keys, intensity, vehicles, gains_axis, gust_inputs=None):
+    def loop(gains, keys, intensity, vehicles, gains_axis, gust_inputs=None, wind_index=None):
         if override == (gust_inputs is None):
             raise ValueError("gust_inputs must be given exactly when a gust_model override is")
+        if (len(cells) > 1) != (wind_index is not None):
+            raise ValueError("wind_index must be given exactly when winds are (K > 1)")
         int_axis = None if jnp.ndim(intensity) == 0 else 0  # one intensity, or one per lane
         plant = plant_vehicle(scenario) if vehicles is None else vehicles  # leaves () or (N,)
         # gains as (2, 1) (shared) or (2, N) (one set per lane)
@@ -341,11 +351,16 @@ def _make_lane_loop(
         # in rotation
         x0 = jnp.zeros(12).at[0:3].set(pos0 - n_burn * dt * vel0).at[3:6].set(vel0)
         n = keys.shape[0]
+        if wind_index is None:  # one wind: (3, 1), broadcast over the lanes
+            gust_lane, lane_axis, mean_wind = intensity, int_axis, mean_winds
+        else:  # each lane's own wind (3, N), its gust model chosen by wind_index
+            gust_lane, lane_axis = (intensity, wind_index), (int_axis, 0)
+            mean_wind = mean_winds[:, wind_index]
         s0 = LoopState(
             x=jnp.broadcast_to(x0[:, None], (12, n)),
             stages=init(gains, keys, intensity),
-            gust=jax.vmap(gust_model.init, in_axes=(0, int_axis), out_axes=-1)(
-                keys if gust_inputs is None else gust_inputs, intensity
+            gust=jax.vmap(gust_model.init, in_axes=(0, lane_axis), out_axes=-1)(
+                keys if gust_inputs is None else gust_inputs, gust_lane
             ),
         )
 
@@ -439,13 +454,16 @@ def make_batch_rollout(
     eps: float = 0.0,
     gains_axis: int | None = None,
     gust_model: GustModel | None = None,
+    winds: tuple[Scenario, ...] | None = None,
 ) -> Callable[..., Metrics]:
     """Vectorised metrics over realisations: f(gains, keys (N,), intensity, vehicles=None,
-    gust_inputs=None).
+    gust_inputs=None, wind_index=None).
 
     gains_axis=0 maps a leading gain-set axis alongside the keys; vehicles (if given) carry a
     leading axis N too; intensity is () or (N,) (one per realisation); gust_inputs (leading axis
-    N) feed a gust_model override (module docstring). Returns Metrics with (N,) leaves. The N
+    N) feed a gust_model override (module docstring); winds (K > 1 pinned scenarios,
+    `Scenario.at_intensity`) with wind_index (N,) int give each lane the wind of its intensity
+    (`_make_lane_loop`). Returns Metrics with (N,) leaves. The N
     realisations are lanes of one loop (`_make_lane_loop`), not a vmap of the one-realisation
     rollout: see its docstring.
     N > LANE_CHUNK runs as n = ceil(N / LANE_CHUNK) sequential passes (`lax.map`) of
@@ -456,25 +474,25 @@ def make_batch_rollout(
     """
     if gains_axis not in (None, 0):
         raise ValueError(f"gains_axis must be None or 0, got {gains_axis}")
-    loop = _make_lane_loop(scenario, controller, eps, 0, gust_model)
+    loop = _make_lane_loop(scenario, controller, eps, 0, gust_model, winds)
 
-    def batch(gains, keys, intensity, vehicles=None, gust_inputs=None):
+    def batch(gains, keys, intensity, vehicles=None, gust_inputs=None, wind_index=None):
         n = keys.shape[0]
         chunk = lane_chunk()
         if n <= chunk:
-            return loop(gains, keys, intensity, vehicles, gains_axis, gust_inputs)[0]
+            return loop(gains, keys, intensity, vehicles, gains_axis, gust_inputs, wind_index)[0]
         n_pass = -(-n // chunk)
         width = -(-n // (n_pass * LANE_BLOCK)) * LANE_BLOCK  # <= chunk, little padding
         lane = jnp.arange(n_pass * width) % n  # padding repeats the first realisations
         per_lane_intensity = intensity if jnp.ndim(intensity) else None
         per_lane = (keys, vehicles, gains if gains_axis == 0 else None, per_lane_intensity)
-        per_lane = per_lane + (gust_inputs,)
+        per_lane = per_lane + (gust_inputs, wind_index)
         blocks = jax.tree.map(lambda a: a[lane].reshape(n_pass, width, *a.shape[1:]), per_lane)
 
         def one_pass(b):
-            k, v, g, i, gi = b
+            k, v, g, i, gi, w = b
             g = gains if gains_axis is None else g
-            return loop(g, k, intensity if i is None else i, v, gains_axis, gi)[0]
+            return loop(g, k, intensity if i is None else i, v, gains_axis, gi, w)[0]
 
         out = jax.lax.map(one_pass, blocks)
         return jax.tree.map(lambda a: a.reshape(-1)[:n], out)

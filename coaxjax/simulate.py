@@ -64,10 +64,9 @@ def override_gust(scenario: Scenario, gust: str | None, intensity: str | None) -
         name = gust
     value = scenario.intensity if intensity is None else intensity
     value = resolve_intensity(name, value, "--intensity")
-    scenario = scenario.with_gust(name).replace(intensity=value)
     flag = "--intensity" if intensity is not None else "--gust"
-    scenario.check_intensity(value, flag, "")  # Taylor's hypothesis at the scenario's wind
-    return scenario
+    # the wind of that intensity (or the scenario's fixed one), Taylor's hypothesis at it
+    return scenario.with_gust(name).at_intensity(value, flag, "")
 
 
 def metrics_dict(metrics: Any) -> dict[str, Any]:

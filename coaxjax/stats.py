@@ -654,3 +654,36 @@ def tolerance_limit(
 
     return {"rate": rate, "ci_low": lo, "ci_high": hi, "point": last(rate >= probability),
             "lower": last(lo >= probability), "upper": last(hi >= probability)}  # fmt: skip
+
+
+MAX_FAILURE_RATE = 0.01  # the failure onset: the largest intensity with P(failure) <= 1 %
+
+
+def failure_onset(
+    intensities: Sequence[float] | np.ndarray,
+    failed: np.ndarray,
+    *,
+    max_rate: float = MAX_FAILURE_RATE,
+    level: float = 0.95,
+) -> dict[str, Any]:
+    """A law's failure onset: the largest intensity up to which P(failure) <= max_rate.
+
+    failed (m, n) bool at m ascending intensities. The tolerance envelope (`tolerance_limit`)
+    of "not failed" at probability 1 - max_rate: point (every rate), lower (every Wilson
+    bound demonstrates it at `level`) and upper (no bound rules it out) [m/s], None where the
+    first intensity already falls short; at_least: the onset lies at or beyond the grid's top
+    (the upper end is only a lower bound), at_most: it lies below the grid's first intensity
+    (point None). Coverage of [lower, upper] on a synthetic failure curve: tests/test_stats.py.
+    """
+    f = np.asarray(failed, dtype=bool)
+    t = tolerance_limit(intensities, np.zeros(f.shape), f, threshold=0.0,
+                        probability=1.0 - max_rate, level=level)  # fmt: skip
+    top = float(np.max(intensities))
+    return {
+        "intensity": t["point"],
+        "lower": t["lower"],
+        "upper": t["upper"],
+        "failure_rate": [float(v) for v in 1.0 - t["rate"]],
+        "at_least": t["upper"] is not None and t["upper"] >= top,
+        "at_most": t["point"] is None,
+    }

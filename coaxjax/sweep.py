@@ -22,6 +22,7 @@ import dataclasses
 import hashlib
 import itertools
 import json
+import math
 import shutil
 import time
 import zipfile
@@ -34,7 +35,14 @@ import jax.numpy as jnp
 import numpy as np
 
 from coaxjax import controllers as ctl
-from coaxjax.config import Scenario, check_duration, load_scenario, parse_intensities
+from coaxjax.config import (
+    Scenario,
+    check_duration,
+    lane_winds,
+    load_scenario,
+    parse_intensities,
+    wind_of,
+)
 from coaxjax.distributed import SINGLE, ProcessGroup
 from coaxjax.gusts import MAX_INTENSITY  # noqa: F401 - re-exported (sweep.MAX_INTENSITY)
 from coaxjax.metrics import METRIC_KEYS, SUMMARY_METRICS, UNITS, display_unit
@@ -60,6 +68,7 @@ SWEEP_KEYS = {
         "controllers",
         "gust",
         "intensities",
+        "wind_of",
         "realisations",
         "duration",
         "burn_in",
@@ -114,6 +123,17 @@ class SweepSpec:
         d["gain_sets"] = [dataclasses.asdict(g) for g in self.gain_sets]
         return d
 
+    @property
+    def winds(self) -> tuple[Scenario, ...] | None:
+        """The pinned scenario of each intensity when the wind is that of each intensity
+        (`config.lane_winds`), else None (one wind)."""
+        return lane_winds(self.scenario, self.intensities, self.source, "sweep.intensities")
+
+    def scenario_at(self, j: int) -> Scenario:
+        """The scenario of intensity index j, with its wind."""
+        winds = self.winds
+        return self.scenario.replace(intensity=self.intensities[j]) if winds is None else winds[j]
+
     def input_files(self) -> tuple[str, ...]:
         """The files the numbers depend on besides the sweep file: gain-set files, the
         scenario and its gains file (the vehicle file enters resolved, in scenario.vehicle)."""
@@ -165,8 +185,10 @@ def load_sweep(path: str | Path, realisations: int | None = None) -> SweepSpec:
         n = realisations
     scenario = load_scenario(as_str(sw.get("scenario", "paper"), path, "sweep.scenario"))
     scenario = scenario.with_gust(gust)
-    for i, value in enumerate(intensities):  # Taylor's hypothesis at the scenario's mean wind
-        scenario.check_intensity(value, path, f"sweep.intensities[{i}]")
+    if "wind_of" in sw:  # every intensity in the wind of that one intensity
+        scenario = wind_of(scenario, sw["wind_of"], path, "sweep.wind_of")
+    # the wind of each intensity (or the scenario's fixed one), Taylor's hypothesis at it
+    lane_winds(scenario, intensities, path, "sweep.intensities")
     if "duration" in sw:
         duration = check_duration(sw["duration"], scenario.control_dt, scenario.gust_dt,
                                   scenario.t0, path, "sweep.duration")  # fmt: skip
@@ -301,20 +323,29 @@ def local_mesh():
     return Mesh(np.array(jax.local_devices()), ("r",))
 
 
-def sharded_batch(batch, mesh, with_vehicles: bool, per_lane_intensity: bool = False):
-    """batch(gains, keys (N,), intensity[, vehicles]) as one program per device of `mesh`:
-    keys (and vehicles, and the intensity when `per_lane_intensity`: then (N,)) split along the
-    realisation axis "r", gains (and a scalar intensity) replicated, Metrics leaves (N,) split
-    alike. N must be a multiple of the mesh size. Each device runs `make_batch_rollout`'s lane
-    passes on its own share (no cross-device work)."""
+def sharded_batch(
+    batch, mesh, with_vehicles: bool, per_lane_intensity: bool = False, with_winds: bool = False
+):
+    """batch(gains, keys (N,), intensity[, vehicles][, wind_index]) as one program per device
+    of `mesh`: keys (and vehicles, the wind index (N,) and the intensity when
+    `per_lane_intensity`: then (N,)) split along the realisation axis "r", gains (and a scalar
+    intensity) replicated, Metrics leaves (N,) split alike. N must be a multiple of the mesh
+    size. Each device runs `make_batch_rollout`'s lane passes on its own share (no
+    cross-device work)."""
     from jax.sharding import PartitionSpec as P
 
     r, rep = P("r"), P()
     i = r if per_lane_intensity else rep
-    in_specs = (rep, r, i, r) if with_vehicles else (rep, r, i)
+    in_specs = (rep, r, i) + (r,) * with_vehicles + (r,) * with_winds
+
+    def fn(gains, keys, intensity, *lanes):
+        vehicles = lanes[0] if with_vehicles else None
+        wind_index = lanes[-1] if with_winds else None
+        return batch(gains, keys, intensity, vehicles, None, wind_index)
+
     # check_vma off: the loop's initial carry (the start state) is the same on every device
     # and only becomes device-varying inside the scan, which the check would reject
-    return jax.shard_map(batch, mesh=mesh, in_specs=in_specs, out_specs=r, check_vma=False)
+    return jax.shard_map(fn, mesh=mesh, in_specs=in_specs, out_specs=r, check_vma=False)
 
 
 def make_cell_fn(spec: SweepSpec, controller: str, mesh=None):
@@ -331,16 +362,17 @@ def make_cell_fn(spec: SweepSpec, controller: str, mesh=None):
 
     mesh = mesh or local_mesh()
     perturb = spec.mass_spread > 0 or spec.inertia_spread > 0
-    rollout = make_batch_rollout(spec.scenario, controller)
-    batch = sharded_batch(rollout, mesh, perturb, per_lane_intensity=True)
+    winds = spec.winds  # one pinned scenario per intensity, or None (one wind)
+    several = winds is not None and len(winds) > 1
+    rollout = make_batch_rollout(spec.scenario, controller, winds=winds)
+    batch = sharded_batch(rollout, mesh, perturb, per_lane_intensity=True, with_winds=several)
     shard = NamedSharding(mesh, P("r"))
 
     @jax.jit
-    def cell(gains, keys, intensity):
+    def cell(gains, keys, intensity, index):
         keys = jax.lax.with_sharding_constraint(keys, shard)
-        if perturb:
-            return batch(gains, keys, intensity, perturbed_vehicles(spec, keys))
-        return batch(gains, keys, intensity)
+        lanes = (perturbed_vehicles(spec, keys),) if perturb else ()
+        return batch(gains, keys, intensity, *lanes, *((index,) if several else ()))
 
     ahead: dict[str, Any] = {}  # the executable compiled ahead by `precompile`, its lanes
 
@@ -351,7 +383,8 @@ def make_cell_fn(spec: SweepSpec, controller: str, mesh=None):
         keys = jax.device_put(realisation_keys(spec.seed, 0, np.arange(lanes, dtype=np.uint32)),
                               shard)  # fmt: skip
         intensity = jax.device_put(np.zeros(lanes, np.float32), shard)
-        ahead["fn"] = cell.lower(gains, keys, intensity).compile()
+        index = jax.device_put(np.zeros(lanes, np.int32), shard)
+        ahead["fn"] = cell.lower(gains, keys, intensity, index).compile()
         ahead["lanes"] = lanes
 
     def run(gains, cells, lanes: int):
@@ -359,11 +392,12 @@ def make_cell_fn(spec: SweepSpec, controller: str, mesh=None):
         intensity = np.concatenate(
             [np.full(len(idx), spec.intensities[j], np.float32) for j, idx in cells]
         )
+        index = np.concatenate([np.full(len(idx), j, np.int32) for j, idx in cells])
         n = keys.shape[0]
         pad = np.arange(lanes) % n  # padding lanes repeat the first realisations, dropped
-        keys, intensity = jax.device_put((keys[pad], intensity[pad]), shard)
+        keys, intensity, index = jax.device_put((keys[pad], intensity[pad], index[pad]), shard)
         fn = ahead["fn"] if ahead.get("lanes") == lanes else cell
-        m = fn(gains, keys, intensity)
+        m = fn(gains, keys, intensity, index)
         arrays = {k: np.asarray(getattr(m, k))[:n] for k in METRIC_KEYS}
         bounds = np.cumsum([0] + [len(idx) for _, idx in cells])
         return [{k: v[a:b] for k, v in arrays.items()} for a, b in itertools.pairwise(bounds)]
@@ -723,6 +757,9 @@ def _compute_chunks(
     # instead of one narrow call per cell
     block = n_dev * LANE_BLOCK
     per_call = max(1, min(len(spec.intensities), lane_chunk() * n_dev // -(-C // block * block)))
+    # as few calls as that allows, equally filled (10 intensities at 8 per call: two calls of
+    # 5, not 8 + 2 padded to 8)
+    per_call = -(-len(spec.intensities) // -(-len(spec.intensities) // per_call))
     groups = _call_groups(todo, per_call)
     # compiled lane count (one program for every call): the largest group's realisations,
     # rounded up to a multiple of LANE_BLOCK per device, so that every realisation runs in
@@ -831,6 +868,11 @@ def assemble(spec: SweepSpec, cache: Path):
             "controller": list(spec.controllers),
             "intensity": np.asarray(spec.intensities, np.float64),
             "intensity_label": ("intensity", list(spec.intensity_labels)),
+            # the mean wind speed [m/s] at the vehicle of each intensity's cell
+            "mean_wind": (
+                "intensity",
+                [math.hypot(*spec.scenario_at(j).mean_wind) for j in range(len(spec.intensities))],
+            ),  # fmt: skip
             "gain_set": [g.name for g in spec.gain_sets],
             "realisation": np.arange(N),
         },
@@ -884,6 +926,30 @@ def tolerance_envelope(ds, metric: str, threshold: float, probability: float) ->
     return env
 
 
+def failure_onsets(ds) -> dict[str, dict[str, dict[str, Any]]]:
+    """stats.failure_onset of every (controller, gain set): the largest intensity with
+    P(failure) <= 1 %, with its interval."""
+    from coaxjax import stats
+
+    x = ds.intensity.values
+    return {str(c): {str(g): stats.failure_onset(
+        x, ds["failed"].sel(controller=c, gain_set=g).values.astype(bool))
+        for g in ds.gain_set.values} for c in ds.controller.values}  # fmt: skip
+
+
+def onset_text(o: dict[str, Any]) -> str:
+    """A failure onset as summary.md shows it: 'x [lower, upper]', '>=' at the grid's top,
+    '< first' below its first intensity, '-' for a bound the grid cannot give."""
+    if o["at_most"]:
+        return "below the grid (fails at its first intensity)"
+    up = "-" if o["upper"] is None else f"{o['upper']:.3g}"
+    up = f">= {up}" if o["at_least"] else up
+    lo = "-" if o["lower"] is None else f"{o['lower']:.3g}"
+    point = f">= {o['intensity']:.3g}" if o["at_least"] and o["intensity"] == o["upper"] else (
+        f"{o['intensity']:.3g}")  # fmt: skip
+    return f"{point} [{lo}, {up}]"
+
+
 def _at_least(value: float | None, intensities: Any) -> str | None:
     """The envelope cell of summary.md: '>= x' where x is the grid's top (a lower bound)."""
     if value is None or not len(intensities) or value < max(intensities):
@@ -893,7 +959,7 @@ def _at_least(value: float | None, intensities: Any) -> str | None:
 
 def write_outputs(spec: SweepSpec, ds, out: Path) -> dict[str, Any]:
     """results.nc, summary.csv, summary.md and the figures; returns the summary dict."""
-    from coaxjax import results
+    from coaxjax import results, stats
     from coaxjax.plots import sweep as sweep_plots
     from coaxjax.stats import SUMMARY_FIELDS
 
@@ -946,11 +1012,32 @@ def write_outputs(spec: SweepSpec, ds, out: Path) -> dict[str, Any]:
         "\n'>= x': the grid's top intensity passed, so x is a lower bound, not the envelope "
         "(`coaxjax envelope` searches for it).\n"
     )
+    onsets = failure_onsets(ds)
+    md.append(
+        f"\n## Failure onset [m/s]\n\nLargest intensity at which P(failure) <= "
+        f"{100 * stats.MAX_FAILURE_RATE:g} % (failure: the scenario's attitude or position "
+        "limit, or a non-finite state), with its 95 % interval [demonstrated at every intensity "
+        "up to it (Wilson lower bound), not ruled out (upper bound)]; '>=': at the grid's top, "
+        "so a lower bound; '-': the grid cannot bound it (too few realisations, or failures "
+        "from the first intensity):\n\n"
+    )
+    md.append(results.markdown_table(
+        ["controller", *[g.name for g in spec.gain_sets]],
+        [[c, *[onset_text(onsets[c][g.name]) for g in spec.gain_sets]] for c in spec.controllers],
+    ))  # fmt: skip
+    md.append(
+        "\nMean winds [m/s at the vehicle] of the intensities: "
+        + ", ".join(
+            f"{lab}: {w:.3g}"
+            for lab, w in zip(spec.intensity_labels, ds.mean_wind.values, strict=True)
+        )  # fmt: skip
+        + ".\n"
+    )
     results.write_text(out / "summary.md", "".join(md))
-    figures = sweep_plots.sweep_figures(ds, rows, env, spec, out)
+    figures = sweep_plots.sweep_figures(ds, rows, env, spec, out, onsets)
     return {
         "sweep": spec.to_dict(),
-        # the scenario's own intensity, and per swept intensity (the same mean wind for all)
+        # the scenario's own intensity, and per swept intensity in the wind of that intensity
         "turbulence": spec.scenario.turbulence()
         | {"per_intensity": [spec.scenario.turbulence(x) for x in spec.intensities]},
         "cells": rows,
@@ -964,6 +1051,11 @@ def write_outputs(spec: SweepSpec, ds, out: Path) -> dict[str, Any]:
                 c: {g: v is not None and v >= max(spec.intensities) for g, v in per.items()}
                 for c, per in env.items()
             },
+        },
+        "failure_onset": {
+            "max_failure_rate": stats.MAX_FAILURE_RATE,
+            "level": 0.95,
+            "intensity": onsets,  # controller -> gain set -> stats.failure_onset
         },
         "files": ["results.nc", "summary.csv", "summary.md", *[f.name for f in figures]],
     }

@@ -24,6 +24,10 @@ from coaxjax.validation import ConfigError, as_float, as_str, check_keys
 
 WIND_KEYS = ("speed", "reference", "direction", "flight_phase", "reason")
 REFERENCES = ("W20", "altitude")
+# m/s: the sweep speed of the turbulence filters in calm air (intensity 0 with speed =
+# "from_intensity": no mean wind), where sigma = 0 makes every gust sample exactly 0 whatever
+# the filters; any V > 0 would do (config.wind_fields)
+CALM_AIRSPEED = 1.0
 CONSISTENCY_RTOL = 0.01  # sigma_w = 0.1 W20 of a preset must hold to 1 % unless a reason is given
 
 

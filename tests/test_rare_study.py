@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from coaxjax.cli import main
+from coaxjax.config import lane_winds
 from coaxjax.envelope import envelope_from_tolerated, quantile_ci
 from coaxjax.rare_study import (
     crude_monte_carlo,
@@ -94,7 +95,7 @@ def test_bad_events_exit_2(event, fragment, tmp_path, capsys):
 def test_bad_rare_event_flags_exit_2(tmp_path, capsys):
     base = ["rare-event", *SMALL, "--event", EVENT, "--out", str(tmp_path)]
     light = ["--intensity", "light"]
-    for extra, fragment in [(["--intensity", "severe"], "--intensity"),
+    for extra, fragment in [(["--intensity", "31"], "--intensity"),
                             ([*light, "--samples-per-level", "25"], "multiple"),
                             ([*light, "--budget", "100"], "--budget"),
                             ([*light, "--method", "mcmc"], "--method")]:  # fmt: skip
@@ -122,8 +123,8 @@ def test_order_statistic_ci_covers_a_known_quantile():
 
 def test_envelope_search_agrees_with_a_fine_grid(tmp_path):
     """The search's answer on 256 realisations vs the largest point of a 0.02 m/s grid at which
-    P(max_error_roll <= 4.1 deg) >= 0.9 on the same realisations: they differ by at most one
-    grid step (the search resolves 0.9 / 2^10 m/s)."""
+    P(max_error_roll <= 4.1 deg) >= 0.9 on the same realisations, each grid point in its own
+    wind: they differ by at most one grid step (the search resolves its top / 2^10 m/s)."""
     n, q, limit = 256, 0.9, 4.1
     argv = ["envelope", *SMALL, "--limit", f"max_error_roll <= {limit}", "--probability",
             str(q), "--realisations", str(n), "--steps", "10", "--seed", "2", "--out",
@@ -134,11 +135,13 @@ def test_envelope_search_agrees_with_a_fine_grid(tmp_path):
     high = r["search_high"]
     sc = study_scenario("paper", None, 0.5, 0.0)
     gains = resolve_gains(["pd"], sc.gains, sc)["pd"]
-    batch = jax.jit(make_batch_rollout(sc, "pd"))
     keys = realisation_keys(2, 0, np.arange(n))
-    grid = np.arange(0.0, high, 0.02)
-    frac = np.array([np.mean(event_score(batch(gains, keys, np.full(n, x, np.float32)),
-                                         "max_error_roll") <= limit) for x in grid])  # fmt: skip
+    grid = np.arange(0.0, min(high, 2.0), 0.02)  # the answer lies far below 2 m/s
+    batch = jax.jit(make_batch_rollout(sc, "pd", winds=lane_winds(sc, grid, "test", "grid")))
+    frac = np.array([np.mean(event_score(batch(gains, keys, np.full(n, x, np.float32),
+                                               wind_index=np.full(n, j, np.int32)),
+                                         "max_error_roll") <= limit)
+                     for j, x in enumerate(grid)])  # fmt: skip
     ok = frac >= q
     assert ok[0] and not ok[-1]  # the answer lies inside the grid
     grid_answer = grid[np.argmin(ok) - 1]  # the last point before the first miss

@@ -374,3 +374,30 @@ def test_tolerance_limit_small_sample_cannot_demonstrate_probability():
     # 8 successes out of 8: the point estimate passes 95%, the Wilson lower bound (0.68) not.
     r = stats.tolerance_limit([1.0, 2.0], np.zeros((2, 8)), threshold=1.0, probability=0.95)
     assert r["point"] == 2.0 and r["lower"] is None and r["upper"] == 2.0
+
+
+def test_failure_onset_interval_covers_a_known_onset():
+    """failure_onset on a synthetic failure curve with a known onset (P(failure) =
+    logistic((x - 1.3) / 0.08): the largest grid intensity with P <= 1 % is 0.9 m/s): its
+    [lower, upper] covers it in >= 95 % of 400 studies of 1000 realisations per intensity (up
+    to binomial noise, >= 93 %), and the point estimate is that intensity most of the time."""
+    from coaxjax.stats import failure_onset
+
+    rng = np.random.default_rng(1)
+    x = np.array([0.0, 0.25, 0.5, 0.77, 0.9, 1.0, 1.1, 1.2, 1.35, 1.54, 1.9, 2.31])
+    p = 1.0 / (1.0 + np.exp(-(x - 1.3) / 0.08))
+    truth = x[p <= 0.01].max()
+    hits = points = 0
+    for _ in range(400):
+        o = failure_onset(x, rng.random((x.size, 1000)) < p[:, None])
+        lo = -1.0 if o["lower"] is None else o["lower"]
+        hits += lo <= truth <= o["upper"]
+        points += o["intensity"] == truth
+        assert not o["at_least"] and not o["at_most"]
+    assert hits / 400 >= 0.93 and points / 400 > 0.5, (hits, points)
+    # grid edges: nothing fails -> at least the top; everything fails -> below the grid
+    none = failure_onset(x, np.zeros((x.size, 1000), bool))
+    assert none["at_least"] and none["intensity"] == none["upper"] == 2.31
+    assert none["lower"] == 2.31  # 0 of 1000 demonstrates P <= 1 % at 95 %
+    every = failure_onset(x, np.ones((x.size, 1000), bool))
+    assert every["at_most"] and every["intensity"] is None

@@ -158,8 +158,9 @@ def test_failures_flagged_and_excluded(tmp_path):
         (('[0.0, "light"]', "[0.0, 100.0]"), "sweep.intensities[1]"),
         (('[0.0, "light"]', "[0.0, -1.0]"), "sweep.intensities[1]"),
         (('[0.0, "light"]', '[0.0, "hurricane"]'), "sweep.intensities[1]"),
-        # Taylor: moderate turbulence in the paper scenario's light wind (5.39 < 9.1 m/s)
-        (('[0.0, "light"]', '[0.0, "moderate"]'), "sweep.intensities[1]"),
+        # Taylor: moderate turbulence in the light preset's wind (5.39 < 9.1 m/s)
+        (('[0.0, "light"]', '[0.0, "moderate"]\nwind_of = "light"'), "sweep.intensities[1]"),
+        (('[0.0, "light"]', '[0.0, "light"]\nwind_of = "hurricane"'), "sweep.wind_of"),
         (("burn_in = 0.5", "burn_in = 0.555"), "sweep.burn_in"),
     ],
 )

@@ -151,3 +151,98 @@ def test_metric_window_free_of_startup(law):
         mean = out[True][axis].mean()
         half = 1.96 * d.std(ddof=1) / math.sqrt(d.size)
         assert abs(d.mean()) + half < 0.02 * mean, (axis, d.mean() / mean, half / mean)
+
+
+# ------------------------------------------------------------------ the wind of each intensity
+PER_INTENSITY = [0.0, 0.5, 2.31]  # calm air, between calm and light, severe
+
+
+def test_every_intensity_flies_in_its_own_wind_taylor_holds_at_each():
+    """speed = "from_intensity": W20 = sigma_w / 0.1 at every intensity (MIL-F-8785C 3.7.2.3,
+    written out in `_mil_reference`), so V / sigma_u is the same at every severity and above
+    Taylor's 3; intensity 0 is calm air. A fixed wind keeps its speed and refuses what Taylor
+    refuses."""
+    sc = load_scenario("paper")
+    ratios = []
+    for x in [0.25, *PER_INTENSITY[1:], 1.54]:
+        at = sc.at_intensity(x, "t", "")
+        W, sigma, _ = _mil_reference(1.0, x / 0.1 / KT)
+        assert at.mean_wind[0] == pytest.approx(W, rel=1e-12) and at.intensity == x
+        rep = at.turbulence()
+        assert rep["airspeed"] == pytest.approx(W, rel=1e-12)
+        assert rep["sigma_u"] == pytest.approx(sigma[0], rel=1e-12)
+        ratios.append(rep["taylor_ratio"])
+        assert sc.turbulence(x) == rep  # the summary.json block of a sweep's intensity
+    assert np.ptp(ratios) < 1e-12 and ratios[0] == pytest.approx(3.56, abs=0.005)
+    calm = sc.at_intensity(0.0, "t", "")
+    assert calm.mean_wind == (0.0, 0.0, 0.0)
+    pinned = sc.pinned_at(0.7716666666666667, "t", "k")
+    assert pinned.at_intensity(0.5, "t", "k").mean_wind == sc.mean_wind
+    with pytest.raises(ConfigError, match="k: .*Taylor"):
+        pinned.at_intensity(1.54, "t", "k")
+
+
+def test_a_lane_wind_is_bit_identical_to_the_scenario_that_pins_it():
+    """One batch mixing three intensities, each lane in its intensity's wind (one program),
+    gives every lane the metrics of a batch of the scenario pinned at that wind, bit for bit
+    (the chaotic second-order SM included: any change of arithmetic would show)."""
+    sc = load_scenario("paper").replace(duration=0.5, burn_in=0.2)
+    winds = tuple(sc.at_intensity(x, "t", "") for x in PER_INTENSITY)
+    n = 32
+    keys = realisation_keys(0, 0, np.arange(3 * n))
+    index = np.repeat(np.arange(3, dtype=np.int32), n)
+    intensity = np.asarray(PER_INTENSITY, np.float32)[index]
+    g = controllers.default_gains("smc2", "paper")
+    mixed = jax.jit(make_batch_rollout(sc, "smc2", winds=winds))(
+        g, keys, intensity, wind_index=index
+    )
+    for j, w in enumerate(winds):
+        one = jax.jit(make_batch_rollout(w, "smc2"))(g, keys[index == j], np.float32(w.intensity))
+        for k in ("l2_error_roll", "l2_error_pitch", "l2_effort_roll", "rms_position_error"):
+            got = np.asarray(getattr(mixed, k))[index == j]
+            np.testing.assert_array_equal(got, np.asarray(getattr(one, k)), err_msg=f"{k} at {j}")
+    with pytest.raises(ValueError, match="wind_index"):
+        make_batch_rollout(sc, "smc2", winds=winds)(g, keys, intensity)
+
+
+@pytest.mark.parametrize("speeds", [(3.5, 5.39, 16.1), tuple(np.linspace(1.0, 16.0, 17))])
+def test_tabulated_turbulence_is_each_cells_model_bit_for_bit(speeds):
+    """The gust alone: a tabulated model's lane equals the one-wind model built at that lane's
+    airspeed, sample for sample, compiled on the lane-minor layout the rollout uses (64 lanes:
+    rollout.LANE_BLOCK, full-width vector code); 3 cells select, 17 (> SELECT_MAX_CELLS)
+    gather each lane's matrices."""
+    from coaxjax.gusts import make_lane_gust
+
+    cells = [{"airspeed": float(v), "altitude": 1.0, "axis_azimuth": 0.0} for v in speeds]
+    tab = make_lane_gust("dryden", dt=0.01, cells=cells)
+    keys = realisation_keys(3, 0, np.arange(64))
+    index = (np.arange(64) % len(cells)).astype(np.int32)
+    singles = [make_gust("dryden", dt=0.01, **cells[j]) for j in sorted(set(index))]
+    x = np.full(64, 1.2, np.float32)
+
+    def record(model, lane_input):
+        s0 = jax.vmap(model.init, in_axes=(0, 0), out_axes=-1)(keys, lane_input)
+        return jax.lax.scan(lambda s, _: model.step(s)[::-1], s0, None, length=50)[1]
+
+    w = jax.jit(record, static_argnums=0)(tab, (x, index))  # (50, 3, 64)
+    for j, m in enumerate(singles):
+        ref = jax.jit(record, static_argnums=0)(m, x)
+        lanes = index == j
+        np.testing.assert_array_equal(np.asarray(w)[..., lanes], np.asarray(ref)[..., lanes])
+
+
+def test_simulate_at_severe_reports_failures_exit_0(tmp_path, capsys):
+    """Moderate and severe turbulence run on both paper scenarios (each in its own wind); a law
+    that fails is reported as failed with its failure time, exit 0, never refused."""
+    import json
+
+    for config in ("paper", "paper_realistic"):
+        out = tmp_path / config
+        argv = ["simulate", "--config", config, "--controller", "nested_saturation", "--gust",
+                "dryden", "--intensity", "severe", "--out", str(out)]  # fmt: skip
+        assert main(argv) == 0, capsys.readouterr().err
+        s = json.loads((out / "summary.json").read_text())
+        m = s["controllers"]["nested_saturation"]
+        m = m.get("metrics", m)
+        assert m["failed"] and m["failure_time"] is not None, m
+        assert s["turbulence"]["mean_wind"][0] == pytest.approx(_mil_reference(1.0, 45.0)[0])

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 
 from coaxjax.gusts import deterministic, discrete, mil, turbulence
-from coaxjax.gusts.base import GustModel
+from coaxjax.gusts.base import GustModel, lane_select
 from coaxjax.gusts.presets import PRESETS
 from coaxjax.gusts.turbulence import DEFAULT_ALTITUDE
 from coaxjax.validation import ConfigError, as_float, check_keys, get_table, load_toml
@@ -36,6 +36,7 @@ __all__ = [
     "gust_parameters",
     "load_gust",
     "make_gust",
+    "make_lane_gust",
     "resolve_intensity",
     "turbulence_report",
 ]
@@ -100,6 +101,24 @@ def make_gust(
         return GUSTS[name](dt=dt, airspeed=airspeed, altitude=altitude, **options)
     except ConfigError as err:
         raise _resourced(err, source, prefix) from None
+
+
+def make_lane_gust(name: str, *, dt: float, cells: Any) -> GustModel:
+    """Gust model `name` at K settings `cells` (a sequence of `make_gust` keyword dicts, e.g.
+    the airspeed of K mean winds), the lane's chosen per lane: init(key, (intensity, index)),
+    index () int in [0, K). K = 1: `make_gust` itself (init(key, intensity)).
+
+    Turbulence carries each lane's filters (`turbulence.tabulated`, one step per sample);
+    other models step all K and keep the lane's (`base.lane_select`). Either way a lane's
+    gust is that of `make_gust(name, dt=dt, **cells[index])`, bit for bit.
+    """
+    if len(cells) == 1:
+        return make_gust(name, dt=dt, **cells[0])
+    if name in TURBULENCE:  # the options are checked once; each cell's filter checks its dt
+        make_gust(name, dt=dt, **cells[0])
+        full = [{"airspeed": None, "altitude": None, **c} for c in cells]
+        return turbulence.tabulated(name, dt, full)
+    return lane_select(tuple(make_gust(name, dt=dt, **c) for c in cells))
 
 
 def resolve_intensity(

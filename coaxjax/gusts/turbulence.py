@@ -18,6 +18,7 @@ key chain to carry, and a record can be regenerated or continued from any k.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any, NamedTuple
 
@@ -209,7 +210,10 @@ class _Filter(NamedTuple):
     dtype: Any
 
 
-def _filter(name: str, dt: Any, airspeed: Any, altitude: Any, **options: Any) -> _Filter:
+def _filter(name: str, dt: Any, airspeed: Any, altitude: Any, *, numpy: bool = False,
+            **options: Any) -> _Filter:  # fmt: skip
+    """The discretised filter of these settings; numpy=True keeps its matrices as NumPy arrays
+    already rounded to JAX's float (the values `jnp.asarray` would give), for stacking."""
     s = settings(name, airspeed, altitude, **options)
     system = mil.unit_system(s.family, s.lengths, s.airspeed)
     dt = _check_dt(s, dt, system.A)
@@ -219,11 +223,20 @@ def _filter(name: str, dt: Any, airspeed: Any, altitude: Any, **options: Any) ->
     # u, v axes along / across the mean flow: wind = R (sigma * C x) = sigma * (R C x), since
     # sigma_u = sigma_v for every scale set (MIL-F-8785C, Beard & McLain), so R is folded into C
     assert s.ratios[0] == s.ratios[1], "axis rotation needs sigma_u = sigma_v"
-    Ad, Lq, C = (jnp.asarray(M, dtype=dtype) for M in (Ad, Lq, axis_rotation(s) @ C))
-    ratios = jnp.asarray(s.ratios, dtype=dtype)
-    mean = jnp.asarray(s.mean_wind, dtype=dtype)
+    as_array = (lambda M: np.asarray(M, dtype=dtype)) if numpy else (  # noqa: E731
+        lambda M: jnp.asarray(M, dtype=dtype))  # fmt: skip
+    Ad, Lq, C = (as_array(M) for M in (Ad, Lq, axis_rotation(s) @ C))
+    ratios = as_array(s.ratios)
+    mean = as_array(s.mean_wind)
     has_mean = any(v != 0.0 for v in s.mean_wind)  # fixed setting, not per realisation
     return _Filter(s, Ad, Lq, C, ratios, mean, has_mean, dtype)
+
+
+@functools.lru_cache(maxsize=8192)
+def _cached_filter(name: str, dt: Any, options: tuple, precision: str) -> _Filter:
+    """`_filter` of hashable settings at `precision` (JAX's default float), kept: an envelope
+    search builds thousands of winds' filters once for every controller."""
+    return _filter(name, dt, numpy=True, **dict(options))
 
 
 def _start(f: _Filter, x0: jax.Array, intensity: Any) -> tuple[jax.Array, jax.Array]:
@@ -258,6 +271,80 @@ def _build(name: str, dt: Any, airspeed: Any, altitude: Any, **options: Any) -> 
         noise = normal_at(state.key, state.step, n, dtype)
         wind, x = _advance(f, state.x, state.sigma, noise)
         return wind, TurbulenceState(state.key, state.step + 1, x, state.sigma)
+
+    return GustModel(init, step, lane_minor=True)
+
+
+# --- one model for K winds: the filters of each lane's own airspeed -----------------------
+
+
+# cells up to which `tabulated` steps every cell's filter and selects (K small products per
+# sample: cheaper than gathering each lane's matrices, measured 0.3x the gather's step time at
+# K = 10, docs/performance.md); beyond, it gathers
+SELECT_MAX_CELLS = 16
+
+
+class TabulatedState(NamedTuple):
+    """State of `tabulated`: a TurbulenceState plus the lane's cell index () int32 (with a
+    trailing lane axis N in the lane-minor loop)."""
+
+    turbulence: TurbulenceState
+    index: jax.Array
+
+
+def tabulated(name: str, dt: Any, cells: Any) -> GustModel:
+    """Turbulence model `name` at K settings (`cells`: K option dicts for `_filter`, e.g. the
+    airspeed and axis of K mean winds), the lane's chosen by an index:
+    init(key, (intensity, index)) with index () int in [0, K); step -> ((3,) wind, state).
+
+    Up to SELECT_MAX_CELLS cells, each step applies every cell's filter to all lanes with the
+    one-wind model's own shared products (`_advance`) and keeps the lane's (jnp.where): K small
+    matrix products per sample, no gather. Beyond (an envelope search's grid), each step
+    gathers the lane's matrices from a (n, n, K) table (lanes last) and applies them by
+    per-lane products (einsum over the lane axis), which XLA computes with the shared
+    product's arithmetic. Either way a lane's winds are those of the model built at its cell's
+    settings alone, bit for bit (tests/test_wind.py), from one noise draw per sample; the state
+    carries only the index.
+    """
+    precision = str(jax.dtypes.canonicalize_dtype(np.float64))  # float32, or float64 under x64
+    fs = [_cached_filter(name, dt, tuple(sorted(c.items())), precision) for c in cells]
+    n, dtype = fs[0].Ad.shape[0], fs[0].dtype
+    if any(f.settings.stationary_start != fs[0].settings.stationary_start for f in fs):
+        raise ValueError("the K cells must share stationary_start")
+    # (..., K): the cell axis last, so that a gather by lane index gives (..., N) lane-minor
+    keys = ("Ad", "Lq", "C", "ratios", "mean")
+    table = {k: jnp.asarray(np.stack([getattr(f, k) for f in fs], axis=-1)) for k in keys}
+    if len(fs) <= SELECT_MAX_CELLS:  # each cell's own filter as the one-wind model holds it
+        fs = [f._replace(**{k: jnp.asarray(getattr(f, k)) for k in keys}) for f in fs]
+    has_mean = any(f.has_mean for f in fs)
+    first = fs[0]
+
+    def init(key: jax.Array, lane: Any) -> TabulatedState:
+        intensity, index = lane
+        index = jnp.asarray(index, jnp.int32)
+        k0, kn = jax.random.split(key)
+        x0 = jax.random.normal(k0, (n,), dtype)
+        x0, sigma = _start(first._replace(ratios=table["ratios"][..., index]), x0, intensity)
+        return TabulatedState(TurbulenceState(kn, jnp.zeros((), jnp.int32), x0, sigma), index)
+
+    def step(state: TabulatedState) -> tuple[jax.Array, TabulatedState]:
+        t = state.turbulence
+        noise = normal_at(t.key, t.step, n, dtype)
+        if len(fs) <= SELECT_MAX_CELLS:  # every cell's `_advance` (shared products), kept per lane
+            wind, x = _advance(fs[0], t.x, t.sigma, noise)
+            for k in range(1, len(fs)):
+                w_k, x_k = _advance(fs[k], t.x, t.sigma, noise)
+                wind = jnp.where(state.index == k, w_k, wind)
+                x = jnp.where(state.index == k, x_k, x)
+        else:  # the lane's own matrices gathered, applied by per-lane products (einsum)
+            lanes = "" if t.x.ndim == 1 else "N"  # one realisation, or N lanes (lane-minor)
+            Ad, Lq, C = (jnp.take(table[k], state.index, axis=-1) for k in ("Ad", "Lq", "C"))
+            mv = lambda M, v: jnp.einsum(f"ij{lanes},j{lanes}->i{lanes}", M, v)  # noqa: E731
+            wind = t.sigma * mv(C, t.x)  # as `_advance`, with the lane's own matrices
+            if has_mean:
+                wind = wind + jnp.take(table["mean"], state.index, axis=-1)
+            x = mv(Ad, t.x) + mv(Lq, noise)
+        return wind, state._replace(turbulence=TurbulenceState(t.key, t.step + 1, x, t.sigma))
 
     return GustModel(init, step, lane_minor=True)
 

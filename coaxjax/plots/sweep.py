@@ -13,9 +13,20 @@ from coaxjax.plots.closed_loop import label
 from coaxjax.results import save_figure
 
 
-def metric_vs_intensity(rows: list[dict], metric: str, unit: str, path: Path, gain_set: str):
+def metric_vs_intensity(
+    rows: list[dict],
+    metric: str,
+    unit: str,
+    path: Path,
+    gain_set: str,
+    onsets: dict[str, dict[str, Any]] | None = None,
+):
+    """Mean and 95 % CI of `metric` per controller against intensity, each curve drawn up to
+    its law's failure onset (beyond it the survivors' mean is not the law's; an x marks the
+    first intensity past it); a log axis where the drawn means span more than a decade."""
     fig, ax = plt.subplots(figsize=(8, 4.5))
     ctrls = list(dict.fromkeys(r["controller"] for r in rows))
+    drawn = []
     for c in ctrls:
         rs = [r for r in rows if r["controller"] == c and r["metric"] == metric
               and r["gain_set"] == gain_set]  # fmt: skip
@@ -23,11 +34,23 @@ def metric_vs_intensity(rows: list[dict], metric: str, unit: str, path: Path, ga
         m = np.array([r["mean"] for r in rs])
         lo = np.array([r["ci_low"] for r in rs])
         hi = np.array([r["ci_high"] for r in rs])
-        (line,) = ax.plot(x, m, "o-", ms=3, label=label(c))
-        ax.fill_between(x, lo, hi, color=line.get_color(), alpha=0.2)
-    ax.set(xlabel="gust intensity [m/s]", ylabel=f"{metric} [{unit}]",
-           title=f"{metric}: mean and 95% bootstrap CI ({gain_set} gains)")  # fmt: skip
-    ax.grid(alpha=0.3)
+        onset = None if onsets is None else onsets[c][gain_set]["intensity"]
+        keep = np.ones(x.size, bool) if onsets is None else (
+            np.zeros(x.size, bool) if onset is None else x <= onset)  # fmt: skip
+        (line,) = ax.plot(x[keep], m[keep], "o-", ms=3, label=label(c))
+        ax.fill_between(x[keep], lo[keep], hi[keep], color=line.get_color(), alpha=0.2)
+        past = np.flatnonzero(~keep)
+        if past.size and np.isfinite(m[past[0]]):
+            ax.plot(x[past[0]], m[past[0]], "x", color=line.get_color(), ms=7)
+        drawn.extend(v for v in m[keep] if np.isfinite(v) and v > 0)
+    if drawn and max(drawn) > 10 * min(drawn):
+        ax.set_yscale("log")
+    ax.set(xlabel="gust intensity sigma_w [m/s] (each in its own mean wind where the scenario "
+           "says so)", ylabel=f"{metric} [{unit}]",
+           title=f"{metric}: mean and 95% bootstrap CI ({gain_set} gains), up to each law's "
+           "failure onset (x: past it)")  # fmt: skip
+    ax.title.set_fontsize(9)
+    ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7, ncol=2)
     return save_figure(fig, path)
 
@@ -102,15 +125,51 @@ def envelope(env: dict[str, dict[str, Any]], spec: Any, path: Path):
     return save_figure(fig, path)
 
 
-def sweep_figures(ds, rows, env, spec, out: Path) -> list[Path]:
+def failure_onset(onsets: dict[str, dict[str, Any]], spec: Any, path: Path):
+    """Each law's failure onset (largest intensity with P(failure) <= 1 %): the point and its
+    95 % interval [lower, upper]; an arrow where the onset lies at or past the grid's top."""
+    fig, ax = plt.subplots(figsize=(8, 0.5 + 0.45 * len(onsets) * len(spec.gain_sets)))
+    top, first = max(spec.intensities), min(spec.intensities)
+    y = 0
+    ticks, names = [], []
+    for c, per in onsets.items():
+        for g, o in per.items():
+            if o["at_most"]:
+                ax.annotate(f"fails at {first:g}", (first, y), va="center", fontsize=7)
+            else:
+                lo = first if o["lower"] is None else o["lower"]
+                up = o["upper"] if o["upper"] is not None else o["intensity"]
+                ax.plot([lo, up], [y, y], "-", color="C0", lw=3, alpha=0.5)
+                ax.plot(o["intensity"], y, "o", color="C0")
+                if o["at_least"]:
+                    ax.annotate("", (top * 1.06 + 0.05, y), (top, y),
+                                arrowprops={"arrowstyle": "->"})  # fmt: skip
+            ticks.append(y)
+            names.append(label(c) + (f" ({g})" if len(spec.gain_sets) > 1 else ""))
+            y += 1
+    ax.set_yticks(ticks, names, fontsize=8)
+    ax.invert_yaxis()
+    ax.set(xlabel="gust intensity sigma_w [m/s]",
+           title="Failure onset: largest intensity with P(failure) <= 1 % (dot) and its 95 % "
+           "interval (bar); arrow: at the grid's top, at least")  # fmt: skip
+    ax.title.set_fontsize(9)
+    ax.set_xlim(min(0.0, first), top * 1.12 + 0.1)
+    for x in spec.intensities:
+        ax.axvline(x, color="0.85", lw=0.5, zorder=0)
+    return save_figure(fig, path)
+
+
+def sweep_figures(ds, rows, env, spec, out: Path, onsets=None) -> list[Path]:
     from coaxjax.metrics import SUMMARY_METRICS, UNITS
 
     out = Path(out)
     g0 = spec.gain_sets[0].name
-    files = [metric_vs_intensity(rows, m, UNITS[m], out / f"{m}_vs_intensity.png", g0)
+    files = [metric_vs_intensity(rows, m, UNITS[m], out / f"{m}_vs_intensity.png", g0, onsets)
              for m in SUMMARY_METRICS]  # fmt: skip
     files.append(distributions(ds, "l2_error_roll", "deg", out / "distributions_roll.png", g0))
     files.append(distributions(ds, "l2_error_pitch", "deg", out / "distributions_pitch.png", g0))
     files.append(failure_rates(ds, out / "failure_rate.png"))
     files.append(envelope(env, spec, out / "tolerance_envelope.png"))
+    if onsets is not None:
+        files.append(failure_onset(onsets, spec, out / "failure_onset.png"))
     return files

@@ -24,10 +24,12 @@ from coaxjax.config import (
     check_duration,
     check_keys,
     get_table,
+    lane_winds,
     load_scenario,
     load_toml,
     parse_intensities,
     resolve_path,
+    wind_of,
 )
 from coaxjax.gusts import MAX_INTENSITY  # noqa: F401 - re-exported (tune.MAX_INTENSITY)
 from coaxjax.validation import MAX_REALISATIONS, REALISATIONS_WHY
@@ -45,6 +47,7 @@ TUNE_KEYS = {
         "burn_in",
         "gust",
         "intensities",
+        "wind_of",
         "iterations",
         "realisations",
         "seed",
@@ -142,6 +145,12 @@ class TuneConfig:
     eval_every: int = 5
     source: str = "<defaults>"
 
+    @property
+    def winds(self) -> tuple[Scenario, ...] | None:
+        """The pinned scenario of each training intensity when the wind is that of each
+        intensity (`config.lane_winds`), else None (one wind)."""
+        return lane_winds(self.scenario, self.intensities, self.source, "tuning.intensities")
+
     def method_for(self, controller: str) -> str:
         return dict(self.methods).get(controller, self.method)
 
@@ -237,10 +246,12 @@ def load_tune_config(
         scenario = scenario.replace(duration=duration)
     if "burn_in" in tu:  # default: the scenario's, so the horizon starts after the start-up
         scenario = scenario.with_burn_in(tu["burn_in"], path, "tuning.burn_in")
+    if "wind_of" in tu:  # every training intensity in the wind of that one intensity
+        scenario = wind_of(scenario, tu["wind_of"], path, "tuning.wind_of")
     raw = tu.get("intensities", [scenario.intensity])
     intensities, labels = parse_intensities(raw, scenario.gust, path, "tuning.intensities")
-    for i, value in enumerate(intensities):  # Taylor's hypothesis at the scenario's mean wind
-        scenario.check_intensity(value, path, f"tuning.intensities[{i}]")
+    # the wind of each intensity (or one fixed wind), Taylor's hypothesis at it
+    lane_winds(scenario, intensities, path, "tuning.intensities")
 
     iters = integer("tuning", "iterations")
     if iterations is not None:

@@ -92,6 +92,7 @@ def make_cost(
     eps: float = 0.0,
     population: bool = False,
     vmap_intensities: bool = False,
+    winds: tuple[Scenario, ...] | None = None,
 ) -> Callable[[Any, jnp.ndarray, jnp.ndarray], Evaluation]:
     """f(gains, keys (J, N), intensities (J,), lambda_effort=None) -> Evaluation, the objective
     of a gain pytree over J intensities x N gust realisations (pure, jittable, differentiable
@@ -103,27 +104,38 @@ def make_cost(
     (gains per lane, `gains_axis=0`); the Evaluation's leaves then lead with S.
     vmap_intensities=True is the alternative layout (a vmap over the J intensities of N-lane
     rollouts), kept to measure the difference (docs/tuning.md, "Intensity per lane").
+    winds: the pinned scenario of each of the J intensities, in their order, when the wind is
+    that of each intensity (`config.lane_winds`; TuneConfig.winds).
     f.ledger (SpendLedger) counts the realisation-steps each trace simulates.
     """
-    batch = make_batch_rollout(scenario, controller, eps=eps, gains_axis=0 if population else None)
+    batch = make_batch_rollout(scenario, controller, eps=eps,
+                               gains_axis=0 if population else None, winds=winds)  # fmt: skip
+    several = winds is not None and len(winds) > 1
     v = scenario.vehicle
     duration, t0 = scenario.n_steps * scenario.control_dt, scenario.t0
     ledger = SpendLedger(scenario.n_burn_steps + scenario.n_steps)
 
+    def lanes(wind_index):
+        return wind_index if several else None
+
     def metrics(gains, keys, intensities) -> Metrics:
         nj, n = keys.shape
+        index = jnp.arange(nj, dtype=jnp.int32)  # each intensity's wind (when several)
         if vmap_intensities:
             ledger.record(nj * n)
-            return jax.vmap(lambda ks, x: batch(gains, ks, x))(keys, intensities)
+            one = lambda ks, x, j: batch(gains, ks, x, wind_index=lanes(jnp.full(n, j)))  # noqa: E731
+            return jax.vmap(one)(keys, intensities, index)
         lane_int = jnp.repeat(jnp.asarray(intensities), n)  # (J N,): lane j N + i at x_j
+        lane_index = jnp.repeat(index, n)
         if not population:
             ledger.record(nj * n)
-            m = batch(gains, keys.reshape(-1), lane_int)
+            m = batch(gains, keys.reshape(-1), lane_int, wind_index=lanes(lane_index))
             return jax.tree.map(lambda a: a.reshape(nj, n), m)
         s = jax.tree.leaves(gains)[0].shape[0]
         ledger.record(s * nj * n)
         lane_gains = jax.tree.map(lambda a: jnp.repeat(a, nj * n, axis=0), gains)  # (S J N, 2)
-        m = batch(lane_gains, jnp.tile(keys.reshape(-1), s), jnp.tile(lane_int, s))
+        m = batch(lane_gains, jnp.tile(keys.reshape(-1), s), jnp.tile(lane_int, s),
+                  wind_index=lanes(jnp.tile(lane_index, s)))  # fmt: skip
         return jax.tree.map(lambda a: a.reshape(s, nj, n), m)
 
     def f(gains, keys, intensities, lambda_effort=None) -> Evaluation:

@@ -128,7 +128,7 @@ def write_outputs(cfg: TuneConfig, per: Mapping[str, dict], out: Path, wall: flo
         "command": "tune",
         "complete": True,
         "config": cfg.to_dict(),
-        # the scenario's own intensity, and per training intensity (the same mean wind for all)
+        # the scenario's own intensity, and per training intensity in its wind
         "turbulence": cfg.scenario.turbulence()
         | {"per_intensity": [cfg.scenario.turbulence(x) for x in cfg.intensities]},
         "units": {"objective": "deg^2 (docs/tuning.md)", "gains": "as in configs/gains"},

@@ -128,7 +128,7 @@ def tune_controller(
     shared = {} if functions is None else functions
     if "evaluate" not in shared:
         # One compiled evaluator (true law) serves the training and held-out sets (same shape)
-        eval_cost = make_cost(cfg.scenario, controller, cfg.objective, eps=0.0)
+        eval_cost = make_cost(cfg.scenario, controller, cfg.objective, eps=0.0, winds=cfg.winds)
         shared["evaluate"] = jax.jit(eval_cost)
         shared["eval_spend"] = traced_spend(
             eval_cost.ledger, eval_cost, start, sets["heldout"], intens

@@ -109,7 +109,7 @@ def make_gradient_step(
     memory independent of the horizon; "reverse": jax.value_and_grad, whose scan stores the
     residuals of every step (memory ~ horizon x realisations). docs/tuning.md compares them.
     """
-    cost = make_cost(cfg.scenario, controller, cfg.objective, eps=eps)
+    cost = make_cost(cfg.scenario, controller, cfg.objective, eps=eps, winds=cfg.winds)
     intens = jnp.asarray(cfg.intensities, jnp.float32)
 
     def objective(theta, keys, lam, scale):
@@ -180,7 +180,9 @@ def make_es_step(
     es = make_open_es(cfg, theta0, optimizer)
     params = es.default_params
     _, unravel = jax.flatten_util.ravel_pytree(theta0)
-    cost = make_cost(cfg.scenario, controller, cfg.objective, eps=0.0, population=True)
+    cost = make_cost(
+        cfg.scenario, controller, cfg.objective, eps=0.0, population=True, winds=cfg.winds
+    )
     intens = jnp.asarray(cfg.intensities, jnp.float32)
     n_es = cfg.budget_for(controller).realisations
 
