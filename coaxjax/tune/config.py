@@ -116,6 +116,7 @@ class TuneConfig:
     scenario: Scenario
     intensities: tuple[float, ...]
     intensity_labels: tuple[str, ...]
+    wind_of: Any = None  # tuning.wind_of as written (None: each intensity in its own wind)
     iterations: int = 20
     realisations: int = 8
     seed: int = 1
@@ -248,6 +249,7 @@ def load_tune_config(
         scenario = scenario.with_burn_in(tu["burn_in"], path, "tuning.burn_in")
     if "wind_of" in tu:  # every training intensity in the wind of that one intensity
         scenario = wind_of(scenario, tu["wind_of"], path, "tuning.wind_of")
+    pinned = tu.get("wind_of")
     raw = tu.get("intensities", [scenario.intensity])
     intensities, labels = parse_intensities(raw, scenario.gust, path, "tuning.intensities")
     # the wind of each intensity (or one fixed wind), Taylor's hypothesis at it
@@ -323,6 +325,7 @@ def load_tune_config(
         scenario=scenario,
         intensities=tuple(intensities),
         intensity_labels=tuple(labels),
+        wind_of=pinned,
         iterations=iters,
         realisations=n,
         seed=seed,
