@@ -3,19 +3,27 @@ PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
+RUN_STAMP := $(VENV)/.installed-run
 OUT    ?= out
 export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.jax_cache
 
 .PHONY: run test test-fast lint format notebooks bench paper tune clean
 
+# `make run` needs the package alone; the tests, notebooks and benchmarks add their extras
+$(RUN_STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e .
+	touch $(RUN_STAMP)
+
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -e '.[test,notebooks,bench]'
-	touch $(STAMP)
+	touch $(STAMP) $(RUN_STAMP)
 
 ## Set up, then run the default Monte Carlo sweep (sweeps/default.toml).
-run: $(STAMP)
+run: $(RUN_STAMP)
 	$(VENV)/bin/coaxjax sweep sweeps/default.toml --out $(OUT)/default --resume
 	@echo "results in $(OUT)/default (summary.md, summary.csv, results.nc, *.png)"
 
