@@ -250,6 +250,40 @@ class Scenario:
         return sc.replace(intensity=self.intensity,
                           wind=sc.wind._replace(speed=speed, reference="altitude"))  # fmt: skip
 
+    def in_mean_wind(
+        self, speed: float, intensity: float, source: Any, key: str
+    ) -> Scenario | None:
+        """The scenario at gust intensity `intensity` [m/s] in a fixed mean wind of `speed`
+        [m/s at the flight altitude], blowing along the scenario's [wind] direction: one cell
+        of a mean wind x intensity grid (`[sweep] mean_winds`). The gust's airspeed is that
+        wind unless [gust] sets one; still air at intensity 0 is calm air (filters at
+        wind.CALM_AIRSPEED, every gust sample 0). None where Taylor's hypothesis fails there
+        (V < 3 sigma_u: not a flight the turbulence model describes); ConfigError(source, key)
+        where the wind is too fast for the gust step (docs/gusts.md)."""
+        base = self.wind if self.wind is not None else wind_mod.WindSpec()
+        spec = base._replace(speed=float(speed), reference="altitude", reason="mean_winds")
+        opts = dict(self.gust_options)
+        if self.wind_airspeed:
+            opts.pop("airspeed", None)
+        if speed == 0.0 and intensity == 0.0 and "airspeed" not in opts and self.gust != "none":
+            opts["airspeed"] = wind_mod.CALM_AIRSPEED  # sigma = 0: the gust is exactly 0
+        if speed == 0.0 and intensity > 0.0 and "airspeed" not in opts and self.gust in TURBULENCE:
+            return None  # turbulence in still air: no frozen field to sweep past the vehicle
+        try:
+            fields = wind_fields(spec, self.gust, float(intensity), opts, self.path.altitude)
+            sc = self.replace(intensity=float(intensity), **fields)
+            sc.check_intensity(intensity, source, key)
+        except ConfigError:
+            return None
+        if self.gust in TURBULENCE:
+            opts = {"altitude": sc.path.altitude, **dict(sc.gust_options)}
+            p = gust_parameters(self.gust, float(intensity), **opts)
+            if self.gust_dt > p["max_dt"]:
+                raise ConfigError(source, key, f"{speed:g} m/s is too fast for the gust step "
+                                  f"{self.gust_dt:g} s (the filters need dt <= "
+                                  f"{p['max_dt']:.3g} s at that airspeed)")  # fmt: skip
+        return sc
+
     def check_intensity(self, intensity: float, source: Any, key: str) -> None:
         """Refuse an intensity at which the scenario's turbulence violates Taylor (3 sigma_u)."""
         opts = {"altitude": self.path.altitude, **dict(self.gust_options)}

@@ -19,6 +19,7 @@ Semantics (docs/statistics.md section 1, docs/run_directories.md):
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import itertools
 import json
@@ -68,6 +69,7 @@ SWEEP_KEYS = {
         "controllers",
         "gust",
         "intensities",
+        "mean_winds",
         "wind_of",
         "realisations",
         "duration",
@@ -116,23 +118,59 @@ class SweepSpec:
     envelope_probability: float = 0.95
     description: str = ""
     source: str = ""
+    mean_winds: tuple[float, ...] = ()  # [m/s at the vehicle]: a mean wind x intensity grid
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
         d["scenario"] = self.scenario.to_dict()
         d["gain_sets"] = [dataclasses.asdict(g) for g in self.gain_sets]
+        if not self.mean_winds:  # a 1-D sweep: its record (and fingerprint) has no grid
+            d.pop("mean_winds")
         return d
+
+    @functools.cached_property
+    def grid(self) -> tuple[tuple[int, int | None, Scenario], ...]:
+        """The cells the sweep flies, in run order: (intensity index i, mean-wind index k or
+        None, the cell's scenario with its wind). Without `mean_winds`: one cell per intensity,
+        in its own wind (`config.lane_winds`) or the scenario's fixed one. With them: every
+        (mean wind, intensity) pair at which Taylor's hypothesis holds
+        (`Scenario.in_mean_wind`), wind-major; the others are not flown."""
+        if not self.mean_winds:
+            winds = lane_winds(self.scenario, self.intensities, self.source,
+                               "sweep.intensities")  # fmt: skip
+            return tuple((i, None, self.scenario.replace(intensity=x) if winds is None
+                          else winds[i]) for i, x in enumerate(self.intensities))  # fmt: skip
+        cells = []
+        for k, w in enumerate(self.mean_winds):
+            for i, x in enumerate(self.intensities):
+                sc = self.scenario.in_mean_wind(w, x, self.source, f"sweep.mean_winds[{k}]")
+                if sc is not None:
+                    cells.append((i, k, sc))
+        return tuple(cells)
 
     @property
     def winds(self) -> tuple[Scenario, ...] | None:
-        """The pinned scenario of each intensity when the wind is that of each intensity
-        (`config.lane_winds`), else None (one wind)."""
-        return lane_winds(self.scenario, self.intensities, self.source, "sweep.intensities")
+        """The scenario of each cell when the cells fly different winds (`make_batch_rollout`'s
+        winds, the lane's cell index its wind_index), else None (one wind)."""
+        if not self.mean_winds and not self.scenario.wind_from_intensity:
+            return None
+        return tuple(sc for _, _, sc in self.grid)
 
     def scenario_at(self, j: int) -> Scenario:
-        """The scenario of intensity index j, with its wind."""
-        winds = self.winds
-        return self.scenario.replace(intensity=self.intensities[j]) if winds is None else winds[j]
+        """The scenario of cell j (an index into `grid`), with its wind."""
+        return self.grid[j][2]
+
+    def cell_name(self, j: int) -> str:
+        """Cell j's name in chunk file names: i<i> (1-D) or w<k>_i<i> (mean wind x intensity)."""
+        i, k, _ = self.grid[j]
+        return f"i{i:02d}" if k is None else f"w{k:02d}_i{i:02d}"
+
+    def taylor_holds(self) -> np.ndarray:
+        """(mean winds, intensities) bool: the grid cells that are flown."""
+        ok = np.zeros((len(self.mean_winds), len(self.intensities)), bool)
+        for i, k, _ in self.grid:
+            ok[k, i] = True
+        return ok
 
     def input_files(self) -> tuple[str, ...]:
         """The files the numbers depend on besides the sweep file: gain-set files, the
@@ -185,10 +223,11 @@ def load_sweep(path: str | Path, realisations: int | None = None) -> SweepSpec:
         n = realisations
     scenario = load_scenario(as_str(sw.get("scenario", "paper"), path, "sweep.scenario"))
     scenario = scenario.with_gust(gust)
+    mean_winds = parse_mean_winds(sw, intensities, path)
     if "wind_of" in sw:  # every intensity in the wind of that one intensity
         scenario = wind_of(scenario, sw["wind_of"], path, "sweep.wind_of")
-    # the wind of each intensity (or the scenario's fixed one), Taylor's hypothesis at it
-    lane_winds(scenario, intensities, path, "sweep.intensities")
+    if not mean_winds:  # the wind of each intensity (or the fixed one), Taylor's check at it
+        lane_winds(scenario, intensities, path, "sweep.intensities")
     if "duration" in sw:
         duration = check_duration(sw["duration"], scenario.control_dt, scenario.gust_dt,
                                   scenario.t0, path, "sweep.duration")  # fmt: skip
@@ -253,7 +292,7 @@ def load_sweep(path: str | Path, realisations: int | None = None) -> SweepSpec:
     check_keys(e, SWEEP_KEYS["envelope"], path, "envelope.")
     metric = as_str(e.get("metric", "l2_error_roll"), path, "envelope.metric",
                     [k for k in METRIC_KEYS if k not in ("failed", "failure_time")])  # fmt: skip
-    return SweepSpec(
+    spec = SweepSpec(
         name=as_str(sw.get("name", path.stem), path, "sweep.name"),
         description=as_str(sw.get("description", ""), path, "sweep.description"),
         controllers=controllers,
@@ -275,7 +314,44 @@ def load_sweep(path: str | Path, realisations: int | None = None) -> SweepSpec:
             e.get("probability", 0.95), path, "envelope.probability", positive=True, high=1.0
         ),  # fmt: skip
         source=str(path),
+        mean_winds=mean_winds,
     )
+    if spec.mean_winds and not spec.grid:
+        raise ConfigError(path, "sweep.mean_winds", "no (mean wind, intensity) cell satisfies "
+                          "Taylor's hypothesis (V >= 3 sigma_u): raise the winds or lower the "
+                          "intensities")  # fmt: skip
+    return spec
+
+
+MAX_MEAN_WINDS = 64  # mean winds of a grid sweep (each one multiplies the intensities' cells)
+MAX_MEAN_WIND = 100.0  # m/s at the vehicle: far past any flight of a small rotorcraft
+
+
+def parse_mean_winds(sw: Mapping[str, Any], intensities: list[float], path: Path) -> tuple:
+    """`[sweep] mean_winds`: the mean wind speeds [m/s at the vehicle, along the scenario's
+    [wind] direction] of a mean wind x intensity grid, ascending (and the intensities with
+    them); () without the key (the 1-D sweep). Refused beside `wind_of` (one fixes the wind of
+    every intensity, the other sweeps it)."""
+    if "mean_winds" not in sw:
+        return ()
+    raw = sw["mean_winds"]
+    key = "sweep.mean_winds"
+    if not isinstance(raw, list) or not raw or len(raw) > MAX_MEAN_WINDS:
+        raise ConfigError(path, key, f"must be a list of 1 to {MAX_MEAN_WINDS} mean wind "
+                          "speeds [m/s at the vehicle]")  # fmt: skip
+    if "wind_of" in sw:
+        raise ConfigError(path, key, "cannot be combined with sweep.wind_of (mean_winds sweeps "
+                          "the mean wind, wind_of fixes it for every intensity)")  # fmt: skip
+    winds = tuple(as_float(v, path, f"{key}[{i}]", nonnegative=True, high=MAX_MEAN_WIND)
+                  for i, v in enumerate(raw))  # fmt: skip
+    for i in range(1, len(winds)):
+        if winds[i] <= winds[i - 1]:
+            raise ConfigError(path, f"{key}[{i}]", f"{winds[i]:g} m/s after {winds[i - 1]:g}: "
+                              "give each wind once, in ascending order")  # fmt: skip
+    if list(intensities) != sorted(intensities):
+        raise ConfigError(path, "sweep.intensities", "must be ascending with mean_winds (each "
+                          "wind's failure onset reads its intensities in order)")  # fmt: skip
+    return winds
 
 
 def gains_for(spec: SweepSpec, gain_set: GainSet, controller: str) -> Any:
@@ -350,19 +426,20 @@ def sharded_batch(
 
 def make_cell_fn(spec: SweepSpec, controller: str, mesh=None):
     """f(gains, cells, lanes) -> one dict of (C_i,) numpy metric arrays per cell, for `cells` a
-    sequence of (intensity index j, realisation indices (C_i,)) of one controller and gain set:
-    the cells run as the lanes of one jit-compiled batch of `lanes` lanes (the intensity one per
-    lane, the keys those of `realisation_keys(seed, j, indices)`; sum C_i <= lanes, the rest
-    padding), sharded along the realisation axis over `mesh`. `lanes` must be a multiple of
-    LANE_BLOCK x the mesh size, so that every lane runs in full-width vector code: the lanes
-    are independent, so each realisation's numbers are the same whatever it is batched with
-    (tests/test_sweep.py)."""
+    sequence of (cell index j into `spec.grid`, realisation indices (C_i,)) of one controller
+    and gain set: the cells run as the lanes of one jit-compiled batch of `lanes` lanes (the
+    intensity and the wind one per lane, the keys those of `realisation_keys(seed, i,
+    indices)` for the cell's intensity index i, so that every wind of a grid sees the same
+    gusts; sum C_i <= lanes, the rest padding), sharded along the realisation axis over
+    `mesh`. `lanes` must be a multiple of LANE_BLOCK x the mesh size, so that every lane runs
+    in full-width vector code: the lanes are independent, so each realisation's numbers are
+    the same whatever it is batched with (tests/test_sweep.py)."""
     from jax.sharding import NamedSharding
     from jax.sharding import PartitionSpec as P
 
     mesh = mesh or local_mesh()
     perturb = spec.mass_spread > 0 or spec.inertia_spread > 0
-    winds = spec.winds  # one pinned scenario per intensity, or None (one wind)
+    winds = spec.winds  # one scenario per cell, or None (one wind)
     several = winds is not None and len(winds) > 1
     rollout = make_batch_rollout(spec.scenario, controller, winds=winds)
     batch = sharded_batch(rollout, mesh, perturb, per_lane_intensity=True, with_winds=several)
@@ -388,9 +465,11 @@ def make_cell_fn(spec: SweepSpec, controller: str, mesh=None):
         ahead["lanes"] = lanes
 
     def run(gains, cells, lanes: int):
-        keys = jnp.concatenate([realisation_keys(spec.seed, j, idx) for j, idx in cells])
+        keys = jnp.concatenate(
+            [realisation_keys(spec.seed, spec.grid[j][0], idx) for j, idx in cells]
+        )
         intensity = np.concatenate(
-            [np.full(len(idx), spec.intensities[j], np.float32) for j, idx in cells]
+            [np.full(len(idx), spec.intensities[spec.grid[j][0]], np.float32) for j, idx in cells]
         )
         index = np.concatenate([np.full(len(idx), j, np.int32) for j, idx in cells])
         n = keys.shape[0]
@@ -412,8 +491,9 @@ CHUNK_DIR = "chunks"  # DIR/chunks/<fingerprint>/: the chunk cache of one sweep
 DAMAGED_FILE_ERRORS = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile)
 
 
-def _chunk_path(cache: Path, c: str, g: str, j: int, start: int) -> Path:
-    return cache / c / g / f"i{j:02d}_{start:08d}.npz"
+def _chunk_path(cache: Path, c: str, g: str, cell: str, start: int) -> Path:
+    """The chunk file of realisations from `start` of cell `cell` (SweepSpec.cell_name)."""
+    return cache / c / g / f"{cell}_{start:08d}.npz"
 
 
 def _read_manifest(path: Path, fingerprint: str) -> dict[str, Any]:
@@ -696,7 +776,7 @@ def _drop_damaged_chunks(
     from coaxjax.rundir import file_digest
 
     for c, g, j, s in _all_chunks(spec):
-        path = _chunk_path(cache, c, g.name, j, s)
+        path = _chunk_path(cache, c, g.name, spec.cell_name(j), s)
         rel = path.relative_to(cache).as_posix()
         digest = manifest["chunks"].get(rel)
         if path.is_file() and digest is not None and file_digest(path) == digest:
@@ -709,12 +789,13 @@ def _drop_damaged_chunks(
 
 
 def _all_chunks(spec: SweepSpec) -> list[tuple[str, GainSet, int, int]]:
-    """Every chunk (controller, gain set, intensity index, first realisation), in run order:
-    controller-major, so that one controller's chunks are consecutive (one compilation), and
-    the intensities of the same realisations next to each other (they run as one call)."""
+    """Every chunk (controller, gain set, cell index into spec.grid, first realisation), in run
+    order: controller-major, so that one controller's chunks are consecutive (one
+    compilation), and the cells of the same realisations next to each other (they run as one
+    call)."""
     return [(c, g, j, s) for c in spec.controllers for g in spec.gain_sets
             for s in range(0, spec.realisations, spec.chunk_size)
-            for j in range(len(spec.intensities))]  # fmt: skip
+            for j in range(len(spec.grid))]  # fmt: skip
 
 
 def pending_chunks(
@@ -723,7 +804,7 @@ def pending_chunks(
     """The chunks the manifest does not record (after `_drop_damaged_chunks`: those to compute)."""
     cache = Path(".")
     return [t for t in _all_chunks(spec)
-            if _chunk_path(cache, t[0], t[1].name, t[2], t[3]).as_posix()
+            if _chunk_path(cache, t[0], t[1].name, spec.cell_name(t[2]), t[3]).as_posix()
             not in manifest["chunks"]]  # fmt: skip
 
 
@@ -752,14 +833,15 @@ def _compute_chunks(
     n_dev = mesh.size
     C, N = spec.chunk_size, spec.realisations
     # up to `per_call` chunks of one controller, gain set and first realisation (the same
-    # realisations at different intensities) run as the lanes of one call, the intensity one
-    # per lane: as many lanes as one cache-sized pass per device holds (rollout.LANE_CHUNK),
+    # realisations in different cells) run as the lanes of one call, the intensity and wind
+    # one per lane: as many lanes as one cache-sized pass per device holds (rollout.LANE_CHUNK),
     # instead of one narrow call per cell
     block = n_dev * LANE_BLOCK
-    per_call = max(1, min(len(spec.intensities), lane_chunk() * n_dev // -(-C // block * block)))
-    # as few calls as that allows, equally filled (10 intensities at 8 per call: two calls of
-    # 5, not 8 + 2 padded to 8)
-    per_call = -(-len(spec.intensities) // -(-len(spec.intensities) // per_call))
+    n_cells = len(spec.grid)
+    per_call = max(1, min(n_cells, lane_chunk() * n_dev // -(-C // block * block)))
+    # as few calls as that allows, equally filled (10 cells at 8 per call: two calls of 5, not
+    # 8 + 2 padded to 8)
+    per_call = -(-n_cells // -(-n_cells // per_call))
     groups = _call_groups(todo, per_call)
     # compiled lane count (one program for every call): the largest group's realisations,
     # rounded up to a multiple of LANE_BLOCK per device, so that every realisation runs in
@@ -808,7 +890,7 @@ def _compute_chunks(
             out = call_interruptibly(fns[c], gains_of(c, g), cells, lanes)
             for (_, _, j, s), m in zip(members, out, strict=True):
                 stop = min(s + C, N)
-                path = _chunk_path(cache, c, g.name, j, s)
+                path = _chunk_path(cache, c, g.name, spec.cell_name(j), s)
                 results.write_npz(path, **m)
                 record(path)
                 computed += 1
@@ -832,50 +914,57 @@ def _call_groups(
 
 def assemble(spec: SweepSpec, cache: Path):
     """Gather every chunk of the cache DIR/chunks/<fingerprint> into an xarray Dataset
-    controller x intensity x gain_set x realisation (failed realisations: NaN metrics,
-    failed = 1). A chunk that cannot be read raises ConfigError naming it."""
+    controller x intensity x gain_set x realisation, or controller x mean_wind x intensity x
+    gain_set x realisation for a mean wind x intensity grid (failed realisations: NaN metrics,
+    failed = 1; cells not flown (coordinate taylor_holds false): NaN metrics, failed = 0). A
+    chunk that cannot be read raises ConfigError naming it."""
     import xarray as xr
 
     import coaxjax
 
     C, N = spec.chunk_size, spec.realisations
-    shape = (len(spec.controllers), len(spec.intensities), len(spec.gain_sets), N)
+    grid = bool(spec.mean_winds)
+    lead = (len(spec.mean_winds),) if grid else ()
+    shape = (len(spec.controllers), *lead, len(spec.intensities), len(spec.gain_sets), N)
     arrays = {k: np.full(shape, np.nan, np.float32) for k in METRIC_KEYS if k != "failed"}
     failed = np.zeros(shape, np.int8)
     for a, c in enumerate(spec.controllers):
         for b, g in enumerate(spec.gain_sets):
-            for j in range(len(spec.intensities)):
+            for j, (i, k, _) in enumerate(spec.grid):
+                at = (a, *((k,) if grid else ()), i, b)
                 for s in range(0, N, C):
-                    path = _chunk_path(cache, c, g.name, j, s)
+                    path = _chunk_path(cache, c, g.name, spec.cell_name(j), s)
                     try:
                         with np.load(path) as z:
                             f = z["failed"].astype(bool)
-                            failed[a, j, b, s : s + f.size] = f
-                            for k in arrays:
-                                v = z[k].astype(np.float32)
-                                if k != "failure_time":
+                            failed[(*at, slice(s, s + f.size))] = f
+                            for key in arrays:
+                                v = z[key].astype(np.float32)
+                                if key != "failure_time":
                                     v = np.where(f, np.nan, v)
-                                arrays[k][a, j, b, s : s + f.size] = v
+                                arrays[key][(*at, slice(s, s + f.size))] = v
                     except DAMAGED_FILE_ERRORS as err:
                         why = f"damaged chunk ({type(err).__name__}); --resume recomputes it"
                         raise ConfigError(path, "", why) from None
-    dims = ("controller", "intensity", "gain_set", "realisation")
+    dims = ("controller", *(("mean_wind",) if grid else ()), "intensity", "gain_set",
+            "realisation")  # fmt: skip
     data = {k: (dims, v) for k, v in arrays.items()}
     data["failed"] = (dims, failed)
+    coords = {
+        "controller": list(spec.controllers),
+        "intensity": np.asarray(spec.intensities, np.float64),
+        "intensity_label": ("intensity", list(spec.intensity_labels)),
+        "gain_set": [g.name for g in spec.gain_sets],
+        "realisation": np.arange(N),
+    }
+    if grid:  # the mean wind speed [m/s] at the vehicle is a dimension of its own
+        coords["mean_wind"] = np.asarray(spec.mean_winds, np.float64)
+        coords["taylor_holds"] = (("mean_wind", "intensity"), spec.taylor_holds())
+    else:  # the mean wind speed [m/s] at the vehicle of each intensity's cell
+        coords["mean_wind"] = ("intensity", [math.hypot(*sc.mean_wind) for _, _, sc in spec.grid])
     ds = xr.Dataset(
         data,
-        coords={
-            "controller": list(spec.controllers),
-            "intensity": np.asarray(spec.intensities, np.float64),
-            "intensity_label": ("intensity", list(spec.intensity_labels)),
-            # the mean wind speed [m/s] at the vehicle of each intensity's cell
-            "mean_wind": (
-                "intensity",
-                [math.hypot(*spec.scenario_at(j).mean_wind) for j in range(len(spec.intensities))],
-            ),  # fmt: skip
-            "gain_set": [g.name for g in spec.gain_sets],
-            "realisation": np.arange(N),
-        },
+        coords=coords,
         attrs={
             "config": json.dumps(spec.to_dict(), default=str),
             "seed": spec.seed,
@@ -889,6 +978,16 @@ def assemble(spec: SweepSpec, cache: Path):
     for k in METRIC_KEYS:
         ds[k].attrs["units"] = UNITS[k]
     return ds
+
+
+def wind_slices(ds) -> list[tuple[float | None, Any]]:
+    """[(mean wind [m/s] or None, a 1-D Dataset over the intensities flown in it)]: one entry,
+    the whole Dataset, for a 1-D sweep; one per mean wind of a grid, with only the cells where
+    Taylor's hypothesis holds (an ascending prefix of the intensities)."""
+    if "mean_wind" not in ds.dims:
+        return [(None, ds)]
+    return [(float(w), ds.isel(mean_wind=k, intensity=np.flatnonzero(ds.taylor_holds.values[k])))
+            for k, w in enumerate(ds.mean_wind.values)]  # fmt: skip
 
 
 def cell_statistics(ds, metric: str, **kw) -> list[dict[str, Any]]:
@@ -958,107 +1057,145 @@ def _at_least(value: float | None, intensities: Any) -> str | None:
 
 
 def write_outputs(spec: SweepSpec, ds, out: Path) -> dict[str, Any]:
-    """results.nc, summary.csv, summary.md and the figures; returns the summary dict."""
+    """results.nc, summary.csv, summary.md and the figures; returns the summary dict. A mean
+    wind x intensity grid has the statistics, envelope and failure onset of every mean wind
+    (over the intensities flown in it) and the wind maps as figures."""
     from coaxjax import results, stats
     from coaxjax.plots import sweep as sweep_plots
     from coaxjax.stats import SUMMARY_FIELDS
 
     with results.atomic_path(out / "results.nc") as tmp:
         ds.to_netcdf(tmp, engine="scipy")
-    rows = [r for m in SUMMARY_METRICS for r in cell_statistics(ds, m, seed=spec.seed)]
-    header = ["controller", "intensity", "gain_set", "metric", *SUMMARY_FIELDS]
+    grid = bool(spec.mean_winds)
+    slices = [(w, sub) for w, sub in wind_slices(ds) if sub.sizes["intensity"]]
+    rows = [({"mean_wind": w} if grid else {}) | r for m in SUMMARY_METRICS for w, sub in slices
+            for r in cell_statistics(sub, m, seed=spec.seed)]  # fmt: skip
+    lead = ["controller", *(["mean_wind"] if grid else []), "intensity", "gain_set", "metric"]
+    header = [*lead, *SUMMARY_FIELDS]
     results.write_csv(out / "summary.csv", header, [[r[h] for h in header] for r in rows])
-    env = tolerance_envelope(ds, spec.envelope_metric, spec.envelope_threshold,
-                             spec.envelope_probability)  # fmt: skip
+    envs = {w: tolerance_envelope(sub, spec.envelope_metric, spec.envelope_threshold,
+                                  spec.envelope_probability) for w, sub in slices}  # fmt: skip
+    onsets_of = {w: failure_onsets(sub) for w, sub in slices}
+    tops = {w: float(sub.intensity.values.max()) for w, sub in slices}  # top flown intensity
+    winds = [w for w, _ in slices]  # None for a 1-D sweep
+    per_wind = [(c, g.name, w) for c in spec.controllers for g in spec.gain_sets for w in winds]
     md = [f"# Sweep `{spec.name}`\n", spec.description + "\n" if spec.description else "",
           f"{spec.realisations} realisations per cell, gust `{spec.gust}`, seed {spec.seed}, "
           f"scenario `{spec.scenario.name}` ({spec.scenario.duration:g} s).\n"]  # fmt: skip
+    if grid:
+        md.append(
+            f"\nMean wind x intensity grid: {len(spec.mean_winds)} mean winds [m/s at the "
+            f"vehicle] x {len(spec.intensities)} intensities; {len(spec.grid)} cells flown, "
+            "the others ('-') not: Taylor's hypothesis fails there (V < 3 sigma_u).\n"
+        )
+    cell = {(r["metric"], r["controller"], r["gain_set"], r.get("mean_wind"), r["intensity"]): r
+            for r in rows}  # fmt: skip
+    wind_col = ["mean wind [m/s]"] if grid else []
     for m in SUMMARY_METRICS:
         scale, unit = display_unit(m)  # efforts in mN m, as the README (CSV/JSON stay in N m)
         md.append(f"\n## {m} [{unit}] (mean [95% CI], failure rate)\n\n")
-        head = ["controller", "gain set", *spec.intensity_labels]
+        head = ["controller", "gain set", *wind_col, *spec.intensity_labels]
         body = []
-        for c in spec.controllers:
-            for g in spec.gain_sets:
-                cells = [r for r in rows if r["metric"] == m and r["controller"] == c
-                         and r["gain_set"] == g.name]  # fmt: skip
-                body.append(
-                    [
-                        c,
-                        g.name,
-                        *[
-                            f"{scale * r['mean']:.3g} [{scale * r['ci_low']:.3g}, "
-                            f"{scale * r['ci_high']:.3g}] {100 * r['failure_rate']:.0f}%"
-                            for r in cells
-                        ],
-                    ]
+        for c, g, w in per_wind:
+            texts = []
+            for x in spec.intensities:
+                r = cell.get((m, c, g, w, x))
+                texts.append(
+                    "-"
+                    if r is None
+                    else f"{scale * r['mean']:.3g} [{scale * r['ci_low']:.3g}, "
+                    f"{scale * r['ci_high']:.3g}] {100 * r['failure_rate']:.0f}%"
                 )
+            body.append([c, g, *([f"{w:g}"] if grid else []), *texts])
         md.append(results.markdown_table(head, body))
+    by_law = [(c, w) for c in spec.controllers for w in winds]
     md.append(
         f"\n## Gust-tolerance envelope [m/s]\n\nLargest intensity at which "
         f"P({spec.envelope_metric} <= {spec.envelope_threshold:g} "
         f"{UNITS[spec.envelope_metric]}) >= {spec.envelope_probability:g}:\n\n"
     )
+    md.append(results.markdown_table(
+        ["controller", *wind_col, *[g.name for g in spec.gain_sets]],
+        [[c, *([f"{w:g}"] if grid else []),
+          *[_at_least(envs[w][c][g.name], [tops[w]]) for g in spec.gain_sets]]
+         for c, w in by_law],
+    ))  # fmt: skip
+    top_of = "the top intensity flown in that wind" if grid else "the grid's top intensity"
     md.append(
-        results.markdown_table(
-            ["controller", *[g.name for g in spec.gain_sets]],
-            [
-                [c, *[_at_least(env[c][g.name], spec.intensities) for g in spec.gain_sets]]
-                for c in spec.controllers
-            ],
-        )
-    )
-    md.append(
-        "\n'>= x': the grid's top intensity passed, so x is a lower bound, not the envelope "
+        f"\n'>= x': {top_of} passed, so x is a lower bound, not the envelope "
         "(`coaxjax envelope` searches for it).\n"
     )
-    onsets = failure_onsets(ds)
     md.append(
         f"\n## Failure onset [m/s]\n\nLargest intensity at which P(failure) <= "
         f"{100 * stats.MAX_FAILURE_RATE:g} % (failure: the scenario's attitude or position "
         "limit, or a non-finite state), with its 95 % interval [demonstrated at every intensity "
-        "up to it (Wilson lower bound), not ruled out (upper bound)]; '>=': at the grid's top, "
-        "so a lower bound; '-': the grid cannot bound it (too few realisations, or failures "
-        "from the first intensity):\n\n"
+        "up to it (Wilson lower bound), not ruled out (upper bound)]; '>=': at "
+        f"{top_of}, so a lower bound; '-': the grid cannot bound it (too few realisations, or "
+        "failures from the first intensity):\n\n"
     )
     md.append(results.markdown_table(
-        ["controller", *[g.name for g in spec.gain_sets]],
-        [[c, *[onset_text(onsets[c][g.name]) for g in spec.gain_sets]] for c in spec.controllers],
+        ["controller", *wind_col, *[g.name for g in spec.gain_sets]],
+        [[c, *([f"{w:g}"] if grid else []),
+          *[onset_text(onsets_of[w][c][g.name]) for g in spec.gain_sets]] for c, w in by_law],
     ))  # fmt: skip
-    md.append(
-        "\nMean winds [m/s at the vehicle] of the intensities: "
-        + ", ".join(
-            f"{lab}: {w:.3g}"
-            for lab, w in zip(spec.intensity_labels, ds.mean_wind.values, strict=True)
-        )  # fmt: skip
-        + ".\n"
-    )
+    if not grid:
+        md.append(
+            "\nMean winds [m/s at the vehicle] of the intensities: "
+            + ", ".join(
+                f"{lab}: {w:.3g}"
+                for lab, w in zip(spec.intensity_labels, ds.mean_wind.values, strict=True)
+            )  # fmt: skip
+            + ".\n"
+        )
     results.write_text(out / "summary.md", "".join(md))
-    figures = sweep_plots.sweep_figures(ds, rows, env, spec, out, onsets)
-    return {
-        "sweep": spec.to_dict(),
+
+    def per(table: dict) -> dict:  # controller -> gain set -> value (1-D) or [value per wind]
+        if not grid:
+            return table[None]
+        return {c: {g.name: [table[w][c][g.name] if w in table else None
+                             for w in spec.mean_winds] for g in spec.gain_sets}
+                for c in spec.controllers}  # fmt: skip
+
+    edge = {w: {c: {g: v is not None and v >= tops[w] for g, v in e.items()}
+                for c, e in env.items()} for w, env in envs.items()}  # fmt: skip
+    if grid:
+        figures = sweep_plots.wind_map_figures(ds, spec, out)
+        turbulence = spec.scenario.turbulence() | {"per_cell": [
+            [None if not ok else spec.scenario.in_mean_wind(w, x, "turbulence", "").turbulence()
+             for x, ok in zip(spec.intensities, row, strict=True)]
+            for w, row in zip(spec.mean_winds, spec.taylor_holds(), strict=True)]}  # fmt: skip
+    else:
+        figures = sweep_plots.sweep_figures(ds, rows, envs[None], spec, out, onsets_of[None])
         # the scenario's own intensity, and per swept intensity in the wind of that intensity
-        "turbulence": spec.scenario.turbulence()
-        | {"per_intensity": [spec.scenario.turbulence(x) for x in spec.intensities]},
+        turbulence = spec.scenario.turbulence() | {
+            "per_intensity": [spec.scenario.turbulence(x) for x in spec.intensities]
+        }
+    summary = {
+        "sweep": spec.to_dict(),
+        "turbulence": turbulence,
         "cells": rows,
         "envelope": {
             "metric": spec.envelope_metric,
             "threshold": spec.envelope_threshold,
             "probability": spec.envelope_probability,
-            "intensity": env,
-            # the grid's top passed: the value is a lower bound (coaxjax envelope searches)
-            "at_grid_edge": {
-                c: {g: v is not None and v >= max(spec.intensities) for g, v in per.items()}
-                for c, per in env.items()
-            },
+            "intensity": per(envs),
+            # the top intensity flown passed: the value is a lower bound (coaxjax envelope)
+            "at_grid_edge": per(edge),
         },
         "failure_onset": {
             "max_failure_rate": stats.MAX_FAILURE_RATE,
             "level": 0.95,
-            "intensity": onsets,  # controller -> gain set -> stats.failure_onset
+            # controller -> gain set -> stats.failure_onset (a list over the mean winds of a
+            # grid, None for a wind in which no intensity is flown)
+            "intensity": per(onsets_of),
         },
         "files": ["results.nc", "summary.csv", "summary.md", *[f.name for f in figures]],
     }
+    if grid:  # which cells are flown: [mean wind][intensity]
+        summary["grid"] = {"mean_winds": list(spec.mean_winds),
+                           "intensities": list(spec.intensities),
+                           "taylor_holds": spec.taylor_holds().tolist()}  # fmt: skip
+    return summary
 
 
 def load_results(out: str | Path):

@@ -173,3 +173,98 @@ def sweep_figures(ds, rows, env, spec, out: Path, onsets=None) -> list[Path]:
     if onsets is not None:
         files.append(failure_onset(onsets, spec, out / "failure_onset.png"))
     return files
+
+
+def wind_map(ds, quantity: str, spec: Any, path: Path):
+    """One panel per law over the mean wind x intensity grid (first gain set): each cell's
+    P(failure) (`quantity` "failed") or mean of a metric over the surviving realisations (log
+    colour scale), as coloured cells with labelled contour lines; the P(failure) = 1 % contour
+    (each wind's failure onset) in black; the region where Taylor's hypothesis fails
+    (V < 3 sigma_u: not flown) hatched."""
+    from matplotlib.colors import LogNorm, Normalize
+
+    from coaxjax.metrics import UNITS
+    from coaxjax.stats import MAX_FAILURE_RATE
+
+    g0 = spec.gain_sets[0].name
+    ctrls = [str(c) for c in ds.controller.values]
+    x, y = ds.intensity.values, ds.mean_wind.values
+    X, Y = np.meshgrid(x, y)  # (W, I)
+    flown = ds.taylor_holds.values
+    fail = {c: ds["failed"].sel(controller=c, gain_set=g0).values.mean(axis=-1) for c in ctrls}
+    if quantity == "failed":
+        vals = {c: np.where(flown, fail[c], np.nan) for c in ctrls}
+        norm, what = Normalize(0.0, 1.0), "P(failure)"
+        levels = [0.05, 0.2, 0.5, 0.8]
+    else:
+        vals = {}
+        for c in ctrls:  # the mean over the realisations that did not fail, NaN if none
+            v = ds[quantity].sel(controller=c, gain_set=g0).values
+            n = np.isfinite(v).sum(axis=-1)
+            vals[c] = np.where(n > 0, np.nansum(v, axis=-1) / np.maximum(n, 1), np.nan)
+        pos = np.concatenate([v[np.isfinite(v) & (v > 0)] for v in vals.values()])
+        lo, hi = (pos.min(), pos.max()) if pos.size else (1e-3, 1.0)
+        norm = LogNorm(lo, max(hi, 10 * lo))
+        what = f"mean {quantity} [{UNITS[quantity]}] (survivors)"
+        levels = None  # per panel: the decades and their halves inside its range
+    cols = min(4, len(ctrls))
+    rows = -(-len(ctrls) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.0 * rows + 0.6), squeeze=False,
+                             sharex=True, sharey=True, constrained_layout=True)  # fmt: skip
+    ratio = _taylor_speed_per_sigma_w(spec)  # V at which Taylor just holds, per m/s of sigma_w
+    contour = X.shape[0] >= 2 and X.shape[1] >= 2
+    for ax, c in zip(axes.flat, ctrls, strict=False):
+        v = np.ma.masked_invalid(vals[c])
+        im = ax.pcolormesh(X, Y, v, norm=norm, cmap="viridis", shading="nearest")
+        if contour and np.isfinite(vals[c]).sum() >= 4:
+            lv = levels
+            if lv is None:
+                fin = vals[c][np.isfinite(vals[c]) & (vals[c] > 0)]
+                lv = [d * m for d in 10.0 ** np.arange(-4, 4) for m in (1, 3)
+                      if fin.min() < d * m < fin.max()]  # fmt: skip
+            if lv:
+                cs = ax.contour(X, Y, v, levels=lv, colors="w", linewidths=0.6)
+                ax.clabel(cs, fontsize=6, fmt="%.3g")
+            f = np.ma.masked_array(fail[c], ~flown)
+            if f.min() < MAX_FAILURE_RATE < f.max():
+                ax.contour(X, Y, f, levels=[MAX_FAILURE_RATE], colors="k", linewidths=1.4)
+        if ratio is not None and (~flown).any():  # below V = 3 sigma_u(sigma_w): not flown
+            hx = 0.5 * np.ptp(x) / max(1, x.size - 1)  # half a cell, as pcolormesh draws
+            xs = np.linspace(x.min() - hx, x.max() + hx, 50)
+            ax.fill_between(xs, y.min() - 1.0, ratio * xs, facecolor="none", hatch="///",
+                            edgecolor="0.5", linewidth=0.0)  # fmt: skip
+            ax.set_ylim(y.min() - 0.5 * np.ptp(y) / max(1, y.size - 1) - 1e-9,
+                        y.max() + 0.5 * np.ptp(y) / max(1, y.size - 1) + 1e-9)  # fmt: skip
+        ax.set_title(label(c), fontsize=9)
+    for ax in axes.flat[len(ctrls) :]:
+        ax.set_visible(False)
+    for ax in axes[-1]:
+        ax.set_xlabel("gust intensity sigma_w [m/s]")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("mean wind [m/s at the vehicle]")
+    fig.colorbar(im, ax=axes, shrink=0.8, label=what)
+    fig.suptitle(f"{what} per cell ({g0} gains, {ds.sizes['realisation']} realisations per "
+                 "cell)\nblack line: P(failure) = 1 %; hatched: V < 3 sigma_u, Taylor's "
+                 "hypothesis fails (not flown)", fontsize=9)  # fmt: skip
+    return save_figure(fig, path)
+
+
+def _taylor_speed_per_sigma_w(spec: Any) -> float | None:
+    """3 sigma_u / sigma_w [-]: the mean wind [m/s] below which Taylor's hypothesis fails, per
+    m/s of sigma_w (None for a gust model without it)."""
+    from coaxjax.gusts import TURBULENCE, gust_parameters, mil
+
+    if spec.gust not in TURBULENCE:
+        return None
+    sc = spec.scenario
+    p = gust_parameters(spec.gust, 1.0, **{"altitude": sc.path.altitude, "airspeed": 1.0,
+                                           **dict(sc.gust_options)})  # fmt: skip
+    return mil.TAYLOR_MIN_RATIO * float(p["sigma"][0])
+
+
+def wind_map_figures(ds, spec: Any, out: Path) -> list[Path]:
+    """The maps of a mean wind x intensity sweep: P(failure), and the mean roll and pitch L2
+    errors (wind_map_<quantity>.png)."""
+    out = Path(out)
+    return [wind_map(ds, q, spec, out / f"wind_map_{q}.png")
+            for q in ("failed", "l2_error_roll", "l2_error_pitch")]  # fmt: skip
