@@ -9,7 +9,8 @@ export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.jax_cache
 
 .PHONY: run test test-fast lint format notebooks bench paper tune clean
 
-# `make run` needs the package alone; the tests, notebooks and benchmarks add their extras
+# `make run` needs the package alone; the tests, notebooks, benchmarks and tuning add their
+# extras
 $(RUN_STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
@@ -19,7 +20,7 @@ $(RUN_STAMP): pyproject.toml
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test,notebooks,bench]'
+	$(PY) -m pip install -q -e '.[test,notebooks,bench,tune]'
 	touch $(STAMP) $(RUN_STAMP)
 
 ## Set up, then run the default Monte Carlo sweep (sweeps/default.toml).

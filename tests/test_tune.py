@@ -374,3 +374,21 @@ def test_cli_bad_config_key_exits_2(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert rc == 2 and "\n" not in err and "optimizer.schedule" in err and str(path) in err
     assert not (tmp_path / "o").exists()
+
+
+def test_es_without_evosax_is_refused_in_one_line(tmp_path, capsys, monkeypatch):
+    """evosax is the optional `tune` extra: tuning a law whose method is the ES (smc by
+    default) without it exits 2 naming the key and the extra, before anything is written; a
+    gradient law does not need it."""
+    from coaxjax.tune import run as tune_run
+
+    monkeypatch.setattr(tune_run, "have_evosax", lambda: False)
+    out = tmp_path / "out"
+    assert main(["tune", "--controller", "smc", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "evosax" in err and "coaxjax[tune]" in err, err
+    assert "tuning.method" in err or "methods.smc" in err, err
+    assert not out.exists() or not any(out.iterdir())
+    cfg = load_tune_config("default")
+    assert cfg.method_for("smc") == "es" and cfg.method_for("pd") == "gradient"
+    tune_run.check_es_available(cfg, ["pd", "pid"])  # no ES: nothing to refuse

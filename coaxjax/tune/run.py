@@ -284,6 +284,25 @@ def tune_controller(
     return result
 
 
+def have_evosax() -> bool:
+    """Whether evosax (the optional `tune` extra, the ES method's OpenES) is installed."""
+    import importlib.util
+
+    return importlib.util.find_spec("evosax") is not None
+
+
+def check_es_available(cfg, names) -> None:
+    """ConfigError when a controller to tune uses the ES method and evosax is not installed
+    (pip install 'coaxjax[tune]'), before anything is written."""
+    es = [n for n in names if cfg.method_for(n) == "es"]
+    if es and not have_evosax():
+        key = f"methods.{es[0]}" if dict(cfg.methods).get(es[0]) == "es" else "tuning.method"
+        raise ConfigError(cfg.source, key, f"the evolution strategy ({', '.join(es)}) needs "
+                          "evosax, the optional `tune` extra: pip install 'coaxjax[tune]' (make "
+                          "test and make tune install it), or tune these with method = "
+                          '"gradient"')  # fmt: skip
+
+
 def run_tune(
     controller: str,
     config: str | Path | None,
@@ -315,6 +334,7 @@ def run_tune(
     names = resolve_controllers(controller)
     if resume and overwrite:
         raise ConfigError("--overwrite", "", "cannot be combined with --resume")
+    check_es_available(cfg, names)
     fps = {}
     for name in names:  # start gains are checked before anything is written
         start, fps[name] = _start(cfg, name)
