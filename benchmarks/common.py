@@ -392,6 +392,11 @@ def finalize(acc: np.ndarray, p: LoopParams) -> dict[str, np.ndarray]:
         # the references are the ideal loop (no servo): never at a rate limit
         "rate_limit_roll": np.zeros(acc.shape[0]),
         "rate_limit_pitch": np.zeros(acc.shape[0]),
+        # the references are the ideal loop (the law sees the true state): no estimation error
+        "estimation_error_roll": np.zeros(acc.shape[0]),
+        "estimation_error_pitch": np.zeros(acc.shape[0]),
+        "control_error_roll": np.sqrt(acc[:, 0] / span) * RAD2DEG,
+        "control_error_pitch": np.sqrt(acc[:, 1] / span) * RAD2DEG,
         "failed": acc[:, 14] > 0.5,
         "failure_time": acc[:, 15],
     }

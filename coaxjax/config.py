@@ -214,6 +214,11 @@ class Scenario:
         return self.replace(burn_in=value)
 
     @property
+    def estimated(self) -> bool:
+        """Whether the laws see an estimate (the loop's sensors and estimator), not the truth."""
+        return self.loop is not None and self.loop.sensors
+
+    @property
     def wind_from_intensity(self) -> bool:
         """Whether the mean wind is that of each intensity (`[wind] speed = "from_intensity"`)."""
         return self.wind is not None and self.wind.speed is None

@@ -15,6 +15,19 @@ stayed from the failure limits (dimensionless, 1 at rest on the path, 0 at a lim
 
 (the min over t of a min of decreasing functions of two maxima is the same expression of the
 maxima, so no accumulator is needed beyond max_attitude).
+
+Estimation and control (docs/closed_loop.md, "Metrics"): the tracking error e = ref - x splits
+at the attitude the law sees, x_hat (the estimator's; the true state in the ideal loop), into
+  estimation_error = L2[x_hat - x],   control_error = L2[ref - x_hat]   (e = control - estimation)
+per axis; in a loop without an estimator the first is 0 and the second is l2_error. Their
+mean squares need not add up to the tracking error's (the cross term), but where the
+estimation error is the larger part of the mean-square error, the law is tracking its estimate.
+
+Dynamic effort: the L2 of the torque about its window mean, sqrt(mean(u^2) - mean(u)^2) per
+axis, accumulated on d = u - u(t0) (the torque at the window's first sample) so that the
+steady wind torque does not cancel in float32: sqrt(mean(d^2) - mean(d)^2). The total effort
+(55) of a law in a steady wind is mostly its trim torque; the dynamic effort is what it spends
+on the gusts and the path.
 """
 
 from __future__ import annotations
@@ -42,6 +55,12 @@ METRIC_KEYS = (
     "saturation_pitch",
     "rate_limit_roll",
     "rate_limit_pitch",
+    "estimation_error_roll",
+    "estimation_error_pitch",
+    "control_error_roll",
+    "control_error_pitch",
+    "dynamic_effort_roll",
+    "dynamic_effort_pitch",
     "failed",
     "failure_time",
 )
@@ -55,6 +74,18 @@ SUMMARY_METRICS = (
     "l2_effort_pitch",
     "rms_position_error",
 )
+DYNAMIC_METRICS = ("dynamic_effort_roll", "dynamic_effort_pitch")
+SPLIT_METRICS = ("estimation_error_roll", "estimation_error_pitch", "control_error_roll",
+                 "control_error_pitch")  # fmt: skip
+
+
+def summary_metrics(estimated: bool) -> tuple[str, ...]:
+    """The sweep summary's metrics: SUMMARY_METRICS, the dynamic efforts, and the split at the
+    estimate where the laws see one (`Scenario.estimated`; without an estimator it is 0 and
+    the tracking error)."""
+    return SUMMARY_METRICS + DYNAMIC_METRICS + (SPLIT_METRICS if estimated else ())
+
+
 # Every per-realisation metric except the failure flag and time: tuning reports (coaxjax.tune).
 REPORT_METRICS = tuple(k for k in METRIC_KEYS if k not in ("failed", "failure_time"))
 
@@ -75,6 +106,12 @@ UNITS = {
     "saturation_pitch": "fraction",
     "rate_limit_roll": "fraction",
     "rate_limit_pitch": "fraction",
+    "estimation_error_roll": "deg",
+    "estimation_error_pitch": "deg",
+    "control_error_roll": "deg",
+    "control_error_pitch": "deg",
+    "dynamic_effort_roll": "N m",
+    "dynamic_effort_pitch": "N m",
     "failed": "bool",
     "failure_time": "s",
 }
@@ -82,7 +119,10 @@ UNITS = {
 
 # Units of the human-readable tables (summary.md, README, paper tables): efforts in mN m, every
 # other metric in its UNITS. Machine-readable files (results.nc, CSV, JSON) keep UNITS (SI).
-DISPLAY_UNITS = {"l2_effort_roll": (1e3, "mN m"), "l2_effort_pitch": (1e3, "mN m")}
+DISPLAY_UNITS = {
+    k: (1e3, "mN m")
+    for k in ("l2_effort_roll", "l2_effort_pitch", "dynamic_effort_roll", "dynamic_effort_pitch")
+}
 
 
 def display_unit(key: str) -> tuple[float, str]:
@@ -105,6 +145,11 @@ class MetricState(NamedTuple):
     failed: jnp.ndarray  # () bool
     failure_time: jnp.ndarray  # () s, NaN while not failed
     max_att: jnp.ndarray  # () max over [t0, T) of max(|phi|, |theta|), rad
+    est2: jnp.ndarray  # (2,) sum (x_hat - x)^2 dt (0 without an estimator)
+    ctl2: jnp.ndarray  # (2,) sum (ref - x_hat)^2 dt (0 without an estimator: err2 then)
+    shift: jnp.ndarray  # (2,) the torque at the window's first sample [N m]
+    dsum: jnp.ndarray  # (2,) sum (u - shift) dt
+    dsq: jnp.ndarray  # (2,) sum (u - shift)^2 dt
 
 
 class Metrics(NamedTuple):
@@ -126,6 +171,12 @@ class Metrics(NamedTuple):
     saturation_pitch: jnp.ndarray
     rate_limit_roll: jnp.ndarray
     rate_limit_pitch: jnp.ndarray
+    estimation_error_roll: jnp.ndarray
+    estimation_error_pitch: jnp.ndarray
+    control_error_roll: jnp.ndarray
+    control_error_pitch: jnp.ndarray
+    dynamic_effort_roll: jnp.ndarray
+    dynamic_effort_pitch: jnp.ndarray
     failed: jnp.ndarray
     failure_time: jnp.ndarray
 
@@ -145,7 +196,8 @@ def init_metrics(dtype=jnp.float32) -> MetricState:
     z2 = jnp.zeros(2, dtype)
     z = jnp.zeros((), dtype)
     nan = jnp.array(jnp.nan, dtype)
-    return MetricState(z2, z2, z, z2, z, z2, z2, z2, z2, jnp.array(False), nan, z)
+    return MetricState(z2, z2, z, z2, z, z2, z2, z2, z2, jnp.array(False), nan, z, z2, z2, z2,
+                       z2, z2)  # fmt: skip
 
 
 def update_metrics(
@@ -160,17 +212,23 @@ def update_metrics(
     failed_now: jnp.ndarray,
     rate_limited: jnp.ndarray | None = None,
     attitude: jnp.ndarray | None = None,
+    est_err: jnp.ndarray | None = None,
+    ctl_err: jnp.ndarray | None = None,
 ) -> MetricState:
     """Add one control sample at time t (s): att_err (2, *lanes) rad, u (2, *lanes) N m (the
     torque applied to the plant), pos_err (3, *lanes) m (lanes: none for one realisation, or
     N); rate_limited (2, *lanes) bool: the servo was at its rate limit (None: no servo);
-    attitude (2, *lanes) rad: the true (phi, theta) (None: max_attitude not accumulated)."""
+    attitude (2, *lanes) rad: the true (phi, theta) (None: max_attitude not accumulated);
+    est_err = x_hat - x and ctl_err = ref - x_hat (2, *lanes) rad: the split at the estimate
+    (None: no estimator, the law sees the true state)."""
     active = (t >= t0 - 0.5 * dt) & ~m.failed
     w = jnp.where(active, dt, 0.0)
     pe2 = squared_norm3(pos_err)
     first = t < t0 + 0.5 * dt  # no variation counted across the start of the window
     tv_inc = jnp.where(active & ~first, jnp.abs(u - m.prev_u), 0.0)
     newly = failed_now & ~m.failed
+    shift = jnp.where(active & first, u, m.shift)  # u(t0): the dynamic effort's offset
+    d = u - shift
     return MetricState(
         err2=m.err2 + w * att_err**2,
         eff2=m.eff2 + w * u**2,
@@ -190,6 +248,11 @@ def update_metrics(
         else jnp.where(
             active, jnp.maximum(m.max_att, jnp.max(jnp.abs(attitude), axis=0)), m.max_att
         ),
+        est2=m.est2 if est_err is None else m.est2 + w * est_err**2,
+        ctl2=m.ctl2 if ctl_err is None else m.ctl2 + w * ctl_err**2,
+        shift=shift,
+        dsum=m.dsum + w * d,
+        dsq=m.dsq + w * d**2,
     )
 
 
@@ -200,11 +263,13 @@ def finalize_metrics(
     dt: float,
     max_attitude_deg: float,
     max_position_error: float,
+    estimated: bool = False,
 ) -> Metrics:
     """Normalise the sums over the window T - t0 (eqs. 54-55); angles reported in degrees.
     The failure limits (the scenario's max_attitude_deg [deg], max_position_error [m]) scale
-    the failure margin (module docstring). Every metric is NaN where the realisation failed
-    (`failed`, `failure_time` kept)."""
+    the failure margin (module docstring). `estimated`: the law saw an estimate (est2, ctl2
+    accumulated); otherwise the estimation error is 0 and the control error the tracking error.
+    Every metric is NaN where the realisation failed (`failed`, `failure_time` kept)."""
     span = duration - t0
     n = span / dt
     l2e = jnp.sqrt(m.err2 / span) * RAD2DEG
@@ -216,6 +281,10 @@ def finalize_metrics(
     nan_if_failed = lambda x: jnp.where(m.failed, jnp.nan, x)  # noqa: E731
     max_att_deg = m.max_att * RAD2DEG
     margin = jnp.minimum(1.0 - max_att_deg / max_attitude_deg, 1.0 - m.max_pos / max_position_error)
+    l2x = jnp.sqrt(m.est2 / span) * RAD2DEG if estimated else jnp.zeros_like(l2e)
+    l2c = jnp.sqrt(m.ctl2 / span) * RAD2DEG if estimated else l2e
+    mean_d = m.dsum / span
+    dyn = jnp.sqrt(jnp.maximum(m.dsq / span - mean_d**2, 0.0))
     return Metrics(
         l2_error_roll=nan_if_failed(l2e[0]),
         l2_error_pitch=nan_if_failed(l2e[1]),
@@ -233,6 +302,12 @@ def finalize_metrics(
         saturation_pitch=nan_if_failed(m.sat[1] / n),
         rate_limit_roll=nan_if_failed(m.rate_lim[0] / n),
         rate_limit_pitch=nan_if_failed(m.rate_lim[1] / n),
+        estimation_error_roll=nan_if_failed(l2x[0]),
+        estimation_error_pitch=nan_if_failed(l2x[1]),
+        control_error_roll=nan_if_failed(l2c[0]),
+        control_error_pitch=nan_if_failed(l2c[1]),
+        dynamic_effort_roll=nan_if_failed(dyn[0]),
+        dynamic_effort_pitch=nan_if_failed(dyn[1]),
         failed=m.failed,
         failure_time=m.failure_time,
     )

@@ -229,9 +229,15 @@ def _metrics_stage(scenario: Scenario, nominal: VehicleParams) -> Stage:
     max_pos = scenario.max_position_error
     u_limit = jnp.stack([nominal.tau_phi_max, nominal.tau_theta_max])[:, None]  # (2, 1)
 
+    estimated = scenario.estimated
+
     def step(bus: Bus, m: MetricState):
         x, x_new, pos_err = bus["x"], bus["x_next"], bus["pos_err"]
         att_err = bus["ref"].angle - x[6:8]
+        # the split at the attitude the law saw (metrics module docstring)
+        seen = bus["meas"].angle if estimated else None
+        est_err = None if seen is None else seen - x[6:8]
+        ctl_err = None if seen is None else bus["ref"].angle - seen
         failed_now = (
             ~jnp.all(jnp.isfinite(x_new), axis=0)
             | jnp.any(jnp.abs(x_new[6:8]) > max_att, axis=0)
@@ -241,6 +247,7 @@ def _metrics_stage(scenario: Scenario, nominal: VehicleParams) -> Stage:
         m = update_metrics(
             m, bus["t"], dt, t0, att_err, bus["torque"][0:2], pos_err, u_limit, failed_now,
             bus.get("rate_limited"), attitude=x[6:8],  # true (phi, theta): failure margin
+            est_err=est_err, ctl_err=ctl_err,
         )  # fmt: skip
         return bus | {"failed": m.failed}, m
 
@@ -383,7 +390,7 @@ def _make_lane_loop(
 
         s, traj = jax.lax.scan(gust_block, s0, jnp.arange(n_blocks, dtype=jnp.int32))
         metrics = finalize_metrics(s.stages[-1], duration, t0, dt, scenario.max_attitude_deg,
-                                   scenario.max_position_error)  # fmt: skip
+                                   scenario.max_position_error, scenario.estimated)  # fmt: skip
         if record_every:  # (n_blocks, gust_every, ...) -> every record_every-th step from t = 0
             traj = jax.tree.map(
                 lambda r: r.reshape((n_burn + n_steps, *r.shape[2:]))[n_burn::record_every], traj

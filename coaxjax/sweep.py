@@ -46,7 +46,7 @@ from coaxjax.config import (
 )
 from coaxjax.distributed import SINGLE, ProcessGroup
 from coaxjax.gusts import MAX_INTENSITY  # noqa: F401 - re-exported (sweep.MAX_INTENSITY)
-from coaxjax.metrics import METRIC_KEYS, SUMMARY_METRICS, UNITS, display_unit
+from coaxjax.metrics import METRIC_KEYS, UNITS, display_unit, summary_metrics
 from coaxjax.resources import resolve_sweep
 from coaxjax.rollout import LANE_BLOCK, lane_chunk, make_batch_rollout, realisation_keys
 from coaxjax.validation import (
@@ -190,6 +190,7 @@ class SweepSpec:
                     "envelope_threshold", "envelope_probability"):  # fmt: skip
             d.pop(key)  # presentation only: they do not change a single number
         d["input_digests"] = {f: file_digest(f) for f in self.input_files()}
+        d["metrics"] = list(METRIC_KEYS)  # what a chunk holds
         return hashlib.sha256(json.dumps(d, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -1068,7 +1069,8 @@ def write_outputs(spec: SweepSpec, ds, out: Path) -> dict[str, Any]:
         ds.to_netcdf(tmp, engine="scipy")
     grid = bool(spec.mean_winds)
     slices = [(w, sub) for w, sub in wind_slices(ds) if sub.sizes["intensity"]]
-    rows = [({"mean_wind": w} if grid else {}) | r for m in SUMMARY_METRICS for w, sub in slices
+    shown = summary_metrics(spec.scenario.estimated)
+    rows = [({"mean_wind": w} if grid else {}) | r for m in shown for w, sub in slices
             for r in cell_statistics(sub, m, seed=spec.seed)]  # fmt: skip
     lead = ["controller", *(["mean_wind"] if grid else []), "intensity", "gain_set", "metric"]
     header = [*lead, *SUMMARY_FIELDS]
@@ -1091,7 +1093,7 @@ def write_outputs(spec: SweepSpec, ds, out: Path) -> dict[str, Any]:
     cell = {(r["metric"], r["controller"], r["gain_set"], r.get("mean_wind"), r["intensity"]): r
             for r in rows}  # fmt: skip
     wind_col = ["mean wind [m/s]"] if grid else []
-    for m in SUMMARY_METRICS:
+    for m in shown:
         scale, unit = display_unit(m)  # efforts in mN m, as the README (CSV/JSON stay in N m)
         md.append(f"\n## {m} [{unit}] (mean [95% CI], failure rate)\n\n")
         head = ["controller", "gain set", *wind_col, *spec.intensity_labels]
@@ -1165,7 +1167,8 @@ def write_outputs(spec: SweepSpec, ds, out: Path) -> dict[str, Any]:
              for x, ok in zip(spec.intensities, row, strict=True)]
             for w, row in zip(spec.mean_winds, spec.taylor_holds(), strict=True)]}  # fmt: skip
     else:
-        figures = sweep_plots.sweep_figures(ds, rows, envs[None], spec, out, onsets_of[None])
+        figures = sweep_plots.sweep_figures(ds, rows, envs[None], spec, out, onsets_of[None],
+                                            shown)  # fmt: skip
         # the scenario's own intensity, and per swept intensity in the wind of that intensity
         turbulence = spec.scenario.turbulence() | {
             "per_intensity": [spec.scenario.turbulence(x) for x in spec.intensities]

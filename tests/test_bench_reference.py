@@ -43,11 +43,12 @@ N = 4  # realisations
 M = 32  # Monte Carlo arithmetic ensemble size per realisation
 DURATION = 0.5  # s: 500 control steps
 EPS32 = float(np.finfo(np.float32).eps)
-# the clearance metrics (max_attitude, failure_margin) are not in the NumPy/Numba references (no
-# attitude accumulator there); tests/test_closed_loop.py checks them against the trajectory
-VALUE_KEYS = [
-    k for k in METRIC_KEYS if k not in ("failed", "failure_time", "max_attitude", "failure_margin")
-]
+# the clearance metrics (max_attitude, failure_margin) and the dynamic effort are not in the
+# NumPy/Numba references (no attitude or effort-mean accumulator there);
+# tests/test_closed_loop.py checks them against the trajectory
+UNREFERENCED = ("failed", "failure_time", "max_attitude", "failure_margin", "dynamic_effort_roll",
+                "dynamic_effort_pitch")  # fmt: skip
+VALUE_KEYS = [k for k in METRIC_KEYS if k not in UNREFERENCED]
 
 
 @pytest.fixture(scope="module")

@@ -103,6 +103,41 @@ def test_metrics_match_trapezoid_on_the_trajectory(scenario):
     )
     np.testing.assert_allclose(out.metrics.failure_margin, margin, rtol=1e-5)
     assert 0.0 < float(out.metrics.failure_margin) < 1.0
+    # dynamic effort: the population standard deviation of the window's torque samples (the
+    # scan sums u - u(t0) in float32: 3000 samples, worst-case relative rounding 3000 x 6e-8 =
+    # 1.8e-4 on each sum, so 5e-4 on the difference of mean square and squared mean)
+    dyn = np.std(u.astype(np.float64), axis=0)
+    np.testing.assert_allclose([out.metrics.dynamic_effort_roll, out.metrics.dynamic_effort_pitch],
+                               dyn, rtol=5e-4)  # fmt: skip
+    assert np.all(dyn < l2u) and np.all(dyn > 0.0)
+    # the ideal loop: the law sees the true state, so there is no estimation error and the
+    # control error is the tracking error, bit for bit
+    assert float(out.metrics.estimation_error_roll) == 0.0
+    assert float(out.metrics.control_error_pitch) == float(out.metrics.l2_error_pitch)
+
+
+def test_estimation_and_control_errors_on_the_realistic_loop():
+    """The split at the estimate (metrics module docstring) against the recorded trajectory:
+    estimation_error = L2[meas - x], control_error = L2[ref - meas] over the window's samples,
+    the left-rectangle sums of the scan (float32 sums of 2000 samples: worst-case relative
+    rounding 2000 x 6e-8 = 1.2e-4)."""
+    sc = load_scenario("paper_realistic").replace(duration=2.0, burn_in=0.0)
+    run = jax.jit(make_rollout(sc, "pid", record_every=1))
+    out = run(ctl.default_gains("pid"), realisation_keys(0, 0, np.arange(1))[0], sc.intensity)
+    tr = out.trajectory
+    x = np.asarray(tr.state, np.float64)[:, 6:8]
+    seen = np.asarray(tr.meas_angle, np.float64)
+    ref = np.asarray(tr.att_ref, np.float64)
+    l2 = lambda e: np.sqrt(np.mean(e**2, axis=0)) * RAD2DEG  # noqa: E731
+    m = out.metrics
+    np.testing.assert_allclose([m.estimation_error_roll, m.estimation_error_pitch], l2(seen - x),
+                               rtol=2e-4)  # fmt: skip
+    np.testing.assert_allclose([m.control_error_roll, m.control_error_pitch], l2(ref - seen),
+                               rtol=2e-4)  # fmt: skip
+    np.testing.assert_allclose([m.l2_error_roll, m.l2_error_pitch], l2(ref - x), rtol=2e-4)
+    # the complementary filter reads the path acceleration as tilt: the estimate is off by
+    # far more than the law's tracking of it (docs/closed_loop.md, "The realistic loop")
+    assert float(m.estimation_error_pitch) > 2.0 * float(m.control_error_pitch)
 
 
 def test_clearance_metrics_leave_the_other_metrics_bit_identical(monkeypatch):

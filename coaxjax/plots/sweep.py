@@ -159,13 +159,15 @@ def failure_onset(onsets: dict[str, dict[str, Any]], spec: Any, path: Path):
     return save_figure(fig, path)
 
 
-def sweep_figures(ds, rows, env, spec, out: Path, onsets=None) -> list[Path]:
+def sweep_figures(ds, rows, env, spec, out: Path, onsets=None, metrics=None) -> list[Path]:
+    """The figures of a 1-D sweep: one metric-vs-intensity plot per metric of `metrics`
+    (default: metrics.SUMMARY_METRICS), the distributions, failure rates, envelope, onset."""
     from coaxjax.metrics import SUMMARY_METRICS, UNITS
 
     out = Path(out)
     g0 = spec.gain_sets[0].name
     files = [metric_vs_intensity(rows, m, UNITS[m], out / f"{m}_vs_intensity.png", g0, onsets)
-             for m in SUMMARY_METRICS]  # fmt: skip
+             for m in metrics or SUMMARY_METRICS]  # fmt: skip
     files.append(distributions(ds, "l2_error_roll", "deg", out / "distributions_roll.png", g0))
     files.append(distributions(ds, "l2_error_pitch", "deg", out / "distributions_pitch.png", g0))
     files.append(failure_rates(ds, out / "failure_rate.png"))
