@@ -108,7 +108,8 @@ def make_lane_gust(name: str, *, dt: float, cells: Any) -> GustModel:
     the airspeed of K mean winds), the lane's chosen per lane: init(key, (intensity, index)),
     index () int in [0, K). K = 1: `make_gust` itself (init(key, intensity)).
 
-    Turbulence carries each lane's filters (`turbulence.tabulated`, one step per sample);
+    Turbulence carries only each lane's cell index and filter state (`turbulence.tabulated`:
+    one noise draw per sample for every cell);
     other models step all K and keep the lane's (`base.lane_select`). Either way a lane's
     gust is that of `make_gust(name, dt=dt, **cells[index])`, bit for bit.
     """
