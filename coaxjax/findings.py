@@ -53,7 +53,29 @@ PAPER_FINDINGS = (
             "largest"),
     Finding("smallest roll effort: PD and PID", "l2_effort_roll", ("pd", "pid"), "smallest"),
     Finding("smallest pitch effort: PID", "l2_effort_pitch", ("pid",), "smallest"),
+    Finding("largest roll error: second-order sliding mode", "l2_error_roll", ("smc2",),
+            "largest"),
+    Finding("largest pitch error: PD", "l2_error_pitch", ("pd",), "largest"),
+    # Figure 2 and section 4.1: the sliding modes and backstepping "have presented a better
+    # performance than PD, PID, and the nested saturation control in the presence of
+    # disturbances" (roll): each of the four beats each of the three
+    Finding("Figure 2: sliding modes and adaptive backstepping track roll better than PD, PID "
+            "and nested saturation", "l2_error_roll",
+            ("smc", "smc2", "hosm", "adaptive_backstepping"), "smallest"),
 )  # fmt: skip
+
+
+def also_decided_on(metric: str, estimated: bool) -> tuple[str, ...]:
+    """The metrics a finding on `metric` is decided on besides it (docs/statistics.md): an
+    effort claim also on the dynamic effort (the torque about its mean: the trim against the
+    mean wind is the same for every law that flies), an error claim on a loop with an
+    estimator also on the control error (the law's tracking of the estimate it sees)."""
+    axis = metric.rsplit("_", 1)[1]
+    if metric.startswith("l2_effort_"):
+        return (f"dynamic_effort_{axis}",)
+    if metric.startswith("l2_error_") and estimated:
+        return (f"control_error_{axis}",)
+    return ()
 
 
 def _nan_to_none(x: float) -> float | None:
@@ -145,17 +167,25 @@ def decide_finding(
 def decide_findings(
     values: Mapping[str, Mapping[str, np.ndarray]],
     findings: Sequence[Finding] = PAPER_FINDINGS,
+    estimated: bool = False,
     **kwargs: Any,
 ) -> list[dict[str, Any]]:
     """Every finding on `values[law][metric]` ((n,) arrays; `values[law]["failed"]` the failure
     flags). Returns one record per finding (see :func:`decide_finding`), with `finding` = claim
-    (the key the notebooks read)."""
+    (the key the notebooks read) and `also`: the same claim decided on each metric of
+    `also_decided_on(metric, estimated)` (records of decide_finding, where values has it)."""
     out = []
+    fail = {law: m["failed"] for law, m in values.items() if "failed" in m}
     for f in findings:
         vals = {law: m[f.metric] for law, m in values.items()}
-        fail = {law: m["failed"] for law, m in values.items() if "failed" in m}
         r = decide_finding(f, vals, fail or None, **kwargs)
-        out.append({"finding": f.claim} | r)
+        also = []
+        for metric in also_decided_on(f.metric, estimated):
+            if all(metric in m for m in values.values()):
+                alt = f._replace(metric=metric)
+                also.append(decide_finding(alt, {law: m[metric] for law, m in values.items()},
+                                           fail or None, **kwargs))  # fmt: skip
+        out.append({"finding": f.claim} | r | {"also": also})
     return out
 
 
@@ -207,6 +237,11 @@ def render_findings_markdown(
             text += "; left out, failed in most realisations: " + ", ".join(
                 f"{labels.get(n, n)} ({100 * r:.0f} %)" for n, r in f["excluded"].items()
             )
+        for a in f.get("also", ()):  # the same claim on the dynamic effort / control error
+            verdict = "holds" if a["holds"] else "does not hold"
+            ours = " and ".join(labels.get(o, o) for o in a["ours"])
+            text += (f"; on {a['metric']}: {verdict} (ours: {ours}; Holm p = "
+                     f"{_p(a['p_value'])}, r = {_fmt(a['effect_size'], '+.2f')})")  # fmt: skip
         lines.append(text + ")")
     return "\n".join(lines) + "\n"
 

@@ -161,7 +161,7 @@ def run_paper(
                    "effort": nominal[n][f"l2_effort_{axis}"]} for n in names}
         for axis in ("roll", "pitch")
     }  # fmt: skip
-    mc_findings = decide_findings({n: mc[n] for n in names})
+    mc_findings = decide_findings({n: mc[n] for n in names}, estimated=scenario.estimated)
     findings_md = render_findings_markdown(
         mc_findings, labels=labels, units=UNITS, scale=SCALE, n=realisations
     )

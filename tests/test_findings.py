@@ -100,10 +100,13 @@ def test_decide_findings_and_markdown():
     # backstepping lowest: both error findings hold; smc highest: both largest-effort hold;
     # PD and PID are 2nd and 3rd after backstepping: "smallest effort PD and PID" and "PID"
     # do not hold
-    assert holds == [True, True, True, True, False, False]
+    # the paper's largest errors (2-SMC roll, PD pitch) and Figure 2's four nonlinear laws
+    # beating PD, PID and nested saturation: smc is the largest, PID and PD beat hosm
+    assert holds == [True, True, True, True, False, False, False, False, False]
+    assert all(f["also"] == [] for f in out)  # no dynamic effort or control error given
     md = render_findings_markdown(out, labels={"adaptive_backstepping": "Adaptive backstepping"},
                                   n=N)  # fmt: skip
-    assert md.count("\n* **") == 6
+    assert md.count("\n* **") == 9
     assert "**smallest roll error: adaptive backstepping: holds**" in md
     assert "**smallest pitch effort: PID: does not hold**" in md
     assert f"Holm p = {6 * 2.0**-N:.2g}" in md
@@ -143,3 +146,32 @@ def test_law_failing_in_most_realisations_leaves_the_comparison():
     g = Finding("smallest roll error: hosm", "m", ("hosm",), "smallest")
     r = decide_finding(g, vals)
     assert r["holds"] is False and r["pairs"] == [] and r["ours"] == ["adaptive_backstepping"]
+
+
+def test_claims_are_also_decided_on_the_dynamic_effort_and_the_control_error():
+    """An effort claim is decided on the dynamic effort too, an error claim on a loop with an
+    estimator on the control error too (`also_decided_on`), each with its own verdict."""
+    from coaxjax.findings import also_decided_on
+
+    assert also_decided_on("l2_effort_roll", False) == ("dynamic_effort_roll",)
+    assert also_decided_on("l2_error_pitch", False) == ()
+    assert also_decided_on("l2_error_pitch", True) == ("control_error_pitch",)
+    up = _ordered(["adaptive_backstepping", "pid", "pd", "hosm", "nested_saturation", "smc2",
+                   "smc"])  # fmt: skip
+    down = _ordered(["smc", "smc2", "nested_saturation", "hosm", "pd", "pid",
+                     "adaptive_backstepping"])  # fmt: skip
+    values = {law: {"l2_error_roll": up[law], "l2_error_pitch": up[law], "l2_effort_roll": up[law],
+                    "l2_effort_pitch": up[law], "dynamic_effort_roll": down[law],
+                    "dynamic_effort_pitch": down[law], "control_error_roll": down[law],
+                    "control_error_pitch": down[law], "failed": np.zeros(N, bool)}
+              for law in LAWS}  # fmt: skip
+    out = {f["finding"]: f for f in decide_findings(values, estimated=True)}
+    big = out["largest roll effort: first-order sliding mode"]
+    assert big["holds"] and [a["metric"] for a in big["also"]] == ["dynamic_effort_roll"]
+    assert not big["also"][0]["holds"] and big["also"][0]["ours"] == ["adaptive_backstepping"]
+    err = out["smallest roll error: adaptive backstepping"]
+    assert err["holds"] and err["also"][0]["metric"] == "control_error_roll"
+    assert not err["also"][0]["holds"]
+    md = render_findings_markdown(list(out.values()))
+    assert "; on dynamic_effort_roll: does not hold (ours: adaptive_backstepping" in md
+    assert "; on control_error_pitch: does not hold" in md
