@@ -9,7 +9,6 @@ import sys
 import numpy as np
 import pytest
 
-from coaxjax.cli import main
 from coaxjax.sweep import load_results, run_sweep
 
 SWEEP = """
@@ -164,17 +163,8 @@ def test_failures_flagged_and_excluded(tmp_path):
         (("burn_in = 0.5", "burn_in = 0.555"), "sweep.burn_in"),
     ],
 )
-def test_bad_sweep_files_exit_2_and_touch_nothing(tmp_path, capsys, edit, key):
-    path = tmp_path / "bad.toml"
-    path.write_text(SWEEP.replace(*edit))
-    out = tmp_path / "out"
-    out.mkdir()
-    (out / "summary.json").write_text("precious")
-    assert main(["sweep", str(path), "--out", str(out)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and key in err, err
-    assert sorted(p.name for p in out.iterdir()) == ["summary.json"]
-    assert (out / "summary.json").read_text() == "precious"
+def test_bad_sweep_files_exit_2_and_touch_nothing(refused_untouched, edit, key):
+    refused_untouched(SWEEP.replace(*edit), key)
 
 
 def test_envelope_at_the_grid_top_is_marked_at_least(reference):

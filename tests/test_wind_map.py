@@ -8,7 +8,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from coaxjax.cli import main
 from coaxjax.resources import REPO_ROOT
 from coaxjax.sweep import load_results, load_sweep, run_sweep
 
@@ -141,20 +140,11 @@ def test_grid_outputs(grid):
         ((("[0.0, 4.0, 7.0]", "[1.0]"), ("[0.0, 0.5, 1.0]", "[0.5, 1.0]")), "sweep.mean_winds"),
     ],
 )
-def test_bad_grids_exit_2_and_touch_nothing(tmp_path, capsys, edits, key):
-    path = tmp_path / "bad.toml"
+def test_bad_grids_exit_2_and_touch_nothing(refused_untouched, edits, key):
     text = GRID
     for edit in edits:
         text = text.replace(*edit)
-    path.write_text(text)
-    out = tmp_path / "out"
-    out.mkdir()
-    (out / "summary.json").write_text("precious")
-    assert main(["sweep", str(path), "--out", str(out)]) == 2
-    err = capsys.readouterr().err.strip()
-    assert len(err.splitlines()) == 1 and key in err, err
-    assert sorted(p.name for p in out.iterdir()) == ["summary.json"]
-    assert (out / "summary.json").read_text() == "precious"
+    refused_untouched(text, key)
 
 
 def test_shipped_wind_map_loads():
