@@ -549,6 +549,11 @@ def scenario_from_dict(data: Mapping[str, Any], source: Any) -> Scenario:
         settings.append((name, tuple(sorted(table.items()))))
     fields["controller_settings"] = tuple(settings)
     fields["loop"] = realism.loop_from_dict(data, source)
+    nyquist = 0.5 / fields.get("control_dt", Scenario.control_dt)
+    if fields["loop"].gyro_cutoff >= nyquist:
+        raise ConfigError(source, "estimator.gyro_cutoff", f"{fields['loop'].gyro_cutoff:g} Hz "
+                          f"is at or above the control rate's Nyquist frequency {nyquist:g} Hz: "
+                          "0 (no low-pass) or a cutoff below it")  # fmt: skip
     scenario = default_scenario().replace(**fields)
     if noise_file is not None:
         scenario = scenario.replace(gust_noise_file=check_noise_file(scenario, noise_file, source))

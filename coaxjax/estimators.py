@@ -15,6 +15,7 @@ differentiators then differentiate noisy signals, as on the vehicle.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import jax.numpy as jnp
@@ -65,5 +66,45 @@ def make_complementary_filter(time_constant: float, dt: float, draw=None) -> Sta
         angle = fastmath.materialize(angle)
         meas = AxisMeasurement(angle=angle, rate=bus["gyro"])
         return bus | {"meas": meas}, s._replace(angle=angle)
+
+    return Stage(init, step)
+
+
+def butterworth2(cutoff_hz: float, dt: float) -> tuple[tuple[float, float, float], tuple]:
+    """(b, a) of the second-order Butterworth low-pass at `cutoff_hz` [Hz] for samples `dt`
+    [s] apart: the bilinear transform with the cutoff pre-warped, K = tan(pi f_c dt),
+    b = K^2 (1, 2, 1) / n, a = (1, 2 (K^2 - 1) / n, (1 - sqrt(2) K + K^2) / n),
+    n = 1 + sqrt(2) K + K^2 (scipy.signal.butter(2, f_c, fs=1/dt) gives the same)."""
+    k = math.tan(math.pi * cutoff_hz * dt)
+    n = 1.0 + math.sqrt(2.0) * k + k * k
+    b0 = k * k / n
+    a1 = 2.0 * (k * k - 1.0) / n
+    a2 = (1.0 - math.sqrt(2.0) * k + k * k) / n
+    return (b0, 2.0 * b0, b0), (1.0, a1, a2)
+
+
+class LowpassState(NamedTuple):
+    z: jnp.ndarray  # (2, 2) transposed direct form II states of the two rate axes
+
+
+def make_gyro_lowpass(cutoff_hz: float, dt: float) -> Stage:
+    """The rate low-pass before the laws (and their Levant differentiators): the rates of
+    `meas` through `butterworth2(cutoff_hz, dt)` per axis, as an autopilot filters its gyro
+    before the rate loop (PX4's IMU_GYRO_CUTOFF, ArduPilot's INS_GYRO_FILTER); the angle
+    estimate is left as the estimator made it (it integrates the unfiltered gyro). Starts
+    at rest (zero rate). Reads meas; writes meas with its rate filtered."""
+    (b0, b1, b2), (_, a1, a2) = butterworth2(cutoff_hz, dt)
+
+    def init(gains, key, intensity):
+        return LowpassState(jnp.zeros((2, 2)))
+
+    def step(bus: Bus, s: LowpassState):
+        x = bus["meas"].rate
+        y = b0 * x + s.z[0]  # transposed direct form II (scipy.signal.lfilter's structure)
+        z0 = b1 * x - a1 * y + s.z[1]
+        z1 = b2 * x - a2 * y
+        y = fastmath.materialize(y)
+        meas = bus["meas"]._replace(rate=y)
+        return bus | {"meas": meas}, LowpassState(jnp.stack([z0, z1]))
 
     return Stage(init, step)

@@ -22,6 +22,10 @@ defaults and their sources (docs/closed_loop.md, "The realistic loop"):
                           turn-on bias 0.196 m/s^2; the white noise drawn once per gust period
                           and held (density kept below 5 Hz: coaxjax.sensors)
   complementary filter    tau = 0.5 s (a = 0.98 at 100 Hz, Colton, "The balance filter", 2007)
+  gyro low-pass           off (gyro_cutoff = 0); when set, a second-order Butterworth on the
+                          rates the laws see (PX4's IMU_GYRO_CUTOFF: 30 Hz for multicopters,
+                          PX4 commit 664667c "MC gyro cutoffs - Reduce IMU_GYRO_CUTOFF to
+                          30Hz"; docs/closed_loop.md)
   delay                   2 control periods (2 ms): an IMU-read-to-PWM latency (our assumption)
 
 Domain randomisation: `spreads` maps a setting name to a relative spread s; each realisation
@@ -39,7 +43,7 @@ import jax.numpy as jnp
 
 from coaxjax.actuators import make_rotor_lag, make_servo
 from coaxjax.delay import make_delay
-from coaxjax.estimators import make_complementary_filter
+from coaxjax.estimators import make_complementary_filter, make_gyro_lowpass
 from coaxjax.sensors import ImuParams, make_imu
 from coaxjax.validation import (
     ConfigError,
@@ -78,6 +82,7 @@ class LoopSpec:
     accel_turn_on_bias: float = 0.196  # m/s^2
     estimator: str = "truth"
     time_constant: float = 0.5  # s, complementary-filter crossover
+    gyro_cutoff: float = 0.0  # Hz, the rate low-pass before the laws (0: none)
     delay_steps: int = 0  # control periods
     spreads: tuple[tuple[str, float], ...] = ()
 
@@ -144,7 +149,8 @@ def sensing_stages(spec: LoopSpec, nominal, dt: float, velocity0, block_dt: floa
     imu = make_imu(spec.imu(), dt, nominal.g, velocity0, block_dt, draw)
     if spec.estimator == "truth":
         raise ValueError("sensors need an estimator (estimator = 'complementary')")
-    return imu, make_complementary_filter(spec.time_constant, dt, draw)
+    stages = (imu, make_complementary_filter(spec.time_constant, dt, draw))
+    return stages + ((make_gyro_lowpass(spec.gyro_cutoff, dt),) if spec.gyro_cutoff else ())
 
 
 def actuation_stages(spec: LoopSpec, nominal, dt: float) -> tuple:
@@ -171,7 +177,8 @@ TABLES = {
         "rotor_tau_down": "rotor_tau_down",
     },
     "sensors": {"enabled": "sensors", **{f: f for f in ImuParams._fields}},
-    "estimator": {"kind": "estimator", "time_constant": "time_constant"},
+    "estimator": {"kind": "estimator", "time_constant": "time_constant",
+                  "gyro_cutoff": "gyro_cutoff"},
     "delay": {"steps": "delay_steps"},
 }  # fmt: skip
 # ImuParams fields that may be 0 (a noise-free or bias-free sensor); the rest must be > 0
@@ -205,7 +212,7 @@ def loop_from_dict(data, source: Any) -> LoopSpec:
             elif key == "steps":
                 fields[field] = as_int(value, source, where, minimum=0, maximum=MAX_DELAY_STEPS,
                                        why="control periods of transport delay")  # fmt: skip
-            elif field in _NONNEGATIVE:
+            elif field in _NONNEGATIVE or field == "gyro_cutoff":  # 0: no low-pass
                 fields[field] = as_float(value, source, where, nonnegative=True)
             else:
                 fields[field] = as_float(value, source, where, positive=True)
@@ -216,6 +223,9 @@ def loop_from_dict(data, source: Any) -> LoopSpec:
             source, key, "sensors and an estimator go together: sensors.enabled = true needs "
             "estimator.kind = 'complementary', and 'truth' needs sensors.enabled = false",
         )  # fmt: skip
+    if spec.gyro_cutoff and not spec.sensors:
+        raise ConfigError(source, "estimator.gyro_cutoff", "filters the gyro's rates: it needs "
+                          "sensors.enabled = true (the true state has no gyro noise)")  # fmt: skip
     if spec.actuators and spec.servo_max_deflection > 90.0:
         raise ConfigError(source, "actuators.servo_max_deflection", "must be <= 90 deg")
     return spec

@@ -3,6 +3,8 @@ response for the lags, exact bookkeeping for the rate limit and the delay, scipy
 and the IEEE Std 952 Allan deviation for the IMU noise, scipy's dlsim for the complementary
 filter; and the loop around them: the ideal preset unchanged, paired noise, gradients."""
 
+import dataclasses
+
 import control
 import jax
 import jax.numpy as jnp
@@ -17,7 +19,13 @@ from coaxjax.actuators import lag_coefficient, make_servo, rotor_update, servo_u
 from coaxjax.config import ConfigError, load_scenario, load_toml, resolve_path, scenario_from_dict
 from coaxjax.delay import make_delay
 from coaxjax.dynamics import angle_trig
-from coaxjax.estimators import accel_tilt, complementary_update, make_complementary_filter
+from coaxjax.estimators import (
+    accel_tilt,
+    butterworth2,
+    complementary_update,
+    make_complementary_filter,
+    make_gyro_lowpass,
+)
 from coaxjax.gusts.noise import box_muller_at, box_muller_at_words, key_words
 from coaxjax.rollout import make_batch_rollout, make_rollout, realisation_keys
 from coaxjax.sensors import ImuParams, make_imu, specific_force
@@ -316,6 +324,54 @@ def test_complementary_filter_matches_its_transfer_functions():
     assert abs(a * DT * z / (z - a) - tau / (tau * 1j * w + 1)) < 1e-3 * tau
 
 
+@pytest.mark.parametrize("cutoff", [30.0, 100.0])
+def test_gyro_lowpass_is_the_butterworth_of_scipy(cutoff):
+    """The rate low-pass: its coefficients are scipy.signal.butter's, and the stage's impulse
+    response (float32, 4096 samples at 1 kHz) has scipy.signal.freqz's frequency response
+    (magnitude and phase) from 0.5 Hz to 400 Hz, -3 dB at the cutoff."""
+    b, a = butterworth2(cutoff, DT)
+    bs, as_ = scipy.signal.butter(2, cutoff, fs=1.0 / DT)
+    np.testing.assert_allclose(b, bs, rtol=1e-12)
+    np.testing.assert_allclose(a, as_, rtol=1e-12, atol=1e-15)
+    stage = make_gyro_lowpass(cutoff, DT)
+    n = 4096
+    state = jax.tree.map(lambda z: z[..., None], stage.init(None, None, 0.0))  # one lane
+    meas = ctl.AxisMeasurement(jnp.zeros((2, 1)), jnp.zeros((2, 1)))
+
+    def one(state, x):
+        bus, state = stage.step({"meas": meas._replace(rate=jnp.full((2, 1), x))}, state)
+        return state, bus["meas"].rate[0, 0]
+
+    impulse = np.zeros(n, np.float32)
+    impulse[0] = 1.0
+    _, h = jax.lax.scan(one, state, jnp.asarray(impulse))
+    np.testing.assert_allclose(np.asarray(h), scipy.signal.lfilter(bs, as_, impulse), atol=1e-6)
+    f = np.fft.rfftfreq(n, DT)
+    band = (f >= 0.5) & (f <= 400.0)
+    H = np.fft.rfft(np.asarray(h, np.float64))[band]
+    _, ref = scipy.signal.freqz(bs, as_, worN=f[band], fs=1.0 / DT)
+    np.testing.assert_allclose(np.abs(H), np.abs(ref), atol=1e-5)
+    np.testing.assert_allclose(np.angle(H / ref), 0.0, atol=1e-4)
+    _, hc = scipy.signal.freqz(bs, as_, worN=[cutoff], fs=1.0 / DT)
+    assert abs(20 * np.log10(abs(hc[0])) + 3.0103) < 1e-6  # -3 dB exactly: pre-warped
+
+
+def test_gyro_lowpass_filters_only_the_rates_the_laws_see():
+    """On the realistic loop with gyro_cutoff set, the recorded rates the law saw are the
+    low-passed gyro (smoother: smaller step-to-step variation), the angle estimate is the one
+    of the loop without the low-pass (the estimator integrates the raw gyro) until the laws'
+    torques differ, i.e. at the first step bit for bit."""
+    sc = load_scenario("paper_realistic").replace(duration=0.5, burn_in=0.0)
+    lp = sc.replace(loop=dataclasses.replace(sc.loop, gyro_cutoff=30.0))
+    key = realisation_keys(0, 0, np.arange(1))[0]
+    gains = ctl.default_gains("pid")
+    raw = jax.jit(make_rollout(sc, "pid", record_every=1))(gains, key, sc.intensity).trajectory
+    low = jax.jit(make_rollout(lp, "pid", record_every=1))(gains, key, sc.intensity).trajectory
+    assert float(low.meas_angle[0, 0]) == float(raw.meas_angle[0, 0])
+    tv = lambda r: float(np.mean(np.abs(np.diff(np.asarray(r.meas_rate), axis=0))))  # noqa: E731
+    assert tv(low) < 0.2 * tv(raw)  # the per-step gyro noise is gone above 30 Hz
+
+
 def test_complementary_filter_unbiased_at_rest():
     params = ZERO._replace(gyro_noise_density=3.3937e-4, accel_noise_density=4e-3)
     angles = (0.1, -0.05)
@@ -440,6 +496,15 @@ def test_spreads_draw_per_realisation_the_same_for_every_controller():
         ({"scenario": {"loop": "fancy"}}, "scenario.loop"),
         ({"delay": {"steps": -1}}, "delay.steps"),
         ({"actuators": {"servo_tau": 0.0}}, "actuators.servo_tau"),
+        ({"estimator": {"gyro_cutoff": 30.0}}, "estimator.gyro_cutoff"),  # no gyro: refused
+        (
+            {"scenario": {"loop": "realistic"}, "estimator": {"gyro_cutoff": 500.0}},
+            "estimator.gyro_cutoff",
+        ),  # at Nyquist of the 1 kHz loop
+        (
+            {"scenario": {"loop": "realistic"}, "estimator": {"gyro_cutoff": -1.0}},
+            "estimator.gyro_cutoff",
+        ),
     ],
 )
 def test_bad_loop_tables_name_the_key(tables, key):
