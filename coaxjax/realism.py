@@ -22,6 +22,9 @@ defaults and their sources (docs/closed_loop.md, "The realistic loop"):
                           turn-on bias 0.196 m/s^2; the white noise drawn once per gust period
                           and held (density kept below 5 Hz: coaxjax.sensors)
   complementary filter    tau = 0.5 s (a = 0.98 at 100 Hz, Colton, "The balance filter", 2007)
+  gyro calibration        off (gyro_calibration_time = 0: the turn-on bias stays); T > 0: the
+                          gyro averaged T s at rest before the run, the residual
+                          sqrt(sigma_g^2 / T + sigma_bg^2 T / 3) (sensors.calibration_residual)
   gyro low-pass           off (gyro_cutoff = 0); when set, a second-order Butterworth on the
                           rates the laws see (PX4's IMU_GYRO_CUTOFF: 30 Hz for multicopters,
                           PX4 commit 664667c "MC gyro cutoffs - Reduce IMU_GYRO_CUTOFF to
@@ -80,6 +83,7 @@ class LoopSpec:
     accel_noise_density: float = 4.0e-3  # m/s^2/sqrt(Hz)
     accel_random_walk: float = 6.0e-3  # m/s^3/sqrt(Hz)
     accel_turn_on_bias: float = 0.196  # m/s^2
+    gyro_calibration_time: float = 0.0  # s of gyro averaged at rest before the run (0: none)
     estimator: str = "truth"
     time_constant: float = 0.5  # s, complementary-filter crossover
     gyro_cutoff: float = 0.0  # Hz, the rate low-pass before the laws (0: none)
@@ -113,8 +117,8 @@ def preset(name: str) -> LoopSpec:
 
 # settings that a spread may randomise (positive reals; the delay is an integer, not drawn)
 RANDOMISABLE = (
-    "servo_tau", "servo_rate", "rotor_tau_up", "rotor_tau_down", *ImuParams._fields,
-    "time_constant",
+    "servo_tau", "servo_rate", "rotor_tau_up", "rotor_tau_down",
+    *(f for f in ImuParams._fields if f != "gyro_calibration_time"), "time_constant",
 )  # fmt: skip
 
 

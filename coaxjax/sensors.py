@@ -39,6 +39,7 @@ from coaxjax.gusts.noise import box_muller_at, box_muller_at_words, key_words
 from coaxjax.loop import Bus, Stage
 
 SENSOR_STREAM = 0x5E4501  # fold_in tag of the sensor noise stream (never a realisation index)
+CALIBRATION_STREAM = 0xCA1  # fold_in tag (of the sensor key) of the calibration residual
 
 
 class ImuParams(NamedTuple):
@@ -50,6 +51,7 @@ class ImuParams(NamedTuple):
     accel_noise_density: float  # m/s^2/sqrt(Hz)
     accel_random_walk: float  # m/s^3/sqrt(Hz)
     accel_turn_on_bias: float  # m/s^2 (1 sigma)
+    gyro_calibration_time: float = 0.0  # s at rest averaged before the run (0: none)
 
 
 class ImuState(NamedTuple):
@@ -60,6 +62,16 @@ class ImuState(NamedTuple):
     velocity: jnp.ndarray  # (3,) inertial velocity of the previous sample [m/s]
     scales: jnp.ndarray  # (4,) per-sample sigmas: gyro white, gyro walk, accel white, walk
     accel_offset: jnp.ndarray  # (3,) accelerometer bias + this period's held white noise
+
+
+def calibration_residual(p: ImuParams):
+    """1-sigma gyro bias [rad/s] left by averaging the gyro at rest for T = p.gyro_calibration
+    _time s before the run: the mean of white noise of density sigma_g has variance sigma_g^2 /
+    T, and a bias random walk of density sigma_bg ends away from its own average over [0, T]
+    by variance sigma_bg^2 T / 3 (the integral of (t / T)^2 sigma_bg^2 over the walk):
+    sqrt(sigma_g^2 / T + sigma_bg^2 T / 3)."""
+    T = p.gyro_calibration_time
+    return (p.gyro_noise_density**2 / T + p.gyro_random_walk**2 * T / 3.0) ** 0.5
 
 
 def specific_force(trig, accel, g: float) -> jnp.ndarray:
@@ -119,7 +131,11 @@ def make_imu(
             p.gyro_noise_density * white, p.gyro_random_walk * walk,
             p.accel_noise_density * held, p.accel_random_walk * walk,
         ])  # fmt: skip
-        bias = jnp.concatenate([p.gyro_turn_on_bias * z[0:2], p.accel_turn_on_bias * z[2:5]])
+        gyro_bias = p.gyro_turn_on_bias * z[0:2]
+        if params.gyro_calibration_time > 0.0:  # the at-rest average removed: its error stays
+            gyro_bias = calibration_residual(p) * jax.random.normal(
+                jax.random.fold_in(skey, CALIBRATION_STREAM), (2,), z.dtype)  # fmt: skip
+        bias = jnp.concatenate([gyro_bias, p.accel_turn_on_bias * z[2:5]])
         state = ImuState(k_white, k_walk, jnp.zeros((), jnp.int32), bias, v0, scales, bias[2:5])
         if not _fast(z.dtype):
             return state

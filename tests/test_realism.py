@@ -204,6 +204,35 @@ def test_gyro_bias_random_walk_allan_slope():
     np.testing.assert_allclose(adev, walk * np.sqrt(ms * DT / 3.0), rtol=0.2)
 
 
+def test_calibration_residual_is_the_at_rest_averaging_error():
+    """The at-rest calibration leaves sqrt(sigma_g^2 / T + sigma_bg^2 T / 3) of gyro bias: the
+    formula against a NumPy Monte Carlo of the averaging itself (white noise and a bias walk
+    sampled at 1 kHz for T = 2 s, 4000 trials: the estimated variance scatters by 2.2 % x 3),
+    and the IMU's initial gyro bias over 4096 lanes (8192 draws) has that spread, whatever the
+    turn-on bias (the sample variance's relative sd sqrt(2 / 8191) = 1.6 %, x 3.3 at 99.9 %)."""
+    from coaxjax.sensors import calibration_residual
+
+    p = ZERO._replace(gyro_noise_density=3.3937e-4, gyro_random_walk=3.8785e-5,
+                      gyro_turn_on_bias=0.0087, gyro_calibration_time=2.0)  # fmt: skip
+    rng = np.random.default_rng(7)
+    n, trials = 2000, 4000
+    white = rng.normal(size=(trials, n)) * p.gyro_noise_density / np.sqrt(DT)
+    walk = np.cumsum(rng.normal(size=(trials, n)) * p.gyro_random_walk * np.sqrt(DT), axis=1)
+    err = walk[:, -1] - np.mean(walk + white, axis=1)  # the bias at the end minus its estimate
+    want = calibration_residual(p)
+    assert abs(np.var(err) / want**2 - 1.0) < 0.07
+    assert want < 0.05 * p.gyro_turn_on_bias  # what calibration is for
+    imu = make_imu(p, DT, 9.81, jnp.zeros(3), BLOCK * DT)
+    s0 = _lanes_init(imu, realisation_keys(0, 0, np.arange(4096)))
+    b = np.asarray(s0.bias[0:2], np.float64).ravel()
+    assert abs(np.var(b) / want**2 - 1.0) < 0.052
+    raw = _lanes_init(make_imu(p._replace(gyro_calibration_time=0.0), DT, 9.81, jnp.zeros(3),
+                               BLOCK * DT), realisation_keys(0, 0, np.arange(4096)))  # fmt: skip
+    assert abs(np.std(np.asarray(raw.bias[0:2])) / p.gyro_turn_on_bias - 1.0) < 0.026
+    # the accelerometer's turn-on bias is the same draw with or without the calibration
+    np.testing.assert_array_equal(np.asarray(s0.bias[2:5]), np.asarray(raw.bias[2:5]))
+
+
 def test_sensor_stream_is_the_realisation_keys_own():
     p = ZERO._replace(gyro_noise_density=1e-3, gyro_turn_on_bias=1e-2)
     a, _ = _imu_record(p, 4, 50, seed=0)
