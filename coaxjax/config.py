@@ -263,7 +263,8 @@ class Scenario:
         of a mean wind x intensity grid (`[sweep] mean_winds`). The gust's airspeed is that
         wind unless [gust] sets one; still air at intensity 0 is calm air (filters at
         wind.CALM_AIRSPEED, every gust sample 0). None where Taylor's hypothesis fails there
-        (V < 3 sigma_u: not a flight the turbulence model describes); ConfigError(source, key)
+        (V < 3 sigma_u: not a flight the turbulence model describes), and where a frozen field
+        (turbulence, 1-cosine) meets still air; ConfigError(source, key)
         where the wind is too fast for the gust step (docs/gusts.md)."""
         base = self.wind if self.wind is not None else wind_mod.WindSpec()
         spec = base._replace(speed=float(speed), reference="altitude", reason="mean_winds")
@@ -272,8 +273,9 @@ class Scenario:
             opts.pop("airspeed", None)
         if speed == 0.0 and intensity == 0.0 and "airspeed" not in opts and self.gust != "none":
             opts["airspeed"] = wind_mod.CALM_AIRSPEED  # sigma = 0: the gust is exactly 0
-        if speed == 0.0 and intensity > 0.0 and "airspeed" not in opts and self.gust in TURBULENCE:
-            return None  # turbulence in still air: no frozen field to sweep past the vehicle
+        frozen = self.gust in TURBULENCE or self.gust == "one_minus_cosine"  # spatial fields
+        if speed == 0.0 and intensity > 0.0 and "airspeed" not in opts and frozen:
+            return None  # a frozen field in still air: nothing sweeps it past the vehicle
         try:
             fields = wind_fields(spec, self.gust, float(intensity), opts, self.path.altitude)
             sc = self.replace(intensity=float(intensity), **fields)

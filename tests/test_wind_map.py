@@ -147,6 +147,15 @@ def test_bad_grids_exit_2_and_touch_nothing(refused_untouched, edits, key):
     refused_untouched(text, key)
 
 
+def test_frozen_fields_are_not_flown_in_still_air(tmp_path):
+    """A 1-cosine gust is a frozen field too: in still air only its zero intensity is flown;
+    a steady (constant) gust needs no sweep speed and is flown everywhere."""
+    for gust, want in (("one_minus_cosine", [True, False, False]), ("constant", [True] * 3)):
+        path = tmp_path / f"{gust}.toml"
+        path.write_text(GRID.replace('gust = "dryden"', f'gust = "{gust}"'))
+        assert load_sweep(path).taylor_holds()[0].tolist() == want
+
+
 def test_shipped_wind_map_loads():
     spec = load_sweep("wind_map")
     assert len(spec.mean_winds) >= 5 and len(spec.intensities) >= 5
