@@ -326,6 +326,9 @@ def load_sweep(path: str | Path, realisations: int | None = None) -> SweepSpec:
 
 MAX_MEAN_WINDS = 64  # mean winds of a grid sweep (each one multiplies the intensities' cells)
 MAX_MEAN_WIND = 100.0  # m/s at the vehicle: far past any flight of a small rotorcraft
+# m/s: the slowest wind besides still air; the turbulence filters' time constants L / V grow
+# without bound as V -> 0 and their discretisation breaks down far below it (1e-300 m/s)
+MIN_MEAN_WIND = 1e-3
 
 
 def parse_mean_winds(sw: Mapping[str, Any], intensities: list[float], path: Path) -> tuple:
@@ -345,6 +348,10 @@ def parse_mean_winds(sw: Mapping[str, Any], intensities: list[float], path: Path
                           "the mean wind, wind_of fixes it for every intensity)")  # fmt: skip
     winds = tuple(as_float(v, path, f"{key}[{i}]", nonnegative=True, high=MAX_MEAN_WIND)
                   for i, v in enumerate(raw))  # fmt: skip
+    for i, w in enumerate(winds):
+        if 0.0 < w < MIN_MEAN_WIND:
+            raise ConfigError(path, f"{key}[{i}]", f"{w:g} m/s: give 0 (still air) or at least "
+                              f"{MIN_MEAN_WIND:g} m/s")  # fmt: skip
     for i in range(1, len(winds)):
         if winds[i] <= winds[i - 1]:
             raise ConfigError(path, f"{key}[{i}]", f"{winds[i]:g} m/s after {winds[i - 1]:g}: "

@@ -134,6 +134,7 @@ def test_grid_outputs(grid):
         ((("[0.0, 4.0, 7.0]", "[4.0, 4.0]"),), "sweep.mean_winds[1]"),
         ((("[0.0, 4.0, 7.0]", '["calm"]'),), "sweep.mean_winds[0]"),
         ((("[0.0, 4.0, 7.0]", "[1000.0]"),), "sweep.mean_winds[0]"),
+        ((("[0.0, 4.0, 7.0]", "[1e-300]"),), "sweep.mean_winds[0]"),  # filters break down
         ((("[0.0, 0.5, 1.0]", "[0.5, 0.0]"),), "sweep.intensities"),
         ((("[0.0, 0.5, 1.0]", '[0.5, 1.0]\nwind_of = "light"'),), "sweep.mean_winds"),
         # no cell flown: 1 m/s of mean wind carries no turbulence of 0.5 m/s or more
