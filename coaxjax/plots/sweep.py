@@ -217,7 +217,7 @@ def wind_map(ds, quantity: str, spec: Any, path: Path):
     contour = X.shape[0] >= 2 and X.shape[1] >= 2
     for ax, c in zip(axes.flat, ctrls, strict=False):
         v = np.ma.masked_invalid(vals[c])
-        im = ax.pcolormesh(X, Y, v, norm=norm, cmap="viridis", shading="nearest")
+        im = ax.pcolormesh(_edges(x), _edges(y), v, norm=norm, cmap="viridis")
         if contour and np.isfinite(vals[c]).sum() >= 4:
             lv = levels
             if lv is None:
@@ -231,12 +231,10 @@ def wind_map(ds, quantity: str, spec: Any, path: Path):
             if f.min() < MAX_FAILURE_RATE < f.max():
                 ax.contour(X, Y, f, levels=[MAX_FAILURE_RATE], colors="k", linewidths=1.4)
         if ratio is not None and (~flown).any():  # below V = 3 sigma_u(sigma_w): not flown
-            hx = 0.5 * np.ptp(x) / max(1, x.size - 1)  # half a cell, as pcolormesh draws
-            xs = np.linspace(x.min() - hx, x.max() + hx, 50)
+            xs = np.linspace(_edges(x)[0], _edges(x)[-1], 50)
             ax.fill_between(xs, y.min() - 1.0, ratio * xs, facecolor="none", hatch="///",
                             edgecolor="0.5", linewidth=0.0)  # fmt: skip
-            ax.set_ylim(y.min() - 0.5 * np.ptp(y) / max(1, y.size - 1) - 1e-9,
-                        y.max() + 0.5 * np.ptp(y) / max(1, y.size - 1) + 1e-9)  # fmt: skip
+            ax.set_ylim(_edges(y)[0], _edges(y)[-1])
         ax.set_title(label(c), fontsize=9)
     for ax in axes.flat[len(ctrls) :]:
         ax.set_visible(False)
@@ -249,6 +247,16 @@ def wind_map(ds, quantity: str, spec: Any, path: Path):
                  "cell)\nblack line: P(failure) = 1 %; hatched: V < 3 sigma_u, Taylor's "
                  "hypothesis fails (not flown)", fontsize=9)  # fmt: skip
     return save_figure(fig, path)
+
+
+def _edges(v: np.ndarray) -> np.ndarray:
+    """Cell edges around the grid values v (ascending): midway between neighbours, half a
+    spacing beyond the ends (0.25 on each side of a single value)."""
+    v = np.asarray(v, float)
+    if v.size == 1:
+        return np.array([v[0] - 0.25, v[0] + 0.25])
+    mid = 0.5 * (v[1:] + v[:-1])
+    return np.concatenate([[v[0] - (mid[0] - v[0])], mid, [v[-1] + (v[-1] - mid[-1])]])
 
 
 def _taylor_speed_per_sigma_w(spec: Any) -> float | None:
