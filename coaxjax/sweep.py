@@ -156,10 +156,6 @@ class SweepSpec:
             return None
         return tuple(sc for _, _, sc in self.grid)
 
-    def scenario_at(self, j: int) -> Scenario:
-        """The scenario of cell j (an index into `grid`), with its wind."""
-        return self.grid[j][2]
-
     def cell_name(self, j: int) -> str:
         """Cell j's name in chunk file names: i<i> (1-D) or w<k>_i<i> (mean wind x intensity)."""
         i, k, _ = self.grid[j]
@@ -1169,10 +1165,11 @@ def write_outputs(spec: SweepSpec, ds, out: Path) -> dict[str, Any]:
                 for c, e in env.items()} for w, env in envs.items()}  # fmt: skip
     if grid:
         figures = sweep_plots.wind_map_figures(ds, spec, out)
-        turbulence = spec.scenario.turbulence() | {"per_cell": [
-            [None if not ok else spec.scenario.in_mean_wind(w, x, "turbulence", "").turbulence()
-             for x, ok in zip(spec.intensities, row, strict=True)]
-            for w, row in zip(spec.mean_winds, spec.taylor_holds(), strict=True)]}  # fmt: skip
+        flown = {(k, i): sc for i, k, sc in spec.grid}  # the cells' own scenarios
+        per_cell = [[flown[k, i].turbulence() if (k, i) in flown else None
+                     for i in range(len(spec.intensities))]
+                    for k in range(len(spec.mean_winds))]  # fmt: skip
+        turbulence = spec.scenario.turbulence() | {"per_cell": per_cell}
     else:
         figures = sweep_plots.sweep_figures(ds, rows, envs[None], spec, out, onsets_of[None],
                                             shown)  # fmt: skip
