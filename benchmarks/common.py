@@ -25,40 +25,9 @@ from typing import Any, NamedTuple
 import numpy as np
 import scipy.linalg
 
-# Controller ids used by the Numba kernel (the NumPy loop dispatches on the name).
-CONTROLLER_IDS = {
-    "pd": 0,
-    "pid": 1,
-    "nested_saturation": 2,
-    "smc": 3,
-    "smc2": 4,
-    "hosm": 5,
-    "adaptive_backstepping": 6,
-}
-# Gain names per law, in the column order of LoopParams.gains (paper symbols).
-GAIN_FIELDS = {
-    "pd": ("kp", "kd"),
-    "pid": ("kp", "ki", "kd"),
-    "nested_saturation": ("k1", "k2", "a1", "a2_margin"),
-    "smc": ("k1", "beta1"),
-    "smc2": ("k1", "beta1", "beta2", "L"),
-    "hosm": ("k1", "alpha", "lam", "L"),
-    "adaptive_backstepping": ("k1", "k2", "gamma"),
-}
-MAX_GAINS = 4
-# Law settings the references implement (keyword options of the JAX factories).
-KNOWN_SETTINGS = {
-    "pd": (),
-    "pid": ("anti_windup", "tracking_time"),
-    "nested_saturation": ("feedforward",),
-    "smc": (),
-    "smc2": ("form", "n_sub"),
-    "hosm": ("form", "realization", "n_sub"),
-    "adaptive_backstepping": ("kw_max",),
-}
+MAX_GAINS = 4  # gain columns of LoopParams.gains (the most any referenced law has)
 ANTI_WINDUP_IDS = {"back_calculation": 0, "clamping": 1, "none": 2}
 HOSM_FORM_IDS = {"paper_continuous": 0, "levant": 1}
-SMC2_FORMS = ("paper",)  # the references implement the printed (30) only
 HOSM_REALIZATION_IDS = {"integrated": 0, "direct": 1}
 
 # Constants of the JAX closed loop that are design choices rather than paper equations
@@ -93,7 +62,7 @@ class LoopParams(NamedTuple):
 
     plant: dict of plant constants (drag already switched off when the scenario says so);
     nominal: dict of the controllers' design-model constants; gains: (2, MAX_GAINS) rows
-    (roll, pitch), columns GAIN_FIELDS[controller] then zeros; path: (n_steps, 9) desired
+    (roll, pitch), columns gain_fields(controller) then zeros; path: (n_steps, 9) desired
     position, velocity, acceleration at t_k = k dt; filt: (Ad00, Ad01, Ad10, Ad11, Bd0, Bd1,
     omega, zeta) of the command filter.
     """
@@ -208,21 +177,43 @@ def controller_settings(scenario: Any, controller: str) -> dict[str, Any]:
         if p.default is not inspect.Parameter.empty and k != "eps"
     }
     settings.update(scenario.settings_for(controller))
-    unknown = sorted(set(settings) - set(KNOWN_SETTINGS[controller]))
+    ref = reference(controller)
+    unknown = sorted(set(settings) - set(ref.settings))
     if unknown:
         raise NotImplementedError(f"reference {controller} does not implement settings {unknown}")
-    if controller == "smc2" and settings["form"] not in SMC2_FORMS:
+    if ref.forms is not None and settings["form"] not in ref.forms:
         raise NotImplementedError(
-            f"reference smc2 implements form {SMC2_FORMS}, not {settings['form']!r}"
+            f"reference {controller} implements form {ref.forms}, not {settings['form']!r}"
         )
     return settings
 
 
+def reference(controller: str) -> Any:
+    """The law's `Reference` (its kernel id, settings and forms) from the law registry;
+    NotImplementedError for a law without a reference loop."""
+    from coaxjax.laws import REGISTRY
+
+    spec = REGISTRY.get(controller)
+    ref = None if spec is None else spec.reference
+    if ref is None:
+        raise NotImplementedError(f"no reference loop implements {controller!r}")
+    return ref
+
+
+def gain_fields(controller: str) -> tuple[str, ...]:
+    """The law's gain names in the column order of LoopParams.gains (its Gains fields)."""
+    from coaxjax.laws import REGISTRY
+
+    return tuple(REGISTRY[controller].gains._fields)
+
+
 def gains_matrix(controller: str, gains: Any) -> np.ndarray:
-    """(2, MAX_GAINS) float64: row 0 roll, row 1 pitch; columns GAIN_FIELDS[controller]."""
-    names = GAIN_FIELDS[controller]
+    """(2, MAX_GAINS) float64: row 0 roll, row 1 pitch; columns gain_fields(controller)."""
+    names = gain_fields(controller)
     if tuple(gains._fields) != names:
         raise ValueError(f"{controller}: gain fields {gains._fields} != reference {names}")
+    if len(names) > MAX_GAINS:
+        raise NotImplementedError(f"{controller}: {len(names)} gains > MAX_GAINS {MAX_GAINS}")
     out = np.zeros((2, MAX_GAINS))
     for j, name in enumerate(names):
         out[:, j] = np.broadcast_to(np.asarray(getattr(gains, name), np.float64), (2,))
@@ -239,7 +230,7 @@ def extract(scenario: Any, controller: str, gains: Any) -> LoopParams:
     path = paper_path_table(scenario.path, n, dt)
     return LoopParams(
         controller=controller,
-        controller_id=CONTROLLER_IDS[controller],
+        controller_id=reference(controller).id,
         gains=gains_matrix(controller, gains),
         settings=settings,
         plant=_vehicle_dict(scenario.vehicle, bool(scenario.gust_drag)),

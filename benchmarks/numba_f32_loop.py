@@ -2,7 +2,8 @@
 would write by hand for SIMD (the third baseline of `coaxjax bench`, `numba_f32_steps_per_s`).
 
 The same equations and the same operation order as `numba_loop.py` (paper sections 2-3,
-docs/closed_loop.md; its parameter packing `pack` is reused), in a different layout:
+docs/closed_loop.md; its parameter packing `pack` is reused, and the attitude laws are the
+same source, `numba_laws.make_laws`, compiled in float32), in a different layout:
 * realisations are processed in blocks of LANES; every signal of a block is a structure of
   arrays `a[component, lane]` and every stage of a control step is a loop over the lanes
   (the innermost loop, unit stride), so LLVM's loop vectoriser turns it into SIMD code;
@@ -39,22 +40,17 @@ from benchmarks.common import (
     LoopParams,
     finalize,
 )
-from benchmarks.numba_loop import (
+from benchmarks.numba_laws import (
     A00,
     A01,
     A10,
     A11,
-    AW,
     B0,
     B1,
-    CID,
     DT,
     DXY,
-    FF,
-    FORM,
+    FASTMATH,
     GUST_EVERY,
-    HAS_KWMAX,
-    HAS_TRACK,
     IXX,
     IYY,
     IZZ,
@@ -66,7 +62,6 @@ from benchmarks.numba_loop import (
     KPY,
     KPZ,
     KSTAR,
-    KWMAX,
     LBAR,
     LIM0,
     MASS,
@@ -75,30 +70,26 @@ from benchmarks.numba_loop import (
     MBAR,
     NBAR,
     NG,
-    NIXX,
     NIZZ,
-    NLBAR,
     NMASS,
+    NSTATE,
     NSTEPS,
-    NSUB_DIFF,
     NSUB_PLANT,
     OM,
-    REALIZATION,
     T0,
     TILT,
     TMAX,
     TPSI,
-    TRACK,
     X0,
     ZE,
     G,
     H,
-    pack,
+    make_laws,
 )
-from benchmarks.numba_loop import DZ as DRAG_Z
+from benchmarks.numba_laws import DZ as DRAG_Z
+from benchmarks.numba_loop import pack
 
 LANES = 64  # lanes per block: 4 AVX-512 (or 8 AVX2) float32 vectors, a few KB per signal
-FASTMATH = {"contract", "arcp", "reassoc", "nsz"}
 JIT = dict(cache=True, fastmath=FASTMATH, error_model="numpy")
 F = np.float32
 # Cephes sinf.c / atanf.c constants (as coaxjax/fastmath.py)
@@ -115,8 +106,6 @@ AT0, AT1, AT2, AT3 = (
     F(-3.33329491539e-1),
 )
 PI2, PI4 = F(np.pi / 2), F(np.pi / 4)
-# Controller state rows per axis (as numba_loop): integral, z0..z2, HOSM u, u', gust est., started
-XI, DZ0, DZ1, DZ2, HU, HUD, KW, STARTED, NSTATE = range(9)
 
 
 @numba.njit(**JIT)
@@ -152,16 +141,6 @@ def _atan(x):
 
 
 @numba.njit(**JIT)
-def _sign(x):
-    return F(1.0) if x > F(0.0) else (F(-1.0) if x < F(0.0) else F(0.0))
-
-
-@numba.njit(**JIT)
-def _clip(x, lo, hi):
-    return min(max(x, lo), hi)
-
-
-@numba.njit(**JIT)
 def _deriv(c, x, l, thrust, t0, t1, t2, w0, w1, w2, out):
     """Eqs. (1)-(4) with (11)-(13) (coupling counted once) for lane l of x (12, LANES)."""
     vx, vy, vz = x[3, l], x[4, l], x[5, l]
@@ -187,107 +166,8 @@ def _deriv(c, x, l, thrust, t0, t1, t2, w0, w1, w2, out):
     out[11, l] = (t2 + c[NBAR] + p * q * (c[IXX] - c[IYY]) + ks * w2) / c[IZZ]  # (13)
 
 
-@numba.njit(**JIT)
-def _spow(x, p):
-    """|x|^p sign(x) (a pow call: this lane loop stays scalar)."""
-    return abs(x) ** p * _sign(x)
-
-
-@numba.njit(**JIT)
-def _law(ci, c, g, cs, a, l, ang, rate, ref_a, ref_r, ref_acc, dt):
-    """Attitude law ci[CID] on axis a for lane l (as numba_loop.law); updates cs[a, :, l]."""
-    cid = ci[CID]
-    inertia = c[NIXX + a]
-    moment = c[NLBAR + a]
-    lim = c[LIM0 + a]
-    if cid == 0:  # PD (20)/(45)
-        return _clip(g[a, 0] * (ref_a - ang) + g[a, 1] * (ref_r - rate), -lim, lim)
-    if cid == 1:  # PID (21)/(46) with anti-windup
-        e, e_dot = ref_a - ang, ref_r - rate
-        kp, ki, kd = g[a, 0], g[a, 1], g[a, 2]
-        u = kp * e + ki * cs[a, XI, l] + kd * e_dot
-        tau = _clip(u, -lim, lim)
-        if ci[AW] == 0:  # back-calculation (Astrom & Hagglund 1995, 3.5)
-            tt = c[TRACK] if ci[HAS_TRACK] else math.sqrt(kd / ki)
-            xi_dot = e + (tau - u) / (ki * tt)
-        elif ci[AW] == 1:  # clamping
-            xi_dot = F(0.0) if (u != tau and _sign(e) == _sign(u)) else e
-        else:
-            xi_dot = e
-        cs[a, XI, l] += dt * xi_dot
-        return tau
-    if cid == 2:  # nested saturation (22)-(26)/(47), tracking form
-        k1, k2, a1, a2m = g[a, 0], g[a, 1], g[a, 2], g[a, 3]
-        x1, x2 = ang - ref_a, rate - ref_r
-        z1 = k2 * k1 * x1 + k2 * x2  # (24)
-        z2 = k1 * x2
-        a2 = F(2.0) * a1 + a2m
-        v = -_clip(z2 + _clip(z1, -a1, a1), -a2, a2)  # (26), sigma of (25)
-        if ci[FF]:
-            v += ref_acc
-        return _clip(inertia * v - moment, -lim, lim)
-    k1 = g[a, 0]
-    s = (rate - ref_r) + k1 * (ang - ref_a)  # sliding variable under (26)
-    e_dot = rate - ref_r
-    if cid == 3:  # SMC (27)/(48) corrected
-        v = ref_acc - k1 * e_dot - g[a, 1] * _sign(s)
-        return _clip(-moment + inertia * v, -lim, lim)
-    if cid == 4:  # 2-SMC (30)/(49) with Levant's first-order differentiator (28)-(29)
-        beta1, beta2, L = g[a, 1], g[a, 2], g[a, 3]
-        started = cs[a, STARTED, l] != F(0.0)
-        z0 = cs[a, DZ0, l] if started else s
-        z1 = cs[a, DZ1, l] if started else F(0.0)
-        v = ref_acc - k1 * e_dot - beta1 * _sign(s) - beta2 * _sign(z1)
-        tau = _clip(-moment + inertia * v, -lim, lim)
-        hs = dt / F(ci[NSUB_DIFF])
-        sqL = math.sqrt(L)
-        for _ in range(ci[NSUB_DIFF]):
-            d = z0 - s
-            v0 = F(-1.5) * sqL * (math.sqrt(abs(d)) * _sign(d)) + z1  # (28)
-            dz1 = F(-1.1) * L * _sign(z1 - v0)  # (29)
-            z0, z1 = z0 + hs * v0, z1 + hs * dz1
-        cs[a, DZ0, l], cs[a, DZ1, l], cs[a, STARTED, l] = z0, z1, F(1.0)
-        return tau
-    if cid == 5:  # HOSM (34)/(50) with the corrected second-order differentiator (31)-(33)
-        alpha, lam, L = g[a, 1], g[a, 2], g[a, 3]
-        started = cs[a, STARTED, l] != F(0.0)
-        z0 = cs[a, DZ0, l] if started else s
-        z1 = cs[a, DZ1, l] if started else F(0.0)
-        z2 = cs[a, DZ2, l] if started else F(0.0)
-        s1, s2 = z1 / lam, z2 / (lam * lam)  # Levant's nested 3-sliding psi (Levant 2003, 2005)
-        nrm = (abs(s1) ** F(3.0) + abs(s) ** F(2.0)) ** F(1.0 / 6.0)
-        psi = s2 + F(2.0) * nrm * _sign(s1 + _spow(s, F(2.0 / 3.0)))
-        gsw = -alpha * (psi if ci[FORM] == 0 else _sign(psi))
-        integrated = ci[REALIZATION] == 0
-        u_now = cs[a, HU, l] if integrated else gsw
-        tau = _clip(-moment + inertia * (ref_acc - k1 * e_dot + u_now), -lim, lim)
-        hs = dt / F(ci[NSUB_DIFF])
-        cbL, sqL = np.cbrt(L), math.sqrt(L)
-        for _ in range(ci[NSUB_DIFF]):
-            v0 = F(-2.0) * cbL * _spow(z0 - s, F(2.0 / 3.0)) + z1  # (31)
-            d = z1 - v0
-            v1 = F(-1.5) * sqL * (math.sqrt(abs(d)) * _sign(d)) + z2  # (32) corrected
-            dz2 = F(-1.1) * L * _sign(z2 - v1)  # (33) corrected
-            z0, z1, z2 = z0 + hs * v0, z1 + hs * v1, z2 + hs * dz2
-        cs[a, DZ0, l], cs[a, DZ1, l], cs[a, DZ2, l], cs[a, STARTED, l] = z0, z1, z2, F(1.0)
-        if integrated:  # u'' = g held over dt, |I u| kept within the actuator range
-            u = cs[a, HU, l] + dt * cs[a, HUD, l] + F(0.5) * dt * dt * gsw
-            u_dot = cs[a, HUD, l] + dt * gsw
-            u_max = (lim + abs(moment)) / inertia
-            u_dot = F(0.0) if (abs(u) >= u_max and u * u_dot > F(0.0)) else u_dot
-            cs[a, HU, l], cs[a, HUD, l] = _clip(u, -u_max, u_max), u_dot
-        return tau
-    # adaptive backstepping (42)/(51), adaptation derived from (38) (cf. (44)/(53))
-    k2, gamma = g[a, 1], g[a, 2]
-    e = ang - ref_a
-    z2 = e_dot + k1 * e
-    v = ref_acc - k1 * e_dot - e - k2 * z2
-    tau = _clip(-moment - cs[a, KW, l] + inertia * v, -lim, lim)
-    kw = cs[a, KW, l] + dt * gamma * z2 / inertia
-    if ci[HAS_KWMAX]:
-        kw = _clip(kw, -c[KWMAX], c[KWMAX])
-    cs[a, KW, l] = kw
-    return tau
+# the laws and their helpers, from the source shared with numba_loop.py
+_law, _sign, _spow, _clip = make_laws(np.float32)
 
 
 @numba.njit(**JIT)

@@ -2,8 +2,9 @@
 with scalar float64 arithmetic (the second baseline of `coaxjax bench`).
 
 The same equations as `numpy_loop.py` (paper sections 2-3, docs/closed_loop.md), written as
-scalar code: each realisation runs its whole time loop in registers and small local arrays,
-realisations are spread over the cores by `numba.prange`. Functions are compiled with
+scalar code (the attitude laws: `numba_laws.make_laws`, shared with numba_f32_loop.py): each
+realisation runs its whole time loop in registers and small local arrays, realisations are
+spread over the cores by `numba.prange`. Functions are compiled with
 `cache=True` (first call compiles, later processes load from benchmarks/__pycache__).
 fastmath allows contraction and reassociation but not `nnan`/`ninf`: the failure check must
 still see non-finite states.
@@ -30,77 +31,72 @@ from benchmarks.common import (
     LoopParams,
     finalize,
 )
-
-FASTMATH = {"contract", "arcp", "reassoc", "nsz"}
-JIT = dict(cache=True, fastmath=FASTMATH, error_model="numpy")
-
-# Layout of the float parameter vector `c` (plant, design model, loops, filter, limits).
-(
-    MASS,
-    G,
-    IXX,
-    IYY,
-    IZZ,
-    H,
-    LBAR,
-    MBAR,
-    NBAR,
-    KSTAR,
-    DXY,
-    DZ,  # plant
-    NIXX,
-    NIYY,
-    NLBAR,
-    NMBAR,
-    LIM0,
-    LIM1,
-    NIZZ,
-    TPSI,
-    NMASS,
-    NG,
-    TILT,
-    TMAX,  # nominal
-    KPO,
-    KDO,
-    KPZ,
-    KIZ,
-    KDZ,
-    KPY,
-    KDY,  # outer, altitude and yaw loops
+from benchmarks.numba_laws import (
     A00,
     A01,
     A10,
     A11,
+    AW,
     B0,
     B1,
-    OM,
-    ZE,  # command filter
-    DT,
-    T0,
-    MAXATT,
-    MAXPOS,
-    TRACK,
-    KWMAX,
-    X0,
-) = range(46)
-NC = X0 + 6  # X0 .. X0 + 5: initial position and velocity
-# Layout of the int parameter vector `ci`.
-(
     CID,
-    NSTEPS,
-    NSUB_PLANT,
-    AW,
-    HAS_TRACK,
-    HAS_KWMAX,
+    DT,
+    DXY,
+    DZ,
+    FASTMATH,
     FF,
     FORM,
-    REALIZATION,
-    NSUB_DIFF,
     GUST_EVERY,
+    HAS_KWMAX,
+    HAS_TRACK,
+    IXX,
+    IYY,
+    IZZ,
+    KDO,
+    KDY,
+    KDZ,
+    KIZ,
+    KPO,
+    KPY,
+    KPZ,
+    KSTAR,
+    KWMAX,
+    LBAR,
+    LIM0,
+    LIM1,
+    MASS,
+    MAXATT,
+    MAXPOS,
+    MBAR,
+    NBAR,
+    NC,
     NCI,
-) = range(12)
-# Controller state per axis: integral, differentiator z0..z2, HOSM u, u', gust estimate, started.
-XI, DZ0, DZ1, DZ2, HU, HUD, KW, STARTED, NSTATE = range(9)
+    NG,
+    NIXX,
+    NIYY,
+    NIZZ,
+    NLBAR,
+    NMASS,
+    NMBAR,
+    NSTATE,
+    NSTEPS,
+    NSUB_DIFF,
+    NSUB_PLANT,
+    OM,
+    REALIZATION,
+    T0,
+    TILT,
+    TMAX,
+    TPSI,
+    TRACK,
+    X0,
+    ZE,
+    G,
+    H,
+    make_laws,
+)
+
+JIT = dict(cache=True, fastmath=FASTMATH, error_model="numpy")
 
 
 def pack(p: LoopParams) -> tuple[np.ndarray, np.ndarray]:
@@ -166,20 +162,8 @@ def pack(p: LoopParams) -> tuple[np.ndarray, np.ndarray]:
     return c, ci
 
 
-@numba.njit(**JIT)
-def _sign(x):
-    return 1.0 if x > 0.0 else (-1.0 if x < 0.0 else 0.0)
-
-
-@numba.njit(**JIT)
-def _spow(x, p):
-    """|x|^p sign(x)."""
-    return abs(x) ** p * _sign(x)
-
-
-@numba.njit(**JIT)
-def _clip(x, lo, hi):
-    return min(max(x, lo), hi)
+# the laws and their helpers, from the source shared with numba_f32_loop.py
+law, _sign, _spow, _clip = make_laws(np.float64)
 
 
 @numba.njit(**JIT)
@@ -218,100 +202,6 @@ def derivative(c, x, thrust, t0, t1, t2, w0, w1, w2, out):
     out[11] = (t2 + c[NBAR] + p * q * (c[IXX] - c[IYY]) + ks * w2) / c[IZZ]  # (13)
 
 
-@numba.njit(**JIT)
-def law(ci, c, g, cs, a, ang, rate, ref_a, ref_r, ref_acc, dt):
-    """Attitude law ci[CID] on axis a (0 roll, 1 pitch): returns tau [N m], updates cs[a]."""
-    cid = ci[CID]
-    inertia = c[NIXX + a]
-    moment = c[NLBAR + a]
-    lim = c[LIM0 + a]
-    if cid == 0:  # PD (20)/(45)
-        return _clip(g[a, 0] * (ref_a - ang) + g[a, 1] * (ref_r - rate), -lim, lim)
-    if cid == 1:  # PID (21)/(46) with anti-windup
-        e, e_dot = ref_a - ang, ref_r - rate
-        kp, ki, kd = g[a, 0], g[a, 1], g[a, 2]
-        u = kp * e + ki * cs[a, XI] + kd * e_dot
-        tau = _clip(u, -lim, lim)
-        if ci[AW] == 0:  # back-calculation (Astrom & Hagglund 1995, 3.5)
-            tt = c[TRACK] if ci[HAS_TRACK] else math.sqrt(kd / ki)
-            xi_dot = e + (tau - u) / (ki * tt)
-        elif ci[AW] == 1:  # clamping
-            xi_dot = 0.0 if (u != tau and _sign(e) == _sign(u)) else e
-        else:
-            xi_dot = e
-        cs[a, XI] += dt * xi_dot
-        return tau
-    if cid == 2:  # nested saturation (22)-(26)/(47), tracking form
-        k1, k2, a1, a2m = g[a, 0], g[a, 1], g[a, 2], g[a, 3]
-        x1, x2 = ang - ref_a, rate - ref_r
-        z1 = k2 * k1 * x1 + k2 * x2  # (24)
-        z2 = k1 * x2
-        a2 = 2.0 * a1 + a2m
-        v = -_clip(z2 + _clip(z1, -a1, a1), -a2, a2)  # (26), sigma of (25)
-        if ci[FF]:
-            v += ref_acc
-        return _clip(inertia * v - moment, -lim, lim)
-    k1 = g[a, 0]
-    s = (rate - ref_r) + k1 * (ang - ref_a)  # sliding variable under (26)
-    e_dot = rate - ref_r
-    if cid == 3:  # SMC (27)/(48) corrected
-        v = ref_acc - k1 * e_dot - g[a, 1] * _sign(s)
-        return _clip(-moment + inertia * v, -lim, lim)
-    if cid == 4:  # 2-SMC (30)/(49) with Levant's first-order differentiator (28)-(29)
-        beta1, beta2, L = g[a, 1], g[a, 2], g[a, 3]
-        if cs[a, STARTED] == 0.0:
-            cs[a, DZ0], cs[a, DZ1] = s, 0.0
-        z0, z1 = cs[a, DZ0], cs[a, DZ1]
-        v = ref_acc - k1 * e_dot - beta1 * _sign(s) - beta2 * _sign(z1)
-        tau = _clip(-moment + inertia * v, -lim, lim)
-        hs = dt / ci[NSUB_DIFF]
-        for _ in range(ci[NSUB_DIFF]):
-            v0 = -1.5 * math.sqrt(L) * _spow(z0 - s, 0.5) + z1  # (28)
-            dz1 = -1.1 * L * _sign(z1 - v0)  # (29)
-            z0, z1 = z0 + hs * v0, z1 + hs * dz1
-        cs[a, DZ0], cs[a, DZ1], cs[a, STARTED] = z0, z1, 1.0
-        return tau
-    if cid == 5:  # HOSM (34)/(50) with the corrected second-order differentiator (31)-(33)
-        alpha, lam, L = g[a, 1], g[a, 2], g[a, 3]
-        if cs[a, STARTED] == 0.0:
-            cs[a, DZ0], cs[a, DZ1], cs[a, DZ2] = s, 0.0, 0.0
-        z0, z1, z2 = cs[a, DZ0], cs[a, DZ1], cs[a, DZ2]
-        # Levant's nested 3-sliding psi on the time-scaled derivatives (Levant 2003, 2005)
-        s1, s2 = z1 / lam, z2 / (lam * lam)
-        nrm = (abs(s1) ** 3 + abs(s) ** 2) ** (1.0 / 6.0)
-        psi = s2 + 2.0 * nrm * _sign(s1 + _spow(s, 2.0 / 3.0))
-        gsw = -alpha * (psi if ci[FORM] == 0 else _sign(psi))
-        integrated = ci[REALIZATION] == 0
-        u_now = cs[a, HU] if integrated else gsw
-        tau = _clip(-moment + inertia * (ref_acc - k1 * e_dot + u_now), -lim, lim)
-        hs = dt / ci[NSUB_DIFF]
-        for _ in range(ci[NSUB_DIFF]):
-            v0 = -2.0 * np.cbrt(L) * _spow(z0 - s, 2.0 / 3.0) + z1  # (31)
-            v1 = -1.5 * math.sqrt(L) * _spow(z1 - v0, 0.5) + z2  # (32) corrected
-            dz2 = -1.1 * L * _sign(z2 - v1)  # (33) corrected
-            z0, z1, z2 = z0 + hs * v0, z1 + hs * v1, z2 + hs * dz2
-        cs[a, DZ0], cs[a, DZ1], cs[a, DZ2], cs[a, STARTED] = z0, z1, z2, 1.0
-        if integrated:  # u'' = g held over dt, |I u| kept within the actuator range
-            u = cs[a, HU] + dt * cs[a, HUD] + 0.5 * dt * dt * gsw
-            u_dot = cs[a, HUD] + dt * gsw
-            u_max = (lim + abs(moment)) / inertia
-            if abs(u) >= u_max and u * u_dot > 0.0:
-                u_dot = 0.0
-            cs[a, HU], cs[a, HUD] = _clip(u, -u_max, u_max), u_dot
-        return tau
-    # adaptive backstepping (42)/(51), adaptation derived from (38) (cf. (44)/(53))
-    k2, gamma = g[a, 1], g[a, 2]
-    e = ang - ref_a
-    z2 = e_dot + k1 * e
-    v = ref_acc - k1 * e_dot - e - k2 * z2
-    tau = _clip(-moment - cs[a, KW] + inertia * v, -lim, lim)
-    kw = cs[a, KW] + dt * gamma * z2 / inertia
-    if ci[HAS_KWMAX]:
-        kw = _clip(kw, -c[KWMAX], c[KWMAX])
-    cs[a, KW] = kw
-    return tau
-
-
 # parallel=True here too: a callee of a prange loop whose flags differ from the caller's is
 # compiled a second time for the parallel region (doubles the compile time).
 @numba.njit(parallel=True, **JIT)
@@ -334,7 +224,7 @@ def realisation(i, ci, c, g, path, wind, Ad, Lq, Cg, P0, mean, jitter, acc):
     k4 = np.empty(12)
     for j in range(6):  # on the path with its velocity, level, at rest in rotation
         x[j] = c[X0 + j]
-    cs = np.zeros((2, NSTATE))
+    cs = np.zeros((2, NSTATE, 1))  # the laws' state, one lane (numba_laws.py)
     fa = np.zeros(2)  # command filter angle, rate (at rest on 0)
     fr = np.zeros(2)
     r = np.empty(2)
@@ -372,7 +262,7 @@ def realisation(i, ci, c, g, path, wind, Ad, Lq, Cg, P0, mean, jitter, acc):
             fa[a] = c[A00] * ref_a[a] + c[A01] * ref_r[a] + c[B0] * r[a]
             fr[a] = c[A10] * ref_a[a] + c[A11] * ref_r[a] + c[B1] * r[a]
         for a in range(2):
-            tau[a] = law(ci, c, g, cs, a, x[6 + a], x[9 + a], ref_a[a], ref_r[a], ref_acc[a], dt)
+            tau[a] = law(ci, c, g, cs, a, 0, x[6 + a], x[9 + a], ref_a[a], ref_r[a], ref_acc[a], dt)
         tau_psi = _clip(c[NIZZ] * (-c[KPY] * x[8] - c[KDY] * x[11]), -c[TPSI], c[TPSI])
         tilt_cos = math.cos(x[6]) * math.cos(x[7])  # altitude PID under (19), tilt-compensated
         u_z = c[NMASS] * (c[NG] + path[k, 8] + c[KPZ] * ez + c[KIZ] * z_int + c[KDZ] * evz)
@@ -445,7 +335,7 @@ def realisation(i, ci, c, g, path, wind, Ad, Lq, Cg, P0, mean, jitter, acc):
                 x[j] *= 1.0 + jitter * (2.0 * np.random.random() - 1.0)  # noqa: NPY002
             for a in range(2):
                 for j in range(NSTATE - 1):
-                    cs[a, j] *= 1.0 + jitter * (2.0 * np.random.random() - 1.0)  # noqa: NPY002
+                    cs[a, j, 0] *= 1.0 + jitter * (2.0 * np.random.random() - 1.0)  # noqa: NPY002
 
 
 @numba.njit(parallel=True, **JIT)

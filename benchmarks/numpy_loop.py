@@ -99,7 +99,7 @@ def law_step(
 ):
     """One sample of the attitude law p.controller: returns (tau (N, 2) [N m], new state).
 
-    g: gain columns, g[j] (2,) = GAIN_FIELDS[controller][j] for (roll, pitch)."""
+    g: gain columns, g[j] (2,) = common.gain_fields(controller)[j] for (roll, pitch)."""
     name = p.controller
     I, Mo, lim = dm  # design model (14)-(17) and the actuator limit
     st = dict(st)

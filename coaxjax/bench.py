@@ -452,6 +452,8 @@ def run_bench(
     if baselines:
         check_baselines()
     out = Path(out)
+    from coaxjax.laws import REGISTRY
+
     # the cold compile's empty cache: a directory of the benchmark's own, never one in DIR
     cache_dir = Path(tempfile.mkdtemp(prefix="coaxjax-bench-jax-cache-"))
     before = machine_info()
@@ -480,7 +482,8 @@ def run_bench(
                 }
                 pair["duration"] = REALISTIC_DURATION if duration is None else d
                 entry["jax_realistic"] = _spawn(pair)
-            if baselines:
+            # the reference loops of benchmarks/ implement the laws whose LawSpec names one
+            if baselines and REGISTRY[name].reference is not None:
                 entry["numpy"] = _spawn(base | {"impl": "numpy"})
                 entry["numba"] = _spawn(base | {"impl": "numba"})
                 entry["numba_f32"] = _spawn(base | {"impl": "numba_f32"})

@@ -13,14 +13,20 @@ from pathlib import Path
 from typing import Any
 
 from coaxjax import __version__
+from coaxjax.laws import NAMES as LAW_NAMES
 from coaxjax.validation import ConfigError
 
-DESCRIPTION = """\
+DESCRIPTION = f"""\
 coaxjax: JAX-vectorised Monte Carlo gust-robustness studies for the coaxial-rotor MAV of
 "Path Following with Coaxial-Rotor MAV in the Presence of Wind Gusts". The 6-DOF model and the
-seven roll/pitch controllers (pd, pid, nested_saturation, smc, smc2, hosm,
-adaptive_backstepping) run as the lanes of one vectorised loop over thousands of gust
-realisations (Dryden, von Karman, 1-cosine, ...), with statistics instead of one lucky run."""
+roll/pitch controllers run as the lanes of one vectorised loop over thousands of gust
+realisations (Dryden, von Karman, 1-cosine, ...), with statistics instead of one lucky run.
+Controllers: {", ".join(LAW_NAMES)}."""
+INTO_HELP = (
+    "write the run's tables into the generated blocks of a Markdown file "
+    "(<!-- begin RUN/FILE.md ... -->, RUN = the name of --out; docs/results.md)"
+)
+CONTROLLER_HELP = f"controller name ({', '.join(LAW_NAMES)}) or 'all'"
 
 EPILOG = """\
 Configs and sweeps: a bare name (paper, coax, smoke) is a built-in file shipped with the
@@ -336,7 +342,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--config", default="paper", help="scenario TOML (path or configs/scenarios name)"
     )
-    p.add_argument("--controller", default="all", help="controller name or 'all'")
+    p.add_argument("--controller", default="all", help=CONTROLLER_HELP)
     p.add_argument("--gust", default=None, help="override the scenario's gust model")
     p.add_argument("--intensity", default=None, help="override the gust intensity (number|preset)")
     p.add_argument("--seed", type=_seed, default=0, help="0 <= seed < 2^31")
@@ -346,6 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--realisations", type=_realisations, default=100)
     p.add_argument("--gains", default=None, help="gains TOML (e.g. from coaxjax tune)")
     p.add_argument("--config", default="paper", help="scenario TOML")
+    p.add_argument("--into", default=None, metavar="FILE.md", help=INTO_HELP)
 
     p = add("sweep", _cmd_sweep, "Monte Carlo sweep over controllers, gust intensities, gain sets")
     p.add_argument("sweep", type=Path, help="sweep definition TOML (sweeps/*.toml)")
@@ -353,10 +360,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--chunk-size", type=_positive_int, default=None, help="realisations per chunk")
     p.add_argument("--resume", action="store_true", help="continue an interrupted sweep in --out")
     p.add_argument("--overwrite", action="store_true", help="replace the run already in --out")
+    p.add_argument("--into", default=None, metavar="FILE.md", help=INTO_HELP)
     _add_distributed_flags(p)
 
     p = add("tune", _cmd_tune, "tune controller gains with optax against the L2 cost")
-    p.add_argument("--controller", required=True, help="controller name or 'all'")
+    p.add_argument("--controller", required=True, help=CONTROLLER_HELP)
     p.add_argument("--config", default=None, help="tuning TOML (configs/tuning/*.toml)")
     p.add_argument("--iterations", type=_positive_int, default=None)
     p.add_argument("--realisations", type=_realisations, default=None)
@@ -375,7 +383,7 @@ def build_parser() -> argparse.ArgumentParser:
         _cmd_worst_case,
         "worst gust per controller: gradient search against random search",
     )
-    p.add_argument("--controller", required=True, help="controller name or 'all'")
+    p.add_argument("--controller", required=True, help=CONTROLLER_HELP)
     p.add_argument("--gust", required=True, help="one_minus_cosine | dryden")
     p.add_argument(
         "--config",
@@ -402,7 +410,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("bench", _cmd_bench, "throughput of the JAX path against NumPy and Numba baselines")
     p.add_argument("--realisations", type=_realisations, nargs="+", default=None)
     p.add_argument("--duration", type=_positive_float, default=None, help="simulated s per run")
-    p.add_argument("--controller", default="all", help="controller name or 'all'")
+    p.add_argument("--controller", default="all", help=CONTROLLER_HELP)
     p.add_argument("--no-baselines", action="store_true", help="time only the JAX path")
     p.add_argument(
         "--realistic",
@@ -413,7 +421,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     help_ = "probability of a rare event (subset simulation, cross-entropy)"
     p = add("rare-event", _cmd_rare_event, help_)
-    p.add_argument("--controller", required=True, help="controller name or 'all'")
+    p.add_argument("--controller", required=True, help=CONTROLLER_HELP)
     p.add_argument("--intensity", required=True, help="gust intensity (number [m/s] or preset)")
     help_ = "'METRIC > VALUE' (failures count as exceeding) and/or 'failed'"
     p.add_argument("--event", action="append", required=True, help=help_)
@@ -426,7 +434,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     help_ = "gust-tolerance envelope by search on the intensity, with a CI"
     p = add("envelope", _cmd_envelope, help_)
-    p.add_argument("--controller", required=True, help="controller name or 'all'")
+    p.add_argument("--controller", required=True, help=CONTROLLER_HELP)
     p.add_argument("--limit", required=True, help="'METRIC <= VALUE' a realisation must meet")
     p.add_argument("--probability", type=_positive_float, default=0.95, help="q in (0, 1)")
     p.add_argument("--realisations", type=_realisations, default=1000)
@@ -527,9 +535,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     from coaxjax import worker
 
     try:
+        into = getattr(args, "into", None)
+        if into is not None:  # checked before anything is computed (coaxjax.report)
+            from coaxjax import report
+
+            report.check_into(into, report.run_name(args.out))
         summary = args.handler(args)
         if worker.INTERRUPTED.is_set():  # a Ctrl-C that a gc callback swallowed (handle_ctrl_c)
             raise KeyboardInterrupt
+        if into is not None:
+            names = report.write_into(into, args.out, list(summary.get("files", [])))
+            print(f"coaxjax {args.command}: wrote {', '.join(names)} into {into}")
     except (ConfigError, UsageError) as err:
         print(f"coaxjax {args.command}: {err}", file=sys.stderr)
         return 2

@@ -12,7 +12,8 @@ import numpy as np
 
 from coaxjax import controllers as ctl
 
-# Tables 1 and 2 of the paper: (L2 error, L2 effort), units as printed (not stated there).
+# Tables 1 and 2 of the paper: (L2 error, L2 effort), units as printed (not stated there); a
+# registered law the paper did not fly has no printed row ("-" in the tables).
 PAPER_TABLE1 = {
     "pd": (2.2186, 1.6902),
     "pid": (2.1366, 1.6902),
@@ -31,15 +32,14 @@ PAPER_TABLE2 = {
     "hosm": (1.3462, 5.9203),
     "adaptive_backstepping": (0.7598, 1.6931),
 }
+NO_PAPER_ROW = (float("nan"), float("nan"))
 TABLES = {"table1": ("roll", PAPER_TABLE1), "table2": ("pitch", PAPER_TABLE2)}
 
 
 # Genuine sliding-mode forms shown beside the paper's printed laws (extra table rows): row id
-# "<controller>:<form>" -> (controller, form).
+# "<controller>:<form>" -> (controller, form), from the registry (LawSpec.genuine_forms).
 GENUINE_FORMS = {
-    "smc2:super_twisting": ("smc2", "super_twisting"),
-    "smc2:twisting": ("smc2", "twisting"),
-    "hosm:levant": ("hosm", "levant"),
+    f"{spec.name}:{form}": (spec.name, form) for spec in ctl.LAWS for form in spec.genuine_forms
 }
 UNITS = {"l2_error_roll": "deg", "l2_error_pitch": "deg", "l2_effort_roll": "mN m",
          "l2_effort_pitch": "mN m"}  # fmt: skip
@@ -134,7 +134,7 @@ def run_paper(
             f = mc[row]["failed"]
             se = stats.summarize(mc[row][f"l2_error_{axis}"], f)
             su = stats.summarize(mc[row][f"l2_effort_{axis}"], f)
-            pp = paper[name] if row in names else (float("nan"), float("nan"))
+            pp = paper.get(name, NO_PAPER_ROW) if row in names else NO_PAPER_ROW
             rows.append([row, form or "", labels[row], *pp, e_nom, u_nom, se["mean"],
                          se["ci_low"], se["ci_high"], su["mean"], su["ci_low"], su["ci_high"],
                          se["failure_rate"], se["n"]])  # fmt: skip

@@ -38,7 +38,8 @@ pytestmark = pytest.mark.slow  # docs/development.md: the slow tier
 
 common, numpy_loop, numba_loop = import_benchmarks()
 
-NAMES = list(ctl.CONTROLLERS)
+# every registered law with a reference loop (a law without one is not compared here)
+NAMES = [spec.name for spec in ctl.LAWS if spec.reference is not None]
 N = 4  # realisations
 M = 32  # Monte Carlo arithmetic ensemble size per realisation
 DURATION = 0.5  # s: 500 control steps

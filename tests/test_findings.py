@@ -114,21 +114,6 @@ def test_decide_findings_and_markdown():
         assert set(f) >= {"claim", "holds", "p_value", "effect_size", "ci"}
 
 
-def test_splice_findings_replaces_only_the_marked_block():
-    from pathlib import Path
-
-    from coaxjax.findings import README_BEGIN, README_END, splice_findings
-
-    text = f"intro\n{README_BEGIN}\nold text\n{README_END}\noutro\n"
-    out = splice_findings(text, "* **claim: holds** (p = 0.001)\n")
-    assert out == f"intro\n{README_BEGIN}\n* **claim: holds** (p = 0.001)\n{README_END}\noutro\n"
-    assert splice_findings(out, "x") == f"intro\n{README_BEGIN}\nx\n{README_END}\noutro\n"
-    with pytest.raises(ValueError, match="markers"):
-        splice_findings("no markers", "x")
-    readme = (Path(__file__).parents[1] / "README.md").read_text()
-    assert README_BEGIN in readme and README_END in readme  # the README carries the markers
-
-
 def test_law_failing_in_most_realisations_leaves_the_comparison():
     # hosm fails on every gust (NaN metrics): the six others are still decided on all blocks
     order = ["adaptive_backstepping", "pid", "hosm", "smc", "smc2", "nested_saturation", "pd"]

@@ -107,9 +107,11 @@ def test_no_import_cycles():
 LAYERS = (
     ("validation", "resources", "vehicle", "fastmath", "integrators", "metrics", "stats",
      "distributed",
-     "findings", "results", "rundir", "worker", "loop", "rare_event", "envelope"),
+     "findings", "results", "rundir", "worker", "loop", "rare_event", "envelope",
+     "report"),
     ("dynamics", "guidance"),
-    ("controllers", "gusts", "wind", "actuators", "delay", "sensors", "estimators", "realism"),
+    ("laws", "controllers", "gusts", "wind", "actuators", "delay", "sensors", "estimators",
+     "realism"),
     ("config",),
     ("rollout", "noise_space"),
     ("plots",),

@@ -5,8 +5,9 @@ Every law is a factory `make_<name>(model: AxisModel, *, eps=0.0, **law_settings
 one axis or (2,) for (roll, pitch) at once. `eps` = 0 gives the exact sign functions
 (evaluation), eps > 0 the tanh boundary layer (tuning only).
 
-Registry:
-  CONTROLLERS: name -> factory; GAINS: name -> Gains class
+Registry (coaxjax/laws.py: one LawSpec per law, the only place a law is declared):
+  LAWS, REGISTRY: the LawSpecs in order, and by name; law_spec(name) the one of `name`
+  CONTROLLERS: name -> factory; GAINS: name -> Gains class (both from LAWS)
   default_gains(name, form=None) gains from configs/gains/<name>[_<form>].toml, leaves (2,) f32
   default_form(name)             the factory's default `form` (None: the law has no forms)
   load_gains(path, controllers)  {name: Gains} from a gains TOML (either format, gains.py)
@@ -62,28 +63,12 @@ from coaxjax.controllers.pd import PDGains, PDState, make_pd
 from coaxjax.controllers.pid import PIDGains, PIDState, make_pid
 from coaxjax.controllers.smc import SMCGains, SMCState, make_smc, sliding_variable
 from coaxjax.controllers.smc2 import SMC2Gains, SMC2State, make_smc2
+from coaxjax.laws import LAWS, REGISTRY, LawSpec, Reference
 from coaxjax.validation import ConfigError
 from coaxjax.vehicle import VehicleParams
 
-CONTROLLERS: dict[str, Callable[..., Controller]] = {
-    "pd": make_pd,
-    "pid": make_pid,
-    "nested_saturation": make_nested_saturation,
-    "smc": make_smc,
-    "smc2": make_smc2,
-    "hosm": make_hosm,
-    "adaptive_backstepping": make_adaptive_backstepping,
-}
-
-GAINS: dict[str, type] = {
-    "pd": PDGains,
-    "pid": PIDGains,
-    "nested_saturation": NestedSaturationGains,
-    "smc": SMCGains,
-    "smc2": SMC2Gains,
-    "hosm": HOSMGains,
-    "adaptive_backstepping": AdaptiveBacksteppingGains,
-}
+CONTROLLERS: dict[str, Callable[..., Controller]] = {s.name: s.factory for s in LAWS}
+GAINS: dict[str, type] = {s.name: s.gains for s in LAWS}
 
 
 def _check_name(name: str) -> None:
@@ -91,6 +76,12 @@ def _check_name(name: str) -> None:
         raise ConfigError(
             "controllers", name, f"unknown controller (allowed: {', '.join(CONTROLLERS)})"
         )
+
+
+def law_spec(name: str) -> LawSpec:
+    """The registry entry of controller `name` (ConfigError naming the allowed names)."""
+    _check_name(name)
+    return REGISTRY[name]
 
 
 def default_form(name: str) -> str | None:
@@ -169,6 +160,10 @@ def make_controller(
 __all__ = [
     "CONTROLLERS",
     "GAINS",
+    "LAWS",
+    "REGISTRY",
+    "LawSpec",
+    "Reference",
     "AdaptiveBacksteppingGains",
     "AdaptiveBacksteppingState",
     "AxisMeasurement",
@@ -197,6 +192,7 @@ __all__ = [
     "gust_estimate",
     "levant1_init",
     "levant1_step",
+    "law_spec",
     "levant2_init",
     "levant2_paper_step",
     "levant2_step",

@@ -8,42 +8,28 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
+from coaxjax.laws import LAWS, REGISTRY
 from coaxjax.results import save_figure
 
 RAD2DEG = 180.0 / np.pi
-LABELS = {
-    "pd": "PD",
-    "pid": "PID",
-    "nested_saturation": "Nested saturation",
-    "smc": "Sliding mode",
-    "smc2": "Second-order SM",
-    "hosm": "High-order SM",
-    "adaptive_backstepping": "Adaptive backstepping",
-}
 AXES = {"roll": (6, 0, r"$\phi$"), "pitch": (7, 1, r"$\theta$")}
 
 
-# What a law is in a given form (controllers/smc2.py, hosm.py; docs/controllers.md).
-FORM_LABELS = {
-    ("smc2", "paper"): "Second-order SM, (30) as printed (1-sliding)",
-    ("smc2", "super_twisting"): "Super-twisting (2-sliding)",
-    ("smc2", "twisting"): "Twisting (2-sliding)",
-    ("hosm", "paper_continuous"): "High-order SM, (34) as printed (continuous)",
-    ("hosm", "levant"): "Levant 3-sliding (HOSM)",
-}
-
-
 def label(name: str) -> str:
-    return LABELS.get(name, name)
+    """Display name of controller `name` (the registry's label; an unknown name as it is)."""
+    spec = REGISTRY.get(name)
+    return name if spec is None else spec.label
 
 
 def law_label(name: str, form: str | None = None) -> str:
-    """Display name of controller `name` in `form` (None: the factory's default form)."""
+    """Display name of controller `name` in `form` (None: the factory's default form): what
+    the law is in that form (registry form labels; controllers/smc2.py, hosm.py)."""
     from coaxjax import controllers as ctl
 
-    if name in ctl.CONTROLLERS:
-        form = ctl.default_form(name) if form is None else form
-    return FORM_LABELS.get((name, form), label(name))
+    if name not in REGISTRY:
+        return name
+    form = ctl.default_form(name) if form is None else form
+    return REGISTRY[name].form_label(form)
 
 
 def attitude_responses(
@@ -154,7 +140,7 @@ def closed_loop_figures(
         attitude_responses(trajs, "roll", out / "fig02_roll.png", labels),
         attitude_responses(trajs, "pitch", out / "fig10_pitch.png", labels),
     ]
-    order = list(LABELS)
+    order = [spec.name for spec in LAWS]
     for axis, start in (("roll", 3), ("pitch", 11)):
         for name in trajs:
             n = start + (order.index(name) if name in order else len(order))

@@ -77,8 +77,6 @@ from coaxjax.tune.objective import (
 )
 from coaxjax.tune.outputs import gains_numpy, heldout_point, summarize_evaluation, write_outputs
 from coaxjax.tune.parameterisation import (
-    FORM_RELATIONS,
-    RELATIONS,
     Parameterisation,
     make_parameterisation,
     relations,
@@ -123,13 +121,11 @@ __all__ = [
     "DEFAULT_CONFIG",
     "ES_STREAM",
     "Evaluation",
-    "FORM_RELATIONS",
     "HISTORY_FIELDS",
     "MAX_INTENSITY",
     "METHODS",
     "ObjectiveSpec",
     "Parameterisation",
-    "RELATIONS",
     "RISKS",
     "SCHEDULES",
     "StepInfo",

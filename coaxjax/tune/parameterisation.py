@@ -18,31 +18,17 @@ from coaxjax.config import (
     Scenario,
 )
 
-# Relations between gains built into the parameterisation, per controller, in evaluation order:
-#   (field, "margin", (lower,)):   field = lower + (start_field - start_lower) exp(theta)
-#   (field, "ratio", (f1, ...)):   field = (f1 + ...) (start_field / (start_f1 + ...)) exp(theta)
-RELATIONS: dict[str, tuple[tuple[str, str, tuple[str, ...]], ...]] = {
-    # reaching condition beta1 - beta2 > |k_* w| / I (smc2.py, form "paper"; the twisting
-    # form's beta1 - beta2 > C); Levant-1's L must follow the steps of s' (paper) or bound
-    # |s''| <= beta1 + beta2 + C (twisting): it scales with beta1 + beta2 (smc2_*.toml)
-    "smc2": (("beta1", "margin", ("beta2",)), ("L", "ratio", ("beta1", "beta2"))),
-    # Levant-2's L bounds |s'''| = alpha |psi| (hosm.py): it scales with alpha
-    "hosm": (("L", "ratio", ("alpha",)),),
-}
-# Forms whose gains obey other relations: super-twisting's beta1 = 1.5 sqrt(C), beta2 = 1.1 C
-# are tied to C, not to each other (beta2 > beta1 is normal there), and it has no
-# differentiator (L unused): its gains are free.
-FORM_RELATIONS: dict[tuple[str, str], tuple[tuple[str, str, tuple[str, ...]], ...]] = {
-    ("smc2", "super_twisting"): (),
-}
-
 
 def relations(controller: str, form: str | None = None) -> tuple:
-    """The gain relations of `controller` in `form` (None: the factory's default form)."""
+    """The gain relations of `controller` in `form` (None: the factory's default form), in
+    evaluation order, from the law registry (LawSpec.relations / form_relations):
+      (field, "margin", (lower,)):   field = lower + (start_field - start_lower) exp(theta)
+      (field, "ratio", (f1, ...)):   field = (f1 + ...) (start_field / (start_f1 + ...)) exp(theta)
+    """
     from coaxjax import controllers as ctl
 
     form = ctl.default_form(controller) if form is None else form
-    return FORM_RELATIONS.get((controller, form), RELATIONS.get(controller, ()))
+    return ctl.law_spec(controller).form_relations_of(form)
 
 
 # --------------------------------------------------------------------------------------------
@@ -69,7 +55,8 @@ def make_parameterisation(
     source: str = "gains",
     form: str | None = None,
 ) -> Parameterisation:
-    """Log parameterisation relative to the start gains, with the RELATIONS built in.
+    """Log parameterisation relative to the start gains, with the law's gain relations
+    (`relations`) built in.
 
     A free gain is start_f exp(theta_f); a "margin" gain is lower + (start - start_lower)
     exp(theta_f_margin), so it always exceeds `lower`; a "ratio" gain is (sum of its reference
@@ -116,7 +103,7 @@ def make_parameterisation(
     def gains(theta: dict[str, jnp.ndarray]) -> Any:
         dtype = jnp.result_type(*theta.values())
         vals = {f: jnp.asarray(base[f], dtype) * jnp.exp(theta[key[f]]) for f in free}
-        for f, (kind, refs) in rel.items():  # in RELATIONS order: the references are known
+        for f, (kind, refs) in rel.items():  # in relation order: the references are known
             x = jnp.asarray(const[f], dtype) * jnp.exp(theta[key[f]])
             ref = reference(kind, refs, vals)
             vals[f] = ref + x if kind == "margin" else ref * x
