@@ -1,4 +1,4 @@
-"""The paired tests and the worst-case risk comparison quoted in README.md ("Fair comparison")
+"""The paired tests and the worst-case risk comparison quoted in docs/results.md ("Fair comparison")
 and docs/tuning.md sections 11-12.
 
   python benchmarks/fair_comparison_study.py paired SWEEP_DIR OUT.json
@@ -33,7 +33,7 @@ from coaxjax.findings import Finding, decide_finding
 from coaxjax.results import write_json
 
 SMOOTH = ("pd", "pid", "nested_saturation", "adaptive_backstepping")
-# The paper's Table 1 roll errors, smallest first (README "Fair comparison")
+# The paper's Table 1 roll errors, smallest first (docs/results.md "Fair comparison")
 PAPER_ROLL_ORDER = ("adaptive_backstepping", "nested_saturation", "pid", "pd")
 PARETO_CONFIG = "configs/tuning/pareto.toml"
 

@@ -1,4 +1,4 @@
-"""The rare-event studies quoted in README.md and docs/rare_events.md (with their targets).
+"""The rare-event studies quoted in docs/results.md and docs/rare_events.md (with their targets).
 
   python benchmarks/rare_event_study.py agreement OUT.json   # p ~ 1e-2..1e-3 vs crude MC
   python benchmarks/rare_event_study.py tail OUT.json [pd,smc]  # p <= 1e-6, CoV, simulations

@@ -24,7 +24,7 @@ realisations (Dryden, von Karman, 1-cosine, ...), with statistics instead of one
 Controllers: {", ".join(LAW_NAMES)}."""
 INTO_HELP = (
     "write the run's tables into the generated blocks of a Markdown file "
-    "(<!-- begin RUN/FILE.md ... -->, RUN = the name of --out; docs/results.md)"
+    "(<!-- begin RUN/FILE.md ... -->, RUN = the name of --out; docs/results.md); repeatable"
 )
 CONTROLLER_HELP = f"controller name ({', '.join(LAW_NAMES)}) or 'all'"
 
@@ -352,7 +352,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--realisations", type=_realisations, default=100)
     p.add_argument("--gains", default=None, help="gains TOML (e.g. from coaxjax tune)")
     p.add_argument("--config", default="paper", help="scenario TOML")
-    p.add_argument("--into", default=None, metavar="FILE.md", help=INTO_HELP)
+    p.add_argument("--into", action="append", default=None, metavar="FILE.md", help=INTO_HELP)
 
     p = add("sweep", _cmd_sweep, "Monte Carlo sweep over controllers, gust intensities, gain sets")
     p.add_argument("sweep", type=Path, help="sweep definition TOML (sweeps/*.toml)")
@@ -360,7 +360,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--chunk-size", type=_positive_int, default=None, help="realisations per chunk")
     p.add_argument("--resume", action="store_true", help="continue an interrupted sweep in --out")
     p.add_argument("--overwrite", action="store_true", help="replace the run already in --out")
-    p.add_argument("--into", default=None, metavar="FILE.md", help=INTO_HELP)
+    p.add_argument("--into", action="append", default=None, metavar="FILE.md", help=INTO_HELP)
     _add_distributed_flags(p)
 
     p = add("tune", _cmd_tune, "tune controller gains with optax against the L2 cost")
@@ -535,17 +535,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     from coaxjax import worker
 
     try:
-        into = getattr(args, "into", None)
-        if into is not None:  # checked before anything is computed (coaxjax.report)
+        into = getattr(args, "into", None) or []
+        if into:  # checked before anything is computed (coaxjax.report)
             from coaxjax import report
 
-            report.check_into(into, report.run_name(args.out))
+            for f in into:
+                report.check_into(f, report.run_name(args.out))
         summary = args.handler(args)
         if worker.INTERRUPTED.is_set():  # a Ctrl-C that a gc callback swallowed (handle_ctrl_c)
             raise KeyboardInterrupt
-        if into is not None:
-            names = report.write_into(into, args.out, list(summary.get("files", [])))
-            print(f"coaxjax {args.command}: wrote {', '.join(names)} into {into}")
+        for f in into:
+            names = report.write_into(f, args.out, list(summary.get("files", [])))
+            print(f"coaxjax {args.command}: wrote {', '.join(names)} into {f}")
     except (ConfigError, UsageError) as err:
         print(f"coaxjax {args.command}: {err}", file=sys.stderr)
         return 2

@@ -14,9 +14,9 @@ The finding's p_value is the largest Holm-adjusted p of its pairs (the claim is 
 weakest pair; the Friedman p where that is larger), effect_size the rank-biserial r of that
 weakest pair, ci the bootstrap 95 % CI of its mean paired difference (winner - other).
 
-`render_findings_markdown` turns the list into the README's text (`coaxjax paper` writes it as
-findings.md); `coaxjax paper --into FILE.md` puts it into FILE's generated blocks
-(coaxjax/report.py).
+`render_findings_markdown` turns the list into the text README.md quotes (`coaxjax paper`
+writes it as findings.md; `coaxjax paper --into FILE.md` puts it into FILE's generated blocks,
+coaxjax/report.py).
 """
 
 from __future__ import annotations

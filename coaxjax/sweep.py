@@ -537,7 +537,7 @@ def _describe_runs(out: Path) -> str:
 def _prepare_cache(
     spec: SweepSpec, out: Path, cache: Path, resume: bool, overwrite: bool, warnings: list[str]
 ) -> dict[str, Any]:
-    """Decide what happens to `out` (run directory semantics, README "Run directories") and
+    """Decide what happens to `out` (run directory semantics, docs/run_directories.md) and
     return the manifest to continue: resume an existing cache of this fingerprint, start a
     fresh one, or refuse (ConfigError) a directory that holds another run."""
     from coaxjax.rundir import holds_run

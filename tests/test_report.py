@@ -77,7 +77,11 @@ def test_sweep_into_writes_the_runs_blocks(sweep_run, tmp_path, capsys):
     doc.write_text(
         "# Results\n" + _block(f"{run}/summary.md#failure-onset-m-s") + "between\n" + keep
     )
-    assert main(["sweep", str(sweep_file), "--out", str(out), "--resume", "--into", str(doc)]) == 0
+    doc2 = tmp_path / "doc2.md"  # --into repeats: every file gets the run's blocks
+    doc2.write_text(_block(f"{run}/summary.md"))
+    argv = ["sweep", str(sweep_file), "--out", str(out), "--resume"]
+    assert main([*argv, "--into", str(doc), "--into", str(doc2)]) == 0
+    assert doc2.read_text() == _block(f"{run}/summary.md", (out / "summary.md").read_text().strip())
     text = doc.read_text()
     section = report.blocks_of(run, "summary.md", (out / "summary.md").read_text())
     assert report.splice(text, f"{run}/summary.md#failure-onset-m-s", "old") == (
