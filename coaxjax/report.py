@@ -7,11 +7,12 @@ A block is the text between two marker lines,
     <!-- end NAME -->
 
 where NAME is `<run>/<file>.md` (the whole file a command wrote into DIR, `<run>` the name of
-DIR) or `<run>/<file>.md#<section>` (one `## ` section of it, `<section>` its heading in
-lower case, words joined by "-", e.g. `default/summary.md#failure-onset`). `coaxjax paper` and
-`coaxjax sweep` take `--into FILE`: before computing, FILE must exist and hold at least one
-block of the run (else exit 2, nothing computed); after the run every such block is replaced
-by the run's text, FILE rewritten atomically. Blocks of other runs are left as they are.
+DIR) or `<run>/<file>.md#<section>` (the body of one `## ` section of it, `<section>` its
+heading in lower case, words joined by "-", e.g. `default/summary.md#failure-onset-m-s`).
+`coaxjax paper` and `coaxjax sweep` take `--into FILE` (repeatable): before computing, FILE
+must exist and hold at least one block of the run (else exit 2, nothing computed); after the
+run every such block is replaced by the run's text, FILE rewritten atomically. Blocks of other
+runs are left as they are.
 """
 
 from __future__ import annotations
@@ -32,13 +33,15 @@ def slug(heading: str) -> str:
 
 
 def blocks_of(run: str, file: str, markdown: str) -> dict[str, str]:
-    """{name: text}: the whole file `run/file` and each of its `## ` sections (heading and body,
-    trailing blank lines removed)."""
-    out = {f"{run}/{file}": markdown.strip("\n")}
+    """{name: text}: the whole file `run/file` (its `# ` title line, if any, in bold), and the
+    body of each of its `## ` sections without its heading line (the block's name says which
+    section; the text around the block gives it its place); outer blank lines removed."""
+    # a title line "# X" becomes "**X**": a block sits under its document's own headings
+    out = {f"{run}/{file}": re.sub(r"\A# (.*)$", r"**\1**", markdown.strip("\n"), flags=re.M)}
     parts = re.split(r"^(?=## )", markdown, flags=re.M)
     for part in parts[1:]:
-        heading = part.splitlines()[0][3:]
-        out[f"{run}/{file}#{slug(heading)}"] = part.strip("\n")
+        heading, _, body = part.partition("\n")
+        out[f"{run}/{file}#{slug(heading[3:])}"] = body.strip("\n")
     return out
 
 

@@ -22,8 +22,9 @@ def test_blocks_are_the_file_and_each_section():
     b = report.blocks_of("run", "summary.md", MD)
     assert list(b) == ["run/summary.md", "run/summary.md#l2-error-deg",
                        "run/summary.md#failure-onset-m-s"]  # fmt: skip
-    assert b["run/summary.md#failure-onset-m-s"] == "## Failure onset [m/s]\n\nx"
-    assert b["run/summary.md"] == MD.strip("\n")
+    assert b["run/summary.md#failure-onset-m-s"] == "x"  # the body, without its heading
+    assert b["run/summary.md#l2-error-deg"] == "| a |\n|---|\n| 1 |"
+    assert b["run/summary.md"] == "**Sweep `t`**" + MD.strip("\n")[len("# Sweep `t`") :]
 
 
 def test_splice_replaces_only_its_block():
@@ -81,7 +82,8 @@ def test_sweep_into_writes_the_runs_blocks(sweep_run, tmp_path, capsys):
     doc2.write_text(_block(f"{run}/summary.md"))
     argv = ["sweep", str(sweep_file), "--out", str(out), "--resume"]
     assert main([*argv, "--into", str(doc), "--into", str(doc2)]) == 0
-    assert doc2.read_text() == _block(f"{run}/summary.md", (out / "summary.md").read_text().strip())
+    whole = report.blocks_of(run, "summary.md", (out / "summary.md").read_text())
+    assert doc2.read_text() == _block(f"{run}/summary.md", whole[f"{run}/summary.md"])
     text = doc.read_text()
     section = report.blocks_of(run, "summary.md", (out / "summary.md").read_text())
     assert report.splice(text, f"{run}/summary.md#failure-onset-m-s", "old") == (
