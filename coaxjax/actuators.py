@@ -9,6 +9,13 @@ max_deflection N m/s. Rotor: tau T' = T_c - T with tau_up for a rising and tau_d
 command, the same exact discretisation (a first-order lag of the thrust stands for the rotor-
 speed lag: thrust ~ Omega^2 is linearised about hover, docs/closed_loop.md).
 
+PWM command (per axis, before the servo): the autopilot sends the servo a pulse once per PWM
+frame, every m control periods (m = frame period / dt), and the servo holds it until the next
+frame (zero-order hold); a servo with a dead band of width w ignores a new pulse that differs
+from the one it is holding by no more than w, and keeps the old one (`pwm_update`). With the
+pulse span S for the full travel -max_deflection..+max_deflection (1000 us for 1000-2000 us
+pulses), w us of dead band are w / S of the full travel, i.e. 2 w / S torque limits.
+
 Every parameter is per realisation (domain randomisation, coaxjax.realism): the stage states
 carry the discretised coefficients.
 """
@@ -68,6 +75,53 @@ def make_servo(
         u, limited = servo_update(s.torque, torque[0:2], s.alpha, s.max_step, lim)
         bus = bus | {"torque": jnp.concatenate([u, torque[2:3]]), "rate_limited": limited}
         return bus, s._replace(torque=u)
+
+    return Stage(init, step)
+
+
+def pwm_update(held, cmd, frame, deadband):
+    """One control period of the PWM command the servo receives (module docstring).
+
+    held, cmd (2, *lanes) N m: the pulse the servo holds and the controller's command; frame:
+    () bool, this period starts a PWM frame; deadband: (2, 1) N m, the dead band width (0:
+    none). Returns the pulse the servo holds after this period."""
+    moved = jnp.abs(cmd - held) > deadband
+    return jnp.where(frame & moved, cmd, held)
+
+
+def pwm_frame_steps(rate_hz: float, dt: float) -> int:
+    """Control periods per PWM frame, round(1 / (rate dt)); ValueError when that frame rate
+    is more than 1 % away from `rate_hz` (the frame must be a whole number of periods)."""
+    m = max(1, round(1.0 / (rate_hz * dt)))
+    if abs(1.0 / (m * dt) - rate_hz) > 0.01 * rate_hz:
+        near = sorted({1.0 / (k * dt) for k in (max(1, m - 1), m, m + 1)}, reverse=True)
+        raise ValueError(
+            f"{rate_hz:g} Hz is not a whole number of {dt:g} s control periods (within 1 %); "
+            f"nearest frame rates: {', '.join(f'{r:.4g}' for r in near)} Hz"
+        )
+    return m
+
+
+def make_pwm(rate_hz: float, deadband_us: float, pulse_span_us: float, limit, dt: float):
+    """PWM-command stage before the servo: the torque command as the servo receives it.
+
+    rate_hz: PWM frame rate [Hz] (`pwm_frame_steps`); deadband_us: the servo's dead band width
+    [us]; pulse_span_us: pulse-width change for the full travel [us]; limit: (2,) torque limits
+    [N m] (full deflection). Reads k, torque (3, N) (its roll/pitch rows are the command);
+    writes torque with those rows replaced by the held pulse. The first frame starts at k = 0
+    (frames every m periods, in the burn-in too); until the first frame the servo holds the
+    trim pulse (zero torque)."""
+    m = pwm_frame_steps(rate_hz, dt)
+    band = (2.0 * deadband_us / pulse_span_us) * jnp.asarray(limit)[:, None]
+
+    def init(gains, key, intensity):
+        return jnp.zeros(2)
+
+    def step(bus: Bus, held):
+        torque = bus["torque"]
+        frame = jnp.remainder(bus["k"], m) == 0
+        held = pwm_update(held, torque[0:2], frame, band)
+        return bus | {"torque": jnp.concatenate([held, torque[2:3]])}, held
 
     return Stage(init, step)
 

@@ -16,6 +16,7 @@ from typing import Any
 
 from coaxjax import guidance, realism
 from coaxjax import wind as wind_mod
+from coaxjax.actuators import pwm_frame_steps
 from coaxjax.controllers import CONTROLLERS, check_settings
 from coaxjax.gusts import (
     OPTIONS,
@@ -556,6 +557,11 @@ def scenario_from_dict(data: Mapping[str, Any], source: Any) -> Scenario:
         raise ConfigError(source, "estimator.gyro_cutoff", f"{fields['loop'].gyro_cutoff:g} Hz "
                           f"is at or above the control rate's Nyquist frequency {nyquist:g} Hz: "
                           "0 (no low-pass) or a cutoff below it")  # fmt: skip
+    if fields["loop"].pwm_rate:  # a frame is a whole number of control periods
+        try:
+            pwm_frame_steps(fields["loop"].pwm_rate, fields.get("control_dt", Scenario.control_dt))
+        except ValueError as err:
+            raise ConfigError(source, "actuators.pwm_rate", str(err)) from None
     scenario = default_scenario().replace(**fields)
     if noise_file is not None:
         scenario = scenario.replace(gust_noise_file=check_noise_file(scenario, noise_file, source))

@@ -12,6 +12,12 @@ defaults and their sources (docs/closed_loop.md, "The realistic loop"):
   servo rate              600 deg/s  micro-servo rating 0.1 s / 60 deg (ratings 0.08-0.12 s)
   servo max deflection    15 deg     CoaX swashplate limit (mfaessle/coax-control parameter.m);
                                      full deflection is the vehicle's torque limit
+  PWM frame rate          off (pwm_rate = 0: the servo takes every control period's command);
+                          when set, the command held for a frame: 50 Hz, the standard analog
+                          RC frame (20 ms; Arduino Servo's default), 200-333 Hz for digital
+                          helicopter servos (Rotorflight's servo_pwm_rate guidance)
+  servo dead band         off (0 us); when set, a pulse within w us of the held one is ignored;
+                          pulse span 1000 us for the full travel (1000-2000 us pulses)
   rotor lag tau_up/down   0.1 s      published small-rotorcraft motor time constants 0.05-0.15 s
                                      (rotors_simulator's quadrotor motors: 0.0125 / 0.025 s;
                                      the CoaX rotors are larger and slower)
@@ -44,7 +50,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from coaxjax.actuators import make_rotor_lag, make_servo
+from coaxjax.actuators import make_pwm, make_rotor_lag, make_servo
 from coaxjax.delay import make_delay
 from coaxjax.estimators import make_complementary_filter, make_gyro_lowpass
 from coaxjax.sensors import ImuParams, make_imu
@@ -74,6 +80,9 @@ class LoopSpec:
     servo_tau: float = 0.028  # s
     servo_rate: float = 600.0  # deg/s of vane deflection
     servo_max_deflection: float = 15.0  # deg (= the torque limit)
+    pwm_rate: float = 0.0  # Hz of PWM frames to the servos (0: every control period)
+    servo_deadband: float = 0.0  # us of dead band width (0: none)
+    pulse_span: float = 1000.0  # us of pulse width for the full travel
     rotor_tau_up: float = 0.1  # s
     rotor_tau_down: float = 0.1  # s
     sensors: bool = False
@@ -158,12 +167,15 @@ def sensing_stages(spec: LoopSpec, nominal, dt: float, velocity0, block_dt: floa
 
 
 def actuation_stages(spec: LoopSpec, nominal, dt: float) -> tuple:
-    """(servo, rotor lag, delay) stages as switched on, in that order (possibly ())."""
+    """(PWM, servo, rotor lag, delay) stages as switched on, in that order (possibly ())."""
     draw = spread_draw(spec)
     hover = nominal.mass * nominal.g
     stages = []
     if spec.actuators:
         limit = jnp.stack([jnp.asarray(nominal.tau_phi_max), jnp.asarray(nominal.tau_theta_max)])
+        if spec.pwm_rate or spec.servo_deadband:  # the command as the servo receives it
+            rate = spec.pwm_rate or 1.0 / dt  # a dead band alone: a frame every period
+            stages.append(make_pwm(rate, spec.servo_deadband, spec.pulse_span, limit, dt))
         stages.append(
             make_servo(spec.servo_tau, spec.servo_rate, spec.servo_max_deflection, limit, dt, draw)
         )
@@ -178,7 +190,8 @@ TABLES = {
     "actuators": {
         "enabled": "actuators", "servo_tau": "servo_tau", "servo_rate": "servo_rate",
         "servo_max_deflection": "servo_max_deflection", "rotor_tau_up": "rotor_tau_up",
-        "rotor_tau_down": "rotor_tau_down",
+        "rotor_tau_down": "rotor_tau_down", "pwm_rate": "pwm_rate",
+        "servo_deadband": "servo_deadband", "pulse_span": "pulse_span",
     },
     "sensors": {"enabled": "sensors", **{f: f for f in ImuParams._fields}},
     "estimator": {"kind": "estimator", "time_constant": "time_constant",
@@ -216,7 +229,7 @@ def loop_from_dict(data, source: Any) -> LoopSpec:
             elif key == "steps":
                 fields[field] = as_int(value, source, where, minimum=0, maximum=MAX_DELAY_STEPS,
                                        why="control periods of transport delay")  # fmt: skip
-            elif field in _NONNEGATIVE or field == "gyro_cutoff":  # 0: no low-pass
+            elif field in _NONNEGATIVE or field in ("gyro_cutoff", "pwm_rate", "servo_deadband"):
                 fields[field] = as_float(value, source, where, nonnegative=True)
             else:
                 fields[field] = as_float(value, source, where, positive=True)
@@ -232,4 +245,10 @@ def loop_from_dict(data, source: Any) -> LoopSpec:
                           "sensors.enabled = true (the true state has no gyro noise)")  # fmt: skip
     if spec.actuators and spec.servo_max_deflection > 90.0:
         raise ConfigError(source, "actuators.servo_max_deflection", "must be <= 90 deg")
+    if (spec.pwm_rate or spec.servo_deadband) and not spec.actuators:
+        key = "actuators.pwm_rate" if spec.pwm_rate else "actuators.servo_deadband"
+        raise ConfigError(source, key, "is the servos' input: it needs actuators.enabled = true")
+    if spec.servo_deadband >= spec.pulse_span:
+        raise ConfigError(source, "actuators.servo_deadband", f"must be below the pulse span "
+                          f"({spec.pulse_span:g} us), got {spec.servo_deadband:g}")  # fmt: skip
     return spec

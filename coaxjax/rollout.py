@@ -38,10 +38,10 @@ t0 >= 0, so no law is judged on the transient from its zero-initialised states.
 
 One control period is a chain of stages (coaxjax.loop, composed like optax.chain), each an
 (init, step) pair with its own state in the carry: guidance -> [sensors -> estimator] ->
-controller -> [servo -> rotor lag -> delay] -> plant -> metrics. The bracketed stages come from
-the scenario's `loop` (coaxjax.realism: presets `ideal`, where they are absent and the results
-are those of the idealised loop bit for bit, and `realistic`); a stage's optional `block` runs
-once per gust period. Adding a stage is adding it to the chain in `_make_lane_loop`.
+controller -> [PWM -> servo -> rotor lag -> delay] -> plant -> metrics. The bracketed stages
+come from the scenario's `loop` (coaxjax.realism: presets `ideal`, where they are absent and
+the results are those of the idealised loop bit for bit, and `realistic`); a stage's optional
+`block` runs once per gust period. Adding a stage is adding it to the chain in `_make_lane_loop`.
 """
 
 from __future__ import annotations

@@ -15,7 +15,14 @@ import scipy.stats
 
 from coaxjax import controllers as ctl
 from coaxjax import realism
-from coaxjax.actuators import lag_coefficient, make_servo, rotor_update, servo_update
+from coaxjax.actuators import (
+    lag_coefficient,
+    make_pwm,
+    make_servo,
+    pwm_frame_steps,
+    rotor_update,
+    servo_update,
+)
 from coaxjax.config import ConfigError, load_scenario, load_toml, resolve_path, scenario_from_dict
 from coaxjax.delay import make_delay
 from coaxjax.dynamics import angle_trig
@@ -98,6 +105,59 @@ def test_servo_rate_and_position_limits_are_exact():
     gap = np.float32(0.077) - u[n_lim:, 0]
     np.testing.assert_allclose(gap[1:] / gap[:-1], np.exp(-DT / 0.005), rtol=1e-3)
     np.testing.assert_array_equal(np.asarray(bus["torque"][2]), [0.0])  # yaw untouched
+
+
+@pytest.mark.parametrize("rate, m", [(50.0, 20), (333.0, 3), (1000.0, 1)])
+def test_pwm_holds_each_frames_command_until_the_next(rate, m):
+    """A ramp command through the PWM stage: the servo's pulse is the command of the last
+    frame start (k = 0, m, 2m, ...), held in between (zero-order hold), bit for bit."""
+    assert pwm_frame_steps(rate, DT) == m
+    limit = jnp.array([0.077, 0.077])
+    pwm = make_pwm(rate, 0.0, 1000.0, limit, DT)
+    held = _lanes_init(pwm, jax.random.split(jax.random.key(0), 1))
+    out = []
+    for k in range(-5, 61):  # negative k: the burn-in's periods
+        cmd = jnp.array([[1e-3 * k], [-2e-3 * k], [0.5]], jnp.float32)
+        bus, held = pwm.step({"k": jnp.int32(k), "torque": cmd}, held)
+        out.append(np.asarray(bus["torque"][:, 0]))
+    out = np.array(out)
+    ks = np.arange(-5, 61)
+    last_frame = ks - np.remainder(ks, m)
+    seen = last_frame >= -5  # before the first frame the servo holds the trim pulse, 0
+    np.testing.assert_array_equal(out[:, 0], np.where(seen, 1e-3 * last_frame, 0.0).astype("f4"))
+    np.testing.assert_array_equal(out[:, 1], np.where(seen, -2e-3 * last_frame, 0.0).astype("f4"))
+    np.testing.assert_array_equal(out[:, 2], 0.5)  # yaw untouched
+
+
+def test_pwm_dead_band_ignores_changes_within_its_width():
+    """Dead band w us of a 1000 us span = 2 w / 1000 torque limits: command steps within it
+    leave the held pulse, a larger change moves it to the new command."""
+    limit = jnp.array([0.1, 0.1])
+    pwm = make_pwm(1000.0, 5.0, 1000.0, limit, DT)  # band = 0.01 x 0.1 = 1e-3 N m
+    held = _lanes_init(pwm, jax.random.split(jax.random.key(0), 1))
+    seq = [0.0009, 0.0018, 0.0011, 0.0021, 0.0012]  # held: 0, then 0.0018 (moved by > 1e-3)
+    got = []
+    for k, c in enumerate(seq):
+        bus, held = pwm.step({"k": jnp.int32(k), "torque": jnp.array([[c], [-c], [0.0]])}, held)
+        got.append(float(bus["torque"][0, 0]))
+    assert got == [0.0, *[float(np.float32(0.0018))] * 4]
+    with pytest.raises(ValueError, match="nearest frame rates: 1000, 500, 333.3"):
+        pwm_frame_steps(400.0, DT)
+
+
+def test_pwm_on_the_realistic_loop_holds_the_servo_input(realistic):
+    """With a 50 Hz frame the servo's input changes only every 20 periods: the applied torque
+    then relaxes towards a constant between frames (servo lag), and the loop still flies."""
+    sc = realistic.replace(loop=dataclasses.replace(realistic.loop, pwm_rate=50.0, delay_steps=0))
+    key = realisation_keys(0, 0, np.arange(1))[0]
+    g = ctl.default_gains("pid")
+    tr = jax.jit(make_rollout(sc, "pid", record_every=1))(g, key, LIGHT).trajectory
+    u = np.asarray(tr.torque[:, 0])
+    assert np.all(np.isfinite(u))
+    # servo: u+ - u = alpha (held - u): within a frame the increments shrink geometrically
+    du = np.diff(u[1:20])
+    alpha = float(lag_coefficient(sc.loop.servo_tau, DT))
+    np.testing.assert_allclose(du[1:] / du[:-1], 1.0 - alpha, rtol=1e-3)
 
 
 @pytest.mark.parametrize("k", [1, 3])
@@ -533,6 +593,19 @@ def test_spreads_draw_per_realisation_the_same_for_every_controller():
         (
             {"scenario": {"loop": "realistic"}, "estimator": {"gyro_cutoff": -1.0}},
             "estimator.gyro_cutoff",
+        ),
+        ({"actuators": {"pwm_rate": 50.0}}, "actuators.pwm_rate"),  # no servo: refused
+        (
+            {"scenario": {"loop": "realistic"}, "actuators": {"pwm_rate": 400.0}},
+            "actuators.pwm_rate",
+        ),  # not a whole number of 1 ms periods
+        (
+            {"scenario": {"loop": "realistic"}, "actuators": {"servo_deadband": 1000.0}},
+            "actuators.servo_deadband",
+        ),  # the whole span
+        (
+            {"scenario": {"loop": "realistic"}, "actuators": {"servo_deadband": -1.0}},
+            "actuators.servo_deadband",
         ),
     ],
 )
