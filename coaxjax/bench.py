@@ -503,6 +503,7 @@ def run_bench(
         "wall_time_s": time.perf_counter() - t_start,
         "controllers": per,
         "targets": _targets(per),
+        "files": ["summary.json", "summary.md"],
     }
     text = _table(summary)
     summary["table"] = text

@@ -418,6 +418,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="also time the realistic loop (scenario paper_realistic) in the same run",
     )
     p.add_argument("--json", action="store_true", help="print summary.json instead of the table")
+    p.add_argument("--into", action="append", default=None, metavar="FILE.md", help=INTO_HELP)
 
     help_ = "probability of a rare event (subset simulation, cross-entropy)"
     p = add("rare-event", _cmd_rare_event, help_)
@@ -546,7 +547,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise KeyboardInterrupt
         for f in into:
             names = report.write_into(f, args.out, list(summary.get("files", [])))
-            print(f"coaxjax {args.command}: wrote {', '.join(names)} into {f}")
+            # stderr: stdout stays the command's own output (bench --json prints JSON there)
+            print(f"coaxjax {args.command}: wrote {', '.join(names)} into {f}", file=sys.stderr)
     except (ConfigError, UsageError) as err:
         print(f"coaxjax {args.command}: {err}", file=sys.stderr)
         return 2

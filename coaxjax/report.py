@@ -9,10 +9,10 @@ A block is the text between two marker lines,
 where NAME is `<run>/<file>.md` (the whole file a command wrote into DIR, `<run>` the name of
 DIR) or `<run>/<file>.md#<section>` (the body of one `## ` section of it, `<section>` its
 heading in lower case, words joined by "-", e.g. `default/summary.md#failure-onset-m-s`).
-`coaxjax paper` and `coaxjax sweep` take `--into FILE` (repeatable): before computing, FILE
-must exist and hold at least one block of the run (else exit 2, nothing computed); after the
-run every such block is replaced by the run's text, FILE rewritten atomically. Blocks of other
-runs are left as they are.
+`coaxjax paper`, `coaxjax sweep` and `coaxjax bench` take `--into FILE` (repeatable): before
+computing, FILE must exist and hold at least one block of the run (else exit 2, nothing
+computed); after the run every such block is replaced by the run's text, FILE rewritten
+atomically. Blocks of other runs are left as they are.
 """
 
 from __future__ import annotations

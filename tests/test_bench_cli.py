@@ -10,6 +10,7 @@ import math
 
 import pytest
 
+from coaxjax import report
 from coaxjax.cli import main
 
 
@@ -18,8 +19,13 @@ def bench_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench")
     (out / "jax_cache").mkdir()  # a user's own folder in DIR: the benchmark must not touch it
     (out / "jax_cache" / "mine.txt").write_text("mine")
+    doc = out / "notes.md"  # --into: the run's table goes into the file's block
+    doc.write_text(f"{report.BEGIN.format(name=out.name + '/summary.md')}\n"
+                   f"{report.END.format(name=out.name + '/summary.md')}\n")  # fmt: skip
     argv = [
         "bench",
+        "--into",
+        str(doc),
         "--realisations",
         "4",
         "8",
@@ -58,6 +64,9 @@ def test_bench_writes_summary_with_three_rates(bench_run):
     assert pd["compile_cold_s"] > 0 and pd["compile_cached_s"] > 0
     # the cold cache is a directory of its own: nothing of DIR's was deleted
     assert (out / "jax_cache" / "mine.txt").read_text() == "mine"
+    # --into wrote the table into the block
+    table = (out / "summary.md").read_text().strip()
+    assert table.splitlines()[-1] in (out / "notes.md").read_text()
     assert pd["jax_peak_rss_mb"] > 0
     # baselines never run more steps than the JAX horizon (10 control steps here)
     assert all(r["steps"] <= 10 for r in pd["details"]["numpy"]["rows"])
