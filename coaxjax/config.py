@@ -25,6 +25,7 @@ from coaxjax.gusts import (
     gust_from_dict,
     gust_parameters,
     resolve_intensity,
+    taylor_holds,
     turbulence_report,
 )
 from coaxjax.resources import REPO_ROOT, resolve_path
@@ -265,8 +266,9 @@ class Scenario:
         wind unless [gust] sets one; still air at intensity 0 is calm air (filters at
         wind.CALM_AIRSPEED, every gust sample 0). None where Taylor's hypothesis fails there
         (V < 3 sigma_u: not a flight the turbulence model describes), and where a frozen field
-        (turbulence, 1-cosine) meets still air; ConfigError(source, key)
-        where the wind is too fast for the gust step (docs/gusts.md)."""
+        (turbulence, 1-cosine) meets still air; ConfigError(source, key) where the wind is too
+        fast for the gust step (docs/gusts.md), and ConfigError for any other bad setting (only
+        Taylor's hypothesis makes a cell "not flown")."""
         base = self.wind if self.wind is not None else wind_mod.WindSpec()
         spec = base._replace(speed=float(speed), reference="altitude", reason="mean_winds")
         opts = dict(self.gust_options)
@@ -277,12 +279,11 @@ class Scenario:
         frozen = self.gust in TURBULENCE or self.gust == "one_minus_cosine"  # spatial fields
         if speed == 0.0 and intensity > 0.0 and "airspeed" not in opts and frozen:
             return None  # a frozen field in still air: nothing sweeps it past the vehicle
-        try:
-            fields = wind_fields(spec, self.gust, float(intensity), opts, self.path.altitude)
-            sc = self.replace(intensity=float(intensity), **fields)
-            sc.check_intensity(intensity, source, key)
-        except ConfigError:
-            return None
+        fields = wind_fields(spec, self.gust, float(intensity), opts, self.path.altitude)
+        sc = self.replace(intensity=float(intensity), **fields)
+        gust_opts = {"altitude": sc.path.altitude, **dict(sc.gust_options)}
+        if not taylor_holds(self.gust, float(intensity), **gust_opts):
+            return None  # V < 3 sigma_u: not a flight the turbulence model describes
         if self.gust in TURBULENCE:
             opts = {"altitude": sc.path.altitude, **dict(sc.gust_options)}
             p = gust_parameters(self.gust, float(intensity), **opts)

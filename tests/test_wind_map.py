@@ -161,3 +161,36 @@ def test_shipped_wind_map_loads():
     spec = load_sweep("wind_map")
     assert len(spec.mean_winds) >= 5 and len(spec.intensities) >= 5
     assert max(spec.intensities) >= 2.31 and spec.taylor_holds().any(axis=0).all()
+
+
+@pytest.mark.parametrize("airspeed", [0.5, 2.9, 3.0, 6.0])
+@pytest.mark.parametrize("intensity", [0.0, 0.5, 1.0])
+def test_taylor_holds_is_what_check_taylor_refuses(airspeed, intensity):
+    """`taylor_holds` (which decides a grid cell is not flown) is exactly the complement of
+    `check_taylor`'s refusal, at both sides of V = 3 sigma_u (sigma_u = 1.96 sigma_w at 10 ft:
+    2.94 m/s at 0.5)."""
+    from coaxjax.gusts import check_taylor, taylor_holds
+    from coaxjax.validation import ConfigError
+
+    opts = {"airspeed": airspeed, "altitude": 3.048}
+    try:
+        check_taylor("dryden", intensity, "x", "k", **opts)
+        refused = False
+    except ConfigError:
+        refused = True
+    assert taylor_holds("dryden", intensity, **opts) is not refused
+    assert taylor_holds("one_minus_cosine", intensity, **opts)  # not a turbulence model
+
+
+def test_a_cell_with_a_bad_setting_is_refused_not_left_unflown():
+    """Only Taylor's hypothesis makes a cell "not flown": any other bad setting of a cell's
+    scenario is a ConfigError naming it."""
+    from coaxjax.config import load_scenario
+    from coaxjax.validation import ConfigError
+
+    sc = load_scenario("paper")
+    assert sc.in_mean_wind(4.0, 0.5, "g.toml", "sweep.mean_winds") is not None  # flown
+    assert sc.in_mean_wind(4.0, 1.0, "g.toml", "sweep.mean_winds") is None  # V < 3 sigma_u
+    bad = sc.replace(gust_options=(("altitude", -5.0),))
+    with pytest.raises(ConfigError, match="altitude"):
+        bad.in_mean_wind(4.0, 0.5, "g.toml", "sweep.mean_winds")

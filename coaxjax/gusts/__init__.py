@@ -32,6 +32,7 @@ __all__ = [
     "PRESETS",
     "analytic_psd",
     "check_taylor",
+    "taylor_holds",
     "gust_from_dict",
     "gust_parameters",
     "load_gust",
@@ -185,6 +186,21 @@ def gust_parameters(
     out["airspeed"] = 0.0 if airspeed is None else float(airspeed)
     out["altitude"] = DEFAULT_ALTITUDE if altitude is None else float(altitude)
     return out
+
+
+def taylor_holds(
+    name: str,
+    intensity: float,
+    airspeed: float | None = None,
+    altitude: float | None = None,
+    **options: Any,
+) -> bool:
+    """Whether Taylor's hypothesis holds for gust model `name` at `intensity` (V >= 3 sigma_u;
+    models other than the turbulence ones: True). ConfigError for bad options."""
+    if name not in TURBULENCE:
+        return True
+    return turbulence.taylor_holds(turbulence.settings(name, airspeed, altitude, **options),
+                                   intensity)  # fmt: skip
 
 
 def check_taylor(

@@ -154,15 +154,20 @@ def settings(
     )  # fmt: skip
 
 
+def taylor_holds(s: TurbulenceSettings, intensity: float) -> bool:
+    """V >= TAYLOR_MIN_RATIO sigma_u at `intensity` (or the model is not checked): Taylor's
+    frozen-turbulence hypothesis holds (docs/gusts.md, "Taylor's hypothesis")."""
+    return not s.taylor_check or s.airspeed >= mil.TAYLOR_MIN_RATIO * s.ratios[0] * float(intensity)
+
+
 def check_taylor(s: TurbulenceSettings, intensity: float, source: Any, key: str) -> None:
     """Refuse V < TAYLOR_MIN_RATIO sigma_u: Taylor's frozen-turbulence hypothesis fails there.
 
     The factor (3) and its reasons are in docs/gusts.md ("Taylor's hypothesis"); a model with
     `taylor_check = false` (kept only to reproduce the 2019 hover set-up) is not checked.
     """
-    sigma_u = s.ratios[0] * float(intensity)
-    need = mil.TAYLOR_MIN_RATIO * sigma_u
-    if s.taylor_check and s.airspeed < need:
+    need = mil.TAYLOR_MIN_RATIO * s.ratios[0] * float(intensity)
+    if not taylor_holds(s, intensity):
         raise ConfigError(
             source,
             key,
