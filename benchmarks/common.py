@@ -201,10 +201,9 @@ def reference(controller: str) -> Any:
 
 
 def gain_fields(controller: str) -> tuple[str, ...]:
-    """The law's gain names in the column order of LoopParams.gains (its Gains fields)."""
-    from coaxjax.laws import REGISTRY
-
-    return tuple(REGISTRY[controller].gains._fields)
+    """The law's gain names in the column order of LoopParams.gains, as the kernels read them
+    (`Reference.gains` of the law registry)."""
+    return reference(controller).gains
 
 
 def gains_matrix(controller: str, gains: Any) -> np.ndarray:

@@ -9,15 +9,52 @@ code; their dispatch ids are the law registry's `Reference.id` (coaxjax/laws.py)
 
 The returned functions are closures, compiled without their own on-disk cache: they are
 compiled into their cached callers (numba_loop.realisation, numba_f32_loop._block), whose
-cache holds them.
+cache holds them. Numba checks a cached function against its own file only, so a change of
+this file would go unseen by those callers' caches: `drop_stale_caller_caches` (run on import)
+removes their entries from benchmarks/__pycache__ when this file's content has changed since
+they were written.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
+from pathlib import Path
 
 import numba
 import numpy as np
+
+CALLERS = ("numba_loop", "numba_f32_loop")  # modules whose cached kernels compile these laws
+
+
+def drop_stale_caller_caches(cache_dir: Path | None = None) -> bool:
+    """Remove the CALLERS' Numba cache files (*.nbi, *.nbc) in `cache_dir` (default: the
+    in-tree benchmarks/__pycache__ Numba uses) when the sha256 of this file differs from the
+    one recorded there, then record it. Returns whether anything was dropped. An unwritable
+    cache directory is left alone (Numba then caches elsewhere or not at all)."""
+    here = Path(__file__)
+    cache_dir = here.parent / "__pycache__" if cache_dir is None else cache_dir
+    digest = hashlib.sha256(here.read_bytes()).hexdigest()
+    stamp = cache_dir / "numba_laws.sha256"
+    try:
+        if stamp.read_text() == digest:
+            return False
+    except OSError:
+        pass
+    dropped = False
+    try:
+        for caller in CALLERS:
+            for f in (*cache_dir.glob(f"{caller}.*.nbi"), *cache_dir.glob(f"{caller}.*.nbc")):
+                f.unlink(missing_ok=True)
+                dropped = True
+        cache_dir.mkdir(exist_ok=True)
+        stamp.write_text(digest)
+    except OSError:
+        pass
+    return dropped
+
+
+drop_stale_caller_caches()
 
 # The kernels' parameter layout (numba_loop.pack writes c and ci).
 # Layout of the float parameter vector `c` (plant, design model, loops, filter, limits).
@@ -171,7 +208,8 @@ def make_laws(F: type) -> tuple:
             z1 = cs[a, DZ1, l] if started else F(0.0)
             z2 = cs[a, DZ2, l] if started else F(0.0)
             s1, s2 = z1 / lam, z2 / (lam * lam)  # Levant's nested 3-sliding psi (Levant 2003, 2005)
-            nrm = (abs(s1) ** F(3.0) + abs(s) ** F(2.0)) ** F(1.0 / 6.0)
+            m1 = abs(s1)
+            nrm = (m1 * m1 * m1 + s * s) ** F(1.0 / 6.0)  # integer powers as products
             psi = s2 + F(2.0) * nrm * sign(s1 + spow(s, F(2.0 / 3.0)))
             gsw = -alpha * (psi if ci[FORM] == 0 else sign(psi))
             integrated = ci[REALIZATION] == 0

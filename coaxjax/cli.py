@@ -545,6 +545,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         summary = args.handler(args)
         if worker.INTERRUPTED.is_set():  # a Ctrl-C that a gc callback swallowed (handle_ctrl_c)
             raise KeyboardInterrupt
+        if into and (not summary.get("complete", True) or "files" not in summary):
+            # a stopped run, or a process of a distributed sweep other than the one that
+            # writes the results: nothing to write into FILE yet
+            summary.setdefault("warnings", []).append(
+                f"--into {', '.join(into)} left as it was: this process wrote no results"
+            )
+            into = []
         for f in into:
             names = report.write_into(f, args.out, list(summary.get("files", [])))
             # stderr: stdout stays the command's own output (bench --json prints JSON there)

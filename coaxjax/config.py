@@ -282,7 +282,12 @@ class Scenario:
         fields = wind_fields(spec, self.gust, float(intensity), opts, self.path.altitude)
         sc = self.replace(intensity=float(intensity), **fields)
         gust_opts = {"altitude": sc.path.altitude, **dict(sc.gust_options)}
-        if not taylor_holds(self.gust, float(intensity), **gust_opts):
+        try:
+            holds = taylor_holds(self.gust, float(intensity), **gust_opts)
+        except ConfigError as err:  # named where the cell comes from, the inner key kept
+            inner = ".".join(x for x in (err.source, err.key) if x)
+            raise ConfigError(source, key, f"{inner}: {err.message}") from None
+        if not holds:
             return None  # V < 3 sigma_u: not a flight the turbulence model describes
         if self.gust in TURBULENCE:
             opts = {"altitude": sc.path.altitude, **dict(sc.gust_options)}

@@ -24,10 +24,12 @@ Relation = tuple[str, str, tuple[str, ...]]
 @dataclass(frozen=True)
 class Reference:
     """How the independent reference loops (benchmarks/numpy_loop.py, numba_loop.py,
-    numba_f32_loop.py) implement a law: `id` dispatches the Numba kernels, `settings` are the
-    factory keywords they implement, `forms` the forms they implement (None: every form)."""
+    numba_f32_loop.py) implement a law: `id` dispatches the Numba kernels, `gains` are the gain
+    names in the kernels' column order (checked against the law's Gains fields), `settings`
+    the factory keywords they implement, `forms` the forms they implement (None: every form)."""
 
     id: int
+    gains: tuple[str, ...]
     settings: tuple[str, ...] = ()
     forms: tuple[str, ...] | None = None
 
@@ -85,20 +87,20 @@ class LawSpec:
 
 
 LAWS: tuple[LawSpec, ...] = (
-    LawSpec("pd", "PDGains", "PD", reference=Reference(0)),
+    LawSpec("pd", "PDGains", "PD", reference=Reference(0, ("kp", "kd"))),
     LawSpec(
         "pid",
         "PIDGains",
         "PID",
-        reference=Reference(1, ("anti_windup", "tracking_time")),
+        reference=Reference(1, ("kp", "ki", "kd"), ("anti_windup", "tracking_time")),
     ),
     LawSpec(
         "nested_saturation",
         "NestedSaturationGains",
         "Nested saturation",
-        reference=Reference(2, ("feedforward",)),
+        reference=Reference(2, ("k1", "k2", "a1", "a2_margin"), ("feedforward",)),
     ),
-    LawSpec("smc", "SMCGains", "Sliding mode", reference=Reference(3)),
+    LawSpec("smc", "SMCGains", "Sliding mode", reference=Reference(3, ("k1", "beta1"))),
     LawSpec(
         "smc2",
         "SMC2Gains",
@@ -116,7 +118,7 @@ LAWS: tuple[LawSpec, ...] = (
         # super-twisting's beta1 = 1.5 sqrt(C), beta2 = 1.1 C are tied to C, not to each other
         # (beta2 > beta1 is normal there), and it has no differentiator (L unused): free gains
         form_relations={"super_twisting": ()},
-        reference=Reference(4, ("form", "n_sub"), forms=("paper",)),
+        reference=Reference(4, ("k1", "beta1", "beta2", "L"), ("form", "n_sub"), forms=("paper",)),
     ),
     LawSpec(
         "hosm",
@@ -129,13 +131,13 @@ LAWS: tuple[LawSpec, ...] = (
         },
         # Levant-2's L bounds |s'''| = alpha |psi| (hosm.py): it scales with alpha
         relations=(("L", "ratio", ("alpha",)),),
-        reference=Reference(5, ("form", "realization", "n_sub")),
+        reference=Reference(5, ("k1", "alpha", "lam", "L"), ("form", "realization", "n_sub")),
     ),
     LawSpec(
         "adaptive_backstepping",
         "AdaptiveBacksteppingGains",
         "Adaptive backstepping",
-        reference=Reference(6, ("kw_max",)),
+        reference=Reference(6, ("k1", "k2", "gamma"), ("kw_max",)),
     ),
 )
 

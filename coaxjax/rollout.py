@@ -330,7 +330,7 @@ def _make_lane_loop(
     sensing = realism.sensing_stages(
         spec, nominal, dt, vel0, gust_every * dt
     )  # (sensors, estimator) or ()
-    actuation = realism.actuation_stages(spec, nominal, dt)  # (servo, rotor, delay) or ()
+    actuation = realism.actuation_stages(spec, nominal, dt)  # (PWM, servo, rotor, delay) or ()
     metrics_stage = _metrics_stage(scenario, nominal)
     has_mean_wind = any(v != 0.0 for c in cells for v in c.mean_wind)  # static: no cost without
     mean_winds = jnp.asarray([c.mean_wind for c in cells]).T  # (3, K) [m/s], inertial

@@ -44,6 +44,43 @@ def test_references_are_unique_and_implement_real_settings():
         assert spec.reference.forms is None or "form" in spec.reference.settings
 
 
+def test_the_registry_holds_the_papers_laws_as_they_were_listed():
+    """Pinned literals: the seven laws in the paper's order, their labels, the forms shown
+    beside the printed ones and tuning's relations, as the modules listed them by hand."""
+    assert NAMES == ("pd", "pid", "nested_saturation", "smc", "smc2", "hosm",
+                     "adaptive_backstepping")  # fmt: skip
+    assert [s.label for s in LAWS] == ["PD", "PID", "Nested saturation", "Sliding mode",
+                                       "Second-order SM", "High-order SM",
+                                       "Adaptive backstepping"]  # fmt: skip
+    from coaxjax.paper import GENUINE_FORMS
+
+    assert list(GENUINE_FORMS) == ["smc2:super_twisting", "smc2:twisting", "hosm:levant"]
+    assert relations("smc2", "paper") == relations("smc2", "twisting") == (
+        ("beta1", "margin", ("beta2",)), ("L", "ratio", ("beta1", "beta2")))  # fmt: skip
+    assert relations("hosm", "levant") == (("L", "ratio", ("alpha",)),)
+    assert [s.reference.id for s in LAWS] == list(range(7))
+
+
+def test_a_changed_law_source_drops_the_callers_numba_caches(tmp_path):
+    """numba_laws.py is compiled into numba_loop's and numba_f32_loop's cached kernels: a
+    changed numba_laws.py removes their cache files (Numba would not notice), once."""
+    from coaxjax.bench import import_benchmarks
+
+    import_benchmarks()
+    from benchmarks import numba_laws
+
+    names = ("numba_loop.realisation-1.py311.nbi", "numba_f32_loop._block-2.py311.1.nbc",
+             "other.f-3.py311.nbi")  # fmt: skip
+    files = [tmp_path / n for n in names]
+    for f in files:
+        f.write_text("x")
+    (tmp_path / "numba_laws.sha256").write_text("the digest of another version")
+    assert numba_laws.drop_stale_caller_caches(tmp_path)
+    assert [f.exists() for f in files] == [False, False, True]  # only the callers' entries
+    files[0].write_text("x")  # recompiled against this version: kept from now on
+    assert not numba_laws.drop_stale_caller_caches(tmp_path) and files[0].exists()
+
+
 def test_everything_that_lists_laws_reads_the_registry():
     from coaxjax.cli import DESCRIPTION, build_parser
     from coaxjax.paper import GENUINE_FORMS

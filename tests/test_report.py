@@ -1,5 +1,6 @@
 """Generated blocks in Markdown files (coaxjax/report.py) and `--into` of paper and sweep."""
 
+import os
 from pathlib import Path
 
 import pytest
@@ -53,6 +54,40 @@ def test_check_into_refuses_a_file_without_a_block_of_the_run(tmp_path):
         report.check_into(f, "run")
     f.write_text(_block("run/summary.md"))
     assert report.check_into(f, "run") == f
+
+
+def test_nested_or_overlapping_blocks_are_refused(tmp_path):
+    """A block inside another would be lost when the outer one is replaced: refused before a
+    run, whichever run's blocks they are."""
+    f = tmp_path / "doc.md"
+    inner = _block("other/x.md")
+    outer = report.BEGIN.format(name="run/x.md") + "\n" + inner + report.END.format(name="run/x.md")
+    f.write_text(outer + "\n")
+    with pytest.raises(ConfigError, match="overlap"):
+        report.check_into(f, "run")
+
+
+def test_write_into_keeps_line_endings_mode_and_symlink(tmp_path, monkeypatch):
+    """The file is rewritten in place: CRLF stays CRLF, its permission bits stay, a symlink
+    stays a symlink to the rewritten target; a read-only file is refused before a run."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "t.md").write_text("# T\nrow 1\nrow 2\n")
+    target = tmp_path / "doc.md"
+    target.write_bytes(("intro\r\n" + _block("run/t.md")).replace("\n", "\r\n").replace(
+        "\r\r", "\r").encode())  # fmt: skip
+    target.chmod(0o640)
+    link = tmp_path / "link.md"
+    link.symlink_to(target)
+    assert report.write_into(link, run, ["t.md"]) == ["run/t.md"]
+    assert link.is_symlink() and link.resolve() == target.resolve()
+    data = target.read_bytes().decode()
+    assert "**T**\r\nrow 1\r\nrow 2\r\n" in data and "\n" not in data.replace("\r\n", "")
+    assert (target.stat().st_mode & 0o777) == 0o640
+    # a file the user may not write (os.access decides: root may write a 0o440 file)
+    monkeypatch.setattr(report.os, "access", lambda p, mode: mode != os.W_OK)
+    with pytest.raises(ConfigError, match="not writable"):
+        report.check_into(target, "run")
 
 
 @pytest.mark.parametrize("command", ["paper", "sweep"])

@@ -163,23 +163,26 @@ def test_shipped_wind_map_loads():
     assert max(spec.intensities) >= 2.31 and spec.taylor_holds().any(axis=0).all()
 
 
-@pytest.mark.parametrize("airspeed", [0.5, 2.9, 3.0, 6.0])
-@pytest.mark.parametrize("intensity", [0.0, 0.5, 1.0])
-def test_taylor_holds_is_what_check_taylor_refuses(airspeed, intensity):
-    """`taylor_holds` (which decides a grid cell is not flown) is exactly the complement of
-    `check_taylor`'s refusal, at both sides of V = 3 sigma_u (sigma_u = 1.96 sigma_w at 10 ft:
-    2.94 m/s at 0.5)."""
+@pytest.mark.parametrize(
+    "airspeed, intensity, holds",
+    [(0.5, 0.0, True), (2.9, 0.5, False), (3.0, 0.5, True), (5.8, 1.0, False),
+     (6.0, 1.0, True)],
+)  # fmt: skip
+def test_taylor_holds_at_three_sigma_u(airspeed, intensity, holds):
+    """`taylor_holds` (which decides a grid cell is not flown) at both sides of V = 3 sigma_u,
+    sigma_u = 1.96 sigma_w at the 10 ft floor (MIL-F-8785C): 2.94 m/s at sigma_w = 0.5, 5.88
+    at 1.0; check_taylor refuses exactly where it is False; not a turbulence model: True."""
     from coaxjax.gusts import check_taylor, taylor_holds
     from coaxjax.validation import ConfigError
 
     opts = {"airspeed": airspeed, "altitude": 3.048}
-    try:
+    assert taylor_holds("dryden", intensity, **opts) is holds
+    if holds:
         check_taylor("dryden", intensity, "x", "k", **opts)
-        refused = False
-    except ConfigError:
-        refused = True
-    assert taylor_holds("dryden", intensity, **opts) is not refused
-    assert taylor_holds("one_minus_cosine", intensity, **opts)  # not a turbulence model
+    else:
+        with pytest.raises(ConfigError, match="Taylor"):
+            check_taylor("dryden", intensity, "x", "k", **opts)
+    assert taylor_holds("one_minus_cosine", intensity, **opts)
 
 
 def test_a_cell_with_a_bad_setting_is_refused_not_left_unflown():
@@ -192,5 +195,6 @@ def test_a_cell_with_a_bad_setting_is_refused_not_left_unflown():
     assert sc.in_mean_wind(4.0, 0.5, "g.toml", "sweep.mean_winds") is not None  # flown
     assert sc.in_mean_wind(4.0, 1.0, "g.toml", "sweep.mean_winds") is None  # V < 3 sigma_u
     bad = sc.replace(gust_options=(("altitude", -5.0),))
-    with pytest.raises(ConfigError, match="altitude"):
-        bad.in_mean_wind(4.0, 0.5, "g.toml", "sweep.mean_winds")
+    with pytest.raises(ConfigError, match="altitude") as err:
+        bad.in_mean_wind(4.0, 0.5, "g.toml", "sweep.mean_winds[1]")
+    assert (err.value.source, err.value.key) == ("g.toml", "sweep.mean_winds[1]")
