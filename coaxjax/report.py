@@ -49,20 +49,29 @@ def blocks_of(run: str, file: str, markdown: str) -> dict[str, str]:
     return out
 
 
+_FENCE_RE = re.compile(r"^ {0,3}(```|~~~).*?^ {0,3}\1[^\n]*$", re.M | re.S)
+
+
+def _masked(text: str) -> str:
+    """`text` with its fenced code blocks blanked (same length, newlines kept): a marker inside
+    one (an example of the syntax) is not a block."""
+    return _FENCE_RE.sub(lambda m: re.sub(r"[^\n]", " ", m.group(0)), text)
+
+
 def block_names(text: str) -> list[str]:
-    """The names of the blocks in `text`, in order."""
-    return _BEGIN_RE.findall(text)
+    """The names of the blocks in `text`, in order (markers in fenced code blocks are not)."""
+    return _BEGIN_RE.findall(_masked(text))
 
 
 def _spans(text: str) -> list[tuple[int, int, str]]:
     """(start, end, name) of every block of `text`, sorted; ValueError if a block's markers are
     missing, repeated or out of order, or two blocks overlap or nest (a block's text is
     replaced whole, so one inside another would be lost)."""
-    spans = []
+    spans, masked = [], _masked(text)
     for name in block_names(text):
         begin, end = BEGIN.format(name=name), END.format(name=name)
-        i, j = text.find(begin), text.find(end)
-        if i < 0 or j < i or text.count(begin) != 1 or text.count(end) != 1:
+        i, j = masked.find(begin), masked.find(end)
+        if i < 0 or j < i or masked.count(begin) != 1 or masked.count(end) != 1:
             raise ValueError(f"block {name!r}: markers missing, repeated or out of order")
         spans.append((i, j + len(end), name))
     spans.sort()
@@ -76,8 +85,9 @@ def splice(text: str, name: str, content: str) -> str:
     """`text` with block `name` replaced by `content` (in the text's own line ending, LF or
     CRLF); ValueError if its markers are missing, repeated or out of order."""
     begin, end = BEGIN.format(name=name), END.format(name=name)
-    i, j = text.find(begin), text.find(end)
-    if i < 0 or j < i or text.count(begin) != 1 or text.count(end) != 1:
+    masked = _masked(text)  # positions are the text's: the mask keeps the length
+    i, j = masked.find(begin), masked.find(end)
+    if i < 0 or j < i or masked.count(begin) != 1 or masked.count(end) != 1:
         raise ValueError(f"block {name!r}: markers missing, repeated or out of order")
     nl = "\r\n" if "\r\n" in text else "\n"
     body = "\n".join(content.strip("\n").split("\n")).replace("\n", nl)

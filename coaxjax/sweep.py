@@ -162,10 +162,11 @@ class SweepSpec:
         return f"i{i:02d}" if k is None else f"w{k:02d}_i{i:02d}"
 
     def taylor_holds(self) -> np.ndarray:
-        """(mean winds, intensities) bool: the grid cells that are flown."""
-        ok = np.zeros((len(self.mean_winds), len(self.intensities)), bool)
+        """(mean winds, intensities) bool: the grid cells that are flown; a sweep without
+        mean_winds (each intensity in the scenario's wind, every one flown): (1, intensities)."""
+        ok = np.zeros((max(len(self.mean_winds), 1), len(self.intensities)), bool)
         for i, k, _ in self.grid:
-            ok[k, i] = True
+            ok[0 if k is None else k, i] = True
         return ok
 
     def input_files(self) -> tuple[str, ...]:

@@ -56,6 +56,14 @@ def test_check_into_refuses_a_file_without_a_block_of_the_run(tmp_path):
     assert report.check_into(f, "run") == f
 
 
+def test_markers_in_fenced_code_are_examples_not_blocks():
+    example = "```toml\n" + _block("run/x.md", "example") + "```\n"
+    text = "intro\n" + example + _block("run/x.md") + "outro\n"
+    assert report.block_names(text) == ["run/x.md"]  # the fenced one is not a block
+    out = report.splice(text, "run/x.md", "new")
+    assert out == "intro\n" + example + _block("run/x.md", "new") + "outro\n"
+
+
 def test_nested_or_overlapping_blocks_are_refused(tmp_path):
     """A block inside another would be lost when the outer one is replaced: refused before a
     run, whichever run's blocks they are."""

@@ -157,6 +157,11 @@ def test_frozen_fields_are_not_flown_in_still_air(tmp_path):
         assert load_sweep(path).taylor_holds()[0].tolist() == want
 
 
+def test_a_sweep_without_mean_winds_flies_every_intensity():
+    spec = load_sweep("smoke")
+    assert spec.taylor_holds().tolist() == [[True] * len(spec.intensities)]
+
+
 def test_shipped_wind_map_loads():
     spec = load_sweep("wind_map")
     assert len(spec.mean_winds) >= 5 and len(spec.intensities) >= 5
