@@ -494,7 +494,14 @@ def console_main() -> None:
     CLI's runtime defaults (`configure_jax`), then `main` on sys.argv, then exit with its
     status."""
     handle_ctrl_c()
-    configure_jax()
+    try:
+        configure_jax()  # imports JAX: a second or two in which Ctrl-C may arrive
+    except KeyboardInterrupt:
+        words = sys.argv[1:]
+        command = words[0] if words and not words[0].startswith("-") else "start-up"
+        print(f"coaxjax {command}: interrupted before the command started; nothing was written",
+              file=sys.stderr)  # fmt: skip
+        sys.exit(130)
     sys.exit(main())
 
 

@@ -247,6 +247,22 @@ def test_the_console_script_handles_ctrl_c_before_any_heavy_import():
     assert proc.stdout.strip() == "[]", proc.stdout
 
 
+def test_ctrl_c_while_jax_is_imported_exits_130_with_one_line(monkeypatch, capsys):
+    """The console script imports JAX in configure_jax, before main: a Ctrl-C there ends with
+    exit 130 and one line, not a traceback."""
+    from coaxjax import cli
+
+    def interrupted():
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "configure_jax", interrupted)
+    monkeypatch.setattr(cli, "handle_ctrl_c", lambda: None)  # the test process keeps its own
+    with pytest.raises(SystemExit) as exit_:
+        cli.console_main()
+    assert exit_.value.code == 130
+    _one_line(capsys.readouterr().err, "interrupted")
+
+
 def test_a_recorded_ctrl_c_stops_the_waits_and_the_command(tmp_path, capsys):
     """A KeyboardInterrupt raised inside a garbage-collector callback is lost ("Exception
     ignored"); the CLI's handler also records the interrupt, and that alone stops a wait for a
