@@ -26,7 +26,7 @@ from typing import NamedTuple
 
 import jax.numpy as jnp
 
-from coaxjax.loop import Bus, Stage
+from coaxjax.loop import Bus, Stage, frame_steps
 
 
 def lag_coefficient(tau, dt: float):
@@ -89,29 +89,16 @@ def pwm_update(held, cmd, frame, deadband):
     return jnp.where(frame & moved, cmd, held)
 
 
-def pwm_frame_steps(rate_hz: float, dt: float) -> int:
-    """Control periods per PWM frame, round(1 / (rate dt)); ValueError when that frame rate
-    is more than 1 % away from `rate_hz` (the frame must be a whole number of periods)."""
-    m = max(1, round(1.0 / (rate_hz * dt)))
-    if abs(1.0 / (m * dt) - rate_hz) > 0.01 * rate_hz:
-        near = sorted({1.0 / (k * dt) for k in (max(1, m - 1), m, m + 1)}, reverse=True)
-        raise ValueError(
-            f"{rate_hz:g} Hz is not a whole number of {dt:g} s control periods (within 1 %); "
-            f"nearest frame rates: {', '.join(f'{r:.4g}' for r in near)} Hz"
-        )
-    return m
-
-
 def make_pwm(rate_hz: float, deadband_us: float, pulse_span_us: float, limit, dt: float):
     """PWM-command stage before the servo: the torque command as the servo receives it.
 
-    rate_hz: PWM frame rate [Hz] (`pwm_frame_steps`); deadband_us: the servo's dead band width
+    rate_hz: PWM frame rate [Hz] (`loop.frame_steps`); deadband_us: the servo's dead band width
     [us]; pulse_span_us: pulse-width change for the full travel [us]; limit: (2,) torque limits
     [N m] (full deflection). Reads k, torque (3, N) (its roll/pitch rows are the command);
     writes torque with those rows replaced by the held pulse. The first frame starts at k = 0
     (frames every m periods, in the burn-in too); until the first frame the servo holds the
     trim pulse (zero torque)."""
-    m = pwm_frame_steps(rate_hz, dt)
+    m = frame_steps(rate_hz, dt)
     band = (2.0 * deadband_us / pulse_span_us) * jnp.asarray(limit)[:, None]
 
     def init(gains, key, intensity):

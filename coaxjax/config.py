@@ -16,7 +16,6 @@ from typing import Any
 
 from coaxjax import guidance, realism
 from coaxjax import wind as wind_mod
-from coaxjax.actuators import pwm_frame_steps
 from coaxjax.controllers import CONTROLLERS, check_settings
 from coaxjax.gusts import (
     OPTIONS,
@@ -28,6 +27,7 @@ from coaxjax.gusts import (
     taylor_holds,
     turbulence_report,
 )
+from coaxjax.loop import frame_steps
 from coaxjax.resources import REPO_ROOT, resolve_path
 from coaxjax.validation import (
     ConfigError,
@@ -563,11 +563,16 @@ def scenario_from_dict(data: Mapping[str, Any], source: Any) -> Scenario:
         raise ConfigError(source, "estimator.gyro_cutoff", f"{fields['loop'].gyro_cutoff:g} Hz "
                           f"is at or above the control rate's Nyquist frequency {nyquist:g} Hz: "
                           "0 (no low-pass) or a cutoff below it")  # fmt: skip
-    if fields["loop"].pwm_rate:  # a frame is a whole number of control periods
+    loop, ctrl_dt = fields["loop"], fields.get("control_dt", Scenario.control_dt)
+    frames = [("actuators.pwm_rate", loop.pwm_rate)]
+    if loop.estimator == "mahony":
+        frames.append(("position.rate", loop.position_rate))
+    for key, rate in frames:  # a frame is a whole number of control periods
         try:
-            pwm_frame_steps(fields["loop"].pwm_rate, fields.get("control_dt", Scenario.control_dt))
+            if rate:
+                frame_steps(rate, ctrl_dt)
         except ValueError as err:
-            raise ConfigError(source, "actuators.pwm_rate", str(err)) from None
+            raise ConfigError(source, key, str(err)) from None
     scenario = default_scenario().replace(**fields)
     if noise_file is not None:
         scenario = scenario.replace(gust_noise_file=check_noise_file(scenario, noise_file, source))

@@ -108,3 +108,90 @@ def make_gyro_lowpass(cutoff_hz: float, dt: float) -> Stage:
         return bus | {"meas": meas}, LowpassState(jnp.stack([z0, z1]))
 
     return Stage(init, step)
+
+
+class MahonyState(NamedTuple):
+    q: jnp.ndarray  # (4,) attitude quaternion (w, x, y, z), body to inertial (z up)
+    bias: jnp.ndarray  # (3,) gyro bias correction [rad/s], added to the gyro (PX4's sign)
+
+
+def quaternion_euler(q) -> tuple[jnp.ndarray, jnp.ndarray, jnp.ndarray]:
+    """(roll, pitch, yaw) [rad] of a unit quaternion (w, x, y, z) (leaves (*lanes)), ZYX as
+    the plant's Euler angles (dynamics.py). atan2(y, x) with x > 0 written as atan(y / x)
+    (fastmath.atan vectorises): exact for |roll| < 90 deg, which the failure test enforces;
+    pitch = asin(s) as atan(s / sqrt(1 - s^2))."""
+    w, x, y, z = q
+    roll = fastmath.atan(2.0 * (w * x + y * z) / (1.0 - 2.0 * (x * x + y * y)))
+    s = jnp.clip(2.0 * (w * y - z * x), -1.0, 1.0)
+    pitch = fastmath.atan(s / jnp.sqrt(jnp.maximum(1.0 - s * s, 1e-12)))
+    yaw = jnp.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def rotate_to_body(q, v) -> jnp.ndarray:
+    """R(q)^T v (3, *lanes): an inertial vector in body axes (R(q) body to inertial)."""
+    w, x, y, z = q
+    r = (
+        (1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)),
+        (2 * (x * y - w * z), 1 - 2 * (x * x + z * z), 2 * (y * z + w * x)),
+        (2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)),
+    )  # rows of R^T
+    return jnp.stack([r[i][0] * v[0] + r[i][1] * v[1] + r[i][2] * v[2] for i in range(3)])
+
+
+def mahony_update(s: MahonyState, gyro, accel, acc_lin, yaw_meas, gains, dt: float):
+    """One step of the nonlinear complementary filter on SO(3) with the gyro-bias integral
+    (Mahony, Hamel and Pflimlin, IEEE TAC 53(5) 2008, the explicit complementary filter), in
+    PX4's attitude_estimator_q form: with k = R^T e_z (up in body axes) and the accelerometer's
+    direction once the known linear acceleration is removed, m = (f - R^T a) / |f - R^T a|,
+      corr = w_acc (m x k) + w_hdg wrap(psi_meas - psi) k           (gravity, heading)
+      bias += w_bias corr dt, clipped to +-bias_max;  rates = gyro + bias
+      q += 1/2 q (x) (0, corr + rates) dt, normalised.
+    gyro (3, *lanes) [rad/s], accel (3, *lanes) specific force [m/s^2], acc_lin (3, *lanes)
+    inertial linear acceleration [m/s^2], yaw_meas (*lanes) [rad]; gains (w_acc, w_hdg,
+    w_bias, bias_max). Returns (state, rates)."""
+    w_acc, w_hdg, w_bias, bias_max = gains
+    q = s.q
+    k = rotate_to_body(q, jnp.stack([jnp.zeros_like(q[0]), jnp.zeros_like(q[0]),
+                                     jnp.ones_like(q[0])]))  # fmt: skip
+    m = accel - rotate_to_body(q, acc_lin)
+    m = m / jnp.sqrt(jnp.sum(m * m, axis=0))
+    corr = w_acc * jnp.stack([m[1] * k[2] - m[2] * k[1], m[2] * k[0] - m[0] * k[2],
+                              m[0] * k[1] - m[1] * k[0]])  # fmt: skip
+    yaw = quaternion_euler(q)[2]
+    err = jnp.remainder(yaw_meas - yaw + math.pi, 2.0 * math.pi) - math.pi
+    corr = corr + w_hdg * err * k
+    bias = jnp.clip(s.bias + w_bias * corr * dt, -bias_max, bias_max)
+    rates = gyro + bias
+    o = corr + rates
+    w, x, y, z = q
+    dq = 0.5 * jnp.stack([
+        -x * o[0] - y * o[1] - z * o[2],
+        w * o[0] + y * o[2] - z * o[1],
+        w * o[1] - x * o[2] + z * o[0],
+        w * o[2] + x * o[1] - y * o[0],
+    ])  # fmt: skip
+    q = q + dt * dq
+    q = q / jnp.sqrt(jnp.sum(q * q, axis=0))
+    return MahonyState(q, bias), rates
+
+
+def make_mahony(w_acc: float, w_heading: float, w_bias: float, bias_max: float, dt: float):
+    """Mahony's filter stage (`mahony_update`), starting level with zero bias (the burn-in is
+    its start-up: the bias integral runs from the burn-in's first step). Reads gyro (2, N),
+    gyro_r (N,), accel (3, N), acc_meas (3, N), yaw_meas (N,); writes meas: the estimate's
+    roll and pitch and the bias-corrected body rates p, q (what PX4 feeds its rate loops)."""
+    gains = (w_acc, w_heading, w_bias, bias_max)
+
+    def init(gains_, key, intensity):
+        return MahonyState(jnp.array([1.0, 0.0, 0.0, 0.0]), jnp.zeros(3))
+
+    def step(bus: Bus, s: MahonyState):
+        gyro = jnp.concatenate([bus["gyro"], bus["gyro_r"][None]])
+        s, rates = mahony_update(s, gyro, bus["accel"], bus["acc_meas"], bus["yaw_meas"],
+                                 gains, dt)  # fmt: skip
+        roll, pitch, _ = quaternion_euler(s.q)
+        angle = fastmath.materialize(jnp.stack([roll, pitch]))
+        return bus | {"meas": AxisMeasurement(angle=angle, rate=rates[0:2])}, s
+
+    return Stage(init, step)

@@ -39,6 +39,20 @@ class Stage(NamedTuple):
     block: Callable[[Any], Any] | None = None
 
 
+def frame_steps(rate_hz: float, dt: float) -> int:
+    """Control periods per frame of a device updated at `rate_hz` (a PWM frame, a position
+    fix): round(1 / (rate dt)); ValueError when that frame rate is more than 1 % away from
+    `rate_hz` (a frame must be a whole number of control periods), naming the nearest ones."""
+    m = max(1, round(1.0 / (rate_hz * dt)))
+    if abs(1.0 / (m * dt) - rate_hz) > 0.01 * rate_hz:
+        near = sorted({1.0 / (k * dt) for k in (max(1, m - 1), m, m + 1)}, reverse=True)
+        raise ValueError(
+            f"{rate_hz:g} Hz is not a whole number of {dt:g} s control periods (within 1 %); "
+            f"nearest frame rates: {', '.join(f'{r:.4g}' for r in near)} Hz"
+        )
+    return m
+
+
 def stateless(step: Callable[[Bus], Bus]) -> Stage:
     """A stage without state from `step(bus) -> bus` (its state is the empty tuple)."""
     return Stage(lambda gains, key, intensity: (), lambda bus, state: (step(bus), state))

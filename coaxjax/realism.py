@@ -52,8 +52,14 @@ import jax.numpy as jnp
 
 from coaxjax.actuators import make_pwm, make_rotor_lag, make_servo
 from coaxjax.delay import make_delay
-from coaxjax.estimators import make_complementary_filter, make_gyro_lowpass
-from coaxjax.sensors import ImuParams, make_imu
+from coaxjax.estimators import make_complementary_filter, make_gyro_lowpass, make_mahony
+from coaxjax.sensors import (
+    ImuParams,
+    PositionParams,
+    make_imu,
+    make_position_sensor,
+    make_yaw_gyro,
+)
 from coaxjax.validation import (
     ConfigError,
     as_bool,
@@ -67,7 +73,7 @@ from coaxjax.validation import (
 MAX_DELAY_STEPS = 1000  # 1 s at the 1 ms control period: any delay beyond fails the loop
 
 PRESETS = ("ideal", "realistic")
-ESTIMATORS = ("truth", "complementary")
+ESTIMATORS = ("truth", "complementary", "mahony")
 PARAMS_STREAM = 0x9A4A05  # fold_in tag of the per-realisation loop-parameter draws
 
 
@@ -95,6 +101,15 @@ class LoopSpec:
     gyro_calibration_time: float = 0.0  # s of gyro averaged at rest before the run (0: none)
     estimator: str = "truth"
     time_constant: float = 0.5  # s, complementary-filter crossover
+    w_acc: float = 0.2  # rad/s, Mahony: accelerometer correction weight (PX4 ATT_W_ACC)
+    w_heading: float = 0.1  # rad/s, Mahony: external heading weight (PX4 ATT_W_EXT_HDG)
+    w_gyro_bias: float = 0.1  # 1/s, Mahony: bias integral weight (PX4 ATT_W_GYRO_BIAS)
+    bias_max: float = 0.05  # rad/s, Mahony: bias estimate limit (PX4 ATT_BIAS_MAX)
+    position_rate: float = 100.0  # Hz of position fixes (motion capture)
+    position_noise: float = 5e-4  # m per axis per fix, 1 sigma
+    position_yaw_noise: float = 1.7e-3  # rad per fix, 1 sigma (0.1 deg)
+    position_latency: int = 1  # fixes between a fix and its arrival
+    accel_cutoff: float = 5.0  # Hz, low-pass of the differenced velocity
     gyro_cutoff: float = 0.0  # Hz, the rate low-pass before the laws (0: none)
     delay_steps: int = 0  # control periods
     spreads: tuple[tuple[str, float], ...] = ()
@@ -105,6 +120,10 @@ class LoopSpec:
 
     def imu(self) -> ImuParams:
         return ImuParams(*(getattr(self, f) for f in ImuParams._fields))
+
+    def position(self) -> PositionParams:
+        return PositionParams(self.position_rate, self.position_noise, self.position_yaw_noise,
+                              self.position_latency, self.accel_cutoff)  # fmt: skip
 
     def to_dict(self) -> dict[str, Any]:
         d = dataclasses.asdict(self)
@@ -149,11 +168,16 @@ def spread_draw(spec: LoopSpec):
     return draw
 
 
-def sensing_stages(spec: LoopSpec, nominal, dt: float, velocity0, block_dt: float) -> tuple:
-    """(sensors, estimator) stages, or () when the controller sees the true state.
+def sensing_stages(
+    spec: LoopSpec, nominal, dt: float, velocity0, block_dt: float, position0=None
+) -> tuple:
+    """(sensors, estimator) stages, or () when the controller sees the true state: the IMU
+    and the complementary filter, or for `mahony` the IMU with its yaw-rate axis, the position
+    system (motion capture) and Mahony's filter; then the rate low-pass if set.
 
-    nominal: VehicleParams (g); velocity0: (3,) initial velocity [m/s]; block_dt: the gust
-    period [s], at which the IMU's bias random walks advance."""
+    nominal: VehicleParams (g); velocity0, position0: (3,) initial velocity [m/s] and position
+    [m] (None: the origin); block_dt: the gust period [s], at which the IMU's bias random
+    walks advance."""
     if not spec.sensors:
         if spec.estimator != "truth":
             raise ValueError("an estimator needs sensors (sensors = true)")
@@ -162,7 +186,16 @@ def sensing_stages(spec: LoopSpec, nominal, dt: float, velocity0, block_dt: floa
     imu = make_imu(spec.imu(), dt, nominal.g, velocity0, block_dt, draw)
     if spec.estimator == "truth":
         raise ValueError("sensors need an estimator (estimator = 'complementary')")
-    stages = (imu, make_complementary_filter(spec.time_constant, dt, draw))
+    if spec.estimator == "mahony":
+        p0 = jnp.zeros(3) if position0 is None else position0
+        stages = (
+            imu,
+            make_yaw_gyro(spec.imu(), dt, block_dt, draw),
+            make_position_sensor(spec.position(), dt, p0, velocity0),
+            make_mahony(spec.w_acc, spec.w_heading, spec.w_gyro_bias, spec.bias_max, dt),
+        )
+    else:
+        stages = (imu, make_complementary_filter(spec.time_constant, dt, draw))
     return stages + ((make_gyro_lowpass(spec.gyro_cutoff, dt),) if spec.gyro_cutoff else ())
 
 
@@ -195,7 +228,11 @@ TABLES = {
     },
     "sensors": {"enabled": "sensors", **{f: f for f in ImuParams._fields}},
     "estimator": {"kind": "estimator", "time_constant": "time_constant",
-                  "gyro_cutoff": "gyro_cutoff"},
+                  "gyro_cutoff": "gyro_cutoff", "w_acc": "w_acc", "w_heading": "w_heading",
+                  "w_gyro_bias": "w_gyro_bias", "bias_max": "bias_max"},
+    "position": {"rate": "position_rate", "noise": "position_noise",
+                 "yaw_noise": "position_yaw_noise", "latency": "position_latency",
+                 "accel_cutoff": "accel_cutoff"},
     "delay": {"steps": "delay_steps"},
 }  # fmt: skip
 # ImuParams fields that may be 0 (a noise-free or bias-free sensor); the rest must be > 0
@@ -229,7 +266,18 @@ def loop_from_dict(data, source: Any) -> LoopSpec:
             elif key == "steps":
                 fields[field] = as_int(value, source, where, minimum=0, maximum=MAX_DELAY_STEPS,
                                        why="control periods of transport delay")  # fmt: skip
-            elif field in _NONNEGATIVE or field in ("gyro_cutoff", "pwm_rate", "servo_deadband"):
+            elif field == "position_latency":
+                fields[field] = as_int(value, source, where, minimum=0, maximum=100,
+                                       why="position fixes in flight")  # fmt: skip
+            elif field in _NONNEGATIVE or field in (
+                "gyro_cutoff",
+                "pwm_rate",
+                "servo_deadband",
+                "position_noise",
+                "position_yaw_noise",
+                "w_heading",
+                "w_gyro_bias",
+            ):
                 fields[field] = as_float(value, source, where, nonnegative=True)
             else:
                 fields[field] = as_float(value, source, where, positive=True)
@@ -238,8 +286,13 @@ def loop_from_dict(data, source: Any) -> LoopSpec:
         key = "estimator.kind" if spec.sensors else "sensors.enabled"
         raise ConfigError(
             source, key, "sensors and an estimator go together: sensors.enabled = true needs "
-            "estimator.kind = 'complementary', and 'truth' needs sensors.enabled = false",
+            "estimator.kind = 'complementary' or 'mahony', and 'truth' needs sensors.enabled "
+            "= false",
         )  # fmt: skip
+    if spec.accel_cutoff >= 0.5 * spec.position_rate:
+        nyquist = 0.5 * spec.position_rate
+        raise ConfigError(source, "position.accel_cutoff", f"{spec.accel_cutoff:g} Hz is at or "
+                          f"above the fixes' Nyquist frequency {nyquist:g} Hz")  # fmt: skip
     if spec.gyro_cutoff and not spec.sensors:
         raise ConfigError(source, "estimator.gyro_cutoff", "filters the gyro's rates: it needs "
                           "sensors.enabled = true (the true state has no gyro noise)")  # fmt: skip

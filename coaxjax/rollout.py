@@ -325,10 +325,11 @@ def _make_lane_loop(
     lanes_step = lambda f: jax.vmap(f, in_axes=-1, out_axes=-1)  # noqa: E731
     gust_step = gust_model.step if gust_model.lane_minor else lanes_step(gust_model.step)
     guidance_stage = _guidance_stage(scenario)
-    _, vel0, _ = guidance.path_derivatives(guidance.make_path(scenario.path), jnp.zeros(()))
+    pos0, vel0, _ = guidance.path_derivatives(guidance.make_path(scenario.path), jnp.zeros(()))
     spec = scenario.loop or realism.LoopSpec()  # None: the ideal loop
+    start = pos0 - scenario.n_burn_steps * dt * vel0  # where the burn-in starts (x0 below)
     sensing = realism.sensing_stages(
-        spec, nominal, dt, vel0, gust_every * dt
+        spec, nominal, dt, vel0, gust_every * dt, start
     )  # (sensors, estimator) or ()
     actuation = realism.actuation_stages(spec, nominal, dt)  # (PWM, servo, rotor, delay) or ()
     metrics_stage = _metrics_stage(scenario, nominal)

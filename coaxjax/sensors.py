@@ -35,8 +35,9 @@ import jax
 import jax.numpy as jnp
 
 from coaxjax import fastmath
+from coaxjax.estimators import butterworth2
 from coaxjax.gusts.noise import box_muller_at, box_muller_at_words, key_words
-from coaxjax.loop import Bus, Stage
+from coaxjax.loop import Bus, Stage, frame_steps
 
 SENSOR_STREAM = 0x5E4501  # fold_in tag of the sensor noise stream (never a realisation index)
 CALIBRATION_STREAM = 0xCA1  # fold_in tag (of the sensor key) of the calibration residual
@@ -166,3 +167,120 @@ def make_imu(
         return s._replace(bias=bias, walk_step=s.walk_step + 1, accel_offset=offset)
 
     return Stage(init, step, block)
+
+
+YAW_GYRO_STREAM = 0x7A3  # fold_in tag (of the sensor key) of the yaw-rate gyro axis
+POSITION_STREAM = 0x9051  # fold_in tag (of the realisation key) of the position system
+
+
+class YawGyroState(NamedTuple):
+    key_white: Any  # () typed key of the white noise
+    key_walk: Any  # () typed key of the bias random walk
+    walk_step: jnp.ndarray  # () int32
+    bias: jnp.ndarray  # () rad/s
+    scales: jnp.ndarray  # (2,) per-sample sigmas: white noise, walk step
+
+
+def make_yaw_gyro(params: ImuParams, dt: float, block_dt: float, draw=None) -> Stage:
+    """The IMU's third gyro axis (yaw rate r), for the estimators that integrate the full
+    attitude (`estimators.make_mahony`): the same noise model and settings as the roll and
+    pitch axes (`make_imu`), drawn from a stream of its own, fold_in(sensor key,
+    YAW_GYRO_STREAM), so that adding it changes no other draw. Reads k, x; writes gyro_r (N,)
+    [rad/s]. An at-rest calibration (`gyro_calibration_time`) leaves the same residual."""
+    white = 1.0 / math.sqrt(dt)
+    walk = math.sqrt(block_dt)
+
+    def init(gains, key, intensity):
+        ykey = jax.random.fold_in(jax.random.fold_in(key, SENSOR_STREAM), YAW_GYRO_STREAM)
+        k_on, k_white, k_walk = jax.random.split(ykey, 3)
+        p = params if draw is None else params._replace(**{
+            n: draw(key, n, getattr(params, n))
+            for n in ("gyro_noise_density", "gyro_random_walk", "gyro_turn_on_bias")
+        })  # fmt: skip
+        z = jax.random.normal(k_on, ())
+        sigma_on = calibration_residual(p) if params.gyro_calibration_time > 0.0 else (
+            p.gyro_turn_on_bias)  # fmt: skip
+        scales = jnp.stack([p.gyro_noise_density * white, p.gyro_random_walk * walk])
+        return YawGyroState(k_white, k_walk, jnp.zeros((), jnp.int32), sigma_on * z, scales)
+
+    def step(bus: Bus, s: YawGyroState):
+        n = box_muller_at(s.key_white, bus["k"], 1, bus["x"].dtype)[0]
+        return bus | {"gyro_r": bus["x"][11] + s.bias + s.scales[0] * n}, s
+
+    def block(s: YawGyroState) -> YawGyroState:
+        m = box_muller_at(s.key_walk, s.walk_step, 1, s.bias.dtype)[0]
+        return s._replace(bias=s.bias + s.scales[1] * m, walk_step=s.walk_step + 1)
+
+    return Stage(init, step, block)
+
+
+class PositionParams(NamedTuple):
+    """A motion-capture-class position system (docs/closed_loop.md, "The realistic loop")."""
+
+    rate: float  # Hz of position fixes
+    noise: float  # m, 1 sigma per axis per fix
+    yaw_noise: float  # rad, 1 sigma of the heading per fix
+    latency: int  # fixes between a fix and its arrival (0: at once)
+    accel_cutoff: float  # Hz, low-pass of the differenced velocity (the linear acceleration)
+
+
+class PositionState(NamedTuple):
+    key: Any  # () typed key of the fix noise
+    last: jnp.ndarray  # (6,) the last fix's position [m] and velocity [m/s]
+    lowpass: jnp.ndarray  # (2, 3) transposed direct form II states of the acceleration filter
+    fifo: jnp.ndarray  # (latency + 1, 10) fixes in flight: position, velocity, yaw, accel
+
+
+def make_position_sensor(p: PositionParams, dt: float, position0, velocity0) -> Stage:
+    """Position, velocity, heading and linear acceleration as a motion-capture system gives
+    them to the autopilot: a fix every m = `frame_steps(rate)` control periods (k = 0, m, ...)
+    of the true position plus white noise (sigma `noise` per axis) and the true yaw plus white
+    noise (`yaw_noise`); the velocity is the difference of successive fixes over the fix period
+    T (what a motion-capture stream or a position estimator without a model gives), the linear
+    acceleration the difference of successive velocities through a second-order Butterworth
+    low-pass at `accel_cutoff` run at the fix rate (the differenced noise rises as f^4:
+    without the filter it would swamp the accelerometer's tilt); each fix arrives `latency`
+    fixes later and is held until the next one (zero-order hold). position0, velocity0: (3,)
+    the start [m, m/s], the filter's history (the vehicle starts on its path at that speed).
+    Noise from its own stream, fold_in(key, POSITION_STREAM), counter k.
+
+    Reads k, x; writes pos_meas (3, N) [m], vel_meas (3, N) [m/s], yaw_meas (N,) [rad],
+    acc_meas (3, N) [m/s^2, inertial]."""
+    m = frame_steps(p.rate, dt)
+    period = m * dt
+    (b0, b1, b2), (_, a1, a2) = butterworth2(p.accel_cutoff, period)
+    p0, v0 = jnp.asarray(position0), jnp.asarray(velocity0)
+
+    def init(gains, key, intensity):
+        start = jnp.concatenate([p0, v0, jnp.zeros(4)]).astype(jnp.zeros(()).dtype)
+        return PositionState(
+            jax.random.fold_in(key, POSITION_STREAM),
+            start[0:6],
+            jnp.zeros((2, 3), start.dtype),
+            jnp.broadcast_to(start, (p.latency + 1, 10)),
+        )
+
+    def step(bus: Bus, s: PositionState):
+        x = bus["x"]
+        n = box_muller_at(s.key, bus["k"], 4, x.dtype)  # (4, N): position x, y, z, heading
+        pos = x[0:3] + p.noise * n[0:3]
+        vel = (pos - s.last[0:3]) / period
+        acc_raw = (vel - s.last[3:6]) / period
+        acc = b0 * acc_raw + s.lowpass[0]  # transposed direct form II, as the gyro low-pass
+        z0 = b1 * acc_raw - a1 * acc + s.lowpass[1]
+        z1 = b2 * acc_raw - a2 * acc
+        fix = jnp.concatenate([pos, vel, (x[8] + p.yaw_noise * n[3])[None], acc])
+        frame = jnp.remainder(bus["k"], m) == 0
+        fifo = jnp.where(frame, jnp.concatenate([s.fifo[1:], fix[None]]), s.fifo)
+        out = fifo[0]  # the fix `latency` fixes old (the newest when latency = 0)
+        s = PositionState(
+            s.key,
+            jnp.where(frame, jnp.concatenate([pos, vel]), s.last),
+            jnp.where(frame, jnp.stack([z0, z1]), s.lowpass),
+            fifo,
+        )
+        meas = {"pos_meas": out[0:3], "vel_meas": out[3:6], "yaw_meas": out[6],
+                "acc_meas": out[7:10]}  # fmt: skip
+        return bus | meas, s
+
+    return Stage(init, step)

@@ -19,7 +19,6 @@ from coaxjax.actuators import (
     lag_coefficient,
     make_pwm,
     make_servo,
-    pwm_frame_steps,
     rotor_update,
     servo_update,
 )
@@ -34,6 +33,7 @@ from coaxjax.estimators import (
     make_gyro_lowpass,
 )
 from coaxjax.gusts.noise import box_muller_at, box_muller_at_words, key_words
+from coaxjax.loop import frame_steps
 from coaxjax.rollout import make_batch_rollout, make_rollout, realisation_keys
 from coaxjax.sensors import ImuParams, make_imu, specific_force
 
@@ -111,7 +111,7 @@ def test_servo_rate_and_position_limits_are_exact():
 def test_pwm_holds_each_frames_command_until_the_next(rate, m):
     """A ramp command through the PWM stage: the servo's pulse is the command of the last
     frame start (k = 0, m, 2m, ...), held in between (zero-order hold), bit for bit."""
-    assert pwm_frame_steps(rate, DT) == m
+    assert frame_steps(rate, DT) == m
     limit = jnp.array([0.077, 0.077])
     pwm = make_pwm(rate, 0.0, 1000.0, limit, DT)
     held = _lanes_init(pwm, jax.random.split(jax.random.key(0), 1))
@@ -142,7 +142,7 @@ def test_pwm_dead_band_ignores_changes_within_its_width():
         got.append(float(bus["torque"][0, 0]))
     assert got == [0.0, *[float(np.float32(0.0018))] * 4]
     with pytest.raises(ValueError, match="nearest frame rates: 1000, 500, 333.3"):
-        pwm_frame_steps(400.0, DT)
+        frame_steps(400.0, DT)
 
 
 def test_pwm_on_the_realistic_loop_holds_the_servo_input(realistic):
@@ -607,6 +607,24 @@ def test_spreads_draw_per_realisation_the_same_for_every_controller():
             {"scenario": {"loop": "realistic"}, "actuators": {"servo_deadband": -1.0}},
             "actuators.servo_deadband",
         ),
+        (
+            {
+                "scenario": {"loop": "realistic"},
+                "estimator": {"kind": "mahony"},
+                "position": {"rate": 400.0},
+            },
+            "position.rate",
+        ),  # not a whole number of periods
+        (
+            {
+                "scenario": {"loop": "realistic"},
+                "estimator": {"kind": "mahony"},
+                "position": {"accel_cutoff": 50.0},
+            },
+            "position.accel_cutoff",
+        ),  # at Nyquist
+        ({"scenario": {"loop": "realistic"}, "position": {"latency": -1}}, "position.latency"),
+        ({"scenario": {"loop": "realistic"}, "position": {"fix_rate": 1}}, "position.fix_rate"),
     ],
 )
 def test_bad_loop_tables_name_the_key(tables, key):
@@ -624,3 +642,108 @@ def test_paper_realistic_scenario_is_the_realistic_preset():
     paper = load_scenario("paper")
     assert sc.replace(loop=paper.loop, name=paper.name, description=paper.description,
                       source=paper.source) == paper  # fmt: skip
+
+
+# ------------------------------------------------------------ Mahony's filter and mocap
+
+
+def _mahony_run(gyro, accel, acc_lin, gains, n, dt):
+    """n steps of mahony_update on constant inputs (one lane), from level with zero bias."""
+    from coaxjax.estimators import MahonyState, mahony_update
+
+    s0 = MahonyState(jnp.array([1.0, 0.0, 0.0, 0.0])[:, None], jnp.zeros((3, 1)))
+    args = [jnp.asarray(v, jnp.float32)[:, None] for v in (gyro, accel, acc_lin)]
+
+    def body(s, _):
+        s, rates = mahony_update(s, *args, jnp.zeros(1), gains, dt)
+        return s, None
+
+    s, _ = jax.lax.scan(body, s0, None, length=n)
+    return s
+
+
+def test_mahony_estimates_a_constant_gyro_bias_at_rest():
+    """At rest, level, with a constant gyro bias b on every axis: the bias integral converges
+    to -b (PX4's sign: rates = gyro + bias) and the attitude stays level. Gains with
+    k_I = w_acc w_bias = 1 / s^2, k_P = 2 / s (critically damped, settles in about 6 s; the
+    yaw axis the same through the heading measurement)."""
+    from coaxjax.estimators import quaternion_euler
+
+    b = np.array([0.01, -0.02, 0.015])
+    # heading weight 2 / s too: the yaw-rate bias is observable through the heading only
+    s = _mahony_run(b, [0.0, 0.0, 9.81], [0.0, 0.0, 0.0], (2.0, 2.0, 0.5, 0.05), 6000, 5e-3)
+    np.testing.assert_allclose(np.asarray(s.bias[:, 0]), -b, rtol=1e-3, atol=1e-5)
+    roll, pitch, _ = quaternion_euler(s.q)
+    assert abs(float(roll[0])) < 1e-5 and abs(float(pitch[0])) < 1e-5
+
+
+@pytest.mark.parametrize("known", [True, False])
+def test_mahony_removes_the_known_linear_acceleration(known):
+    """Level flight accelerating at a = 1 m/s^2 along x: the accelerometer reads
+    f = (a, 0, g). Given the linear acceleration the estimate stays level; without it, it
+    settles at the tilt the accelerometer suggests, pitch = -atan(a / g) (what the
+    complementary filter reads, `accel_tilt`)."""
+    from coaxjax.estimators import quaternion_euler
+
+    f = [1.0, 0.0, 9.81]
+    s = _mahony_run([0.0, 0.0, 0.0], f, [1.0, 0.0, 0.0] if known else [0.0, 0.0, 0.0],
+                    (2.0, 0.1, 0.0, 0.05), 4000, 5e-3)  # fmt: skip
+    _, pitch, _ = quaternion_euler(s.q)
+    want = 0.0 if known else float(accel_tilt(jnp.asarray(f)[:, None])[1, 0])
+    assert want == pytest.approx(0.0 if known else -np.arctan(1.0 / 9.81), rel=1e-4, abs=1e-7)
+    assert float(pitch[0]) == pytest.approx(want, rel=1e-3, abs=1e-5)
+
+
+def test_position_fixes_are_held_delayed_and_differenced():
+    """Without noise, on a truth moving at constant acceleration: a fix every m periods held
+    until the next, arriving `latency` fixes late; the velocity is the difference of fixes
+    over the fix period, the acceleration that of velocities through the low-pass, which
+    settles to the true acceleration."""
+    from coaxjax.sensors import PositionParams, make_position_sensor
+
+    m, latency, acc = 10, 1, 0.5
+    p = PositionParams(100.0, 0.0, 0.0, latency, 5.0)
+    stage = make_position_sensor(p, DT, np.zeros(3), np.zeros(3))
+    s = _lanes_init(stage, jax.random.split(jax.random.key(0), 1))
+    out = []
+    for k in range(400):
+        t = k * DT
+        x = jnp.zeros((12, 1)).at[0, 0].set(0.5 * acc * t * t).at[3, 0].set(acc * t)
+        bus, s = stage.step({"k": jnp.int32(k), "x": x}, s)
+        out.append([float(bus["pos_meas"][0, 0]), float(bus["vel_meas"][0, 0]),
+                    float(bus["acc_meas"][0, 0])])  # fmt: skip
+    out = np.array(out)
+    k = np.arange(400)
+    fix_k = (k // m - latency) * m  # the fix that has arrived: taken `latency` fixes earlier
+    seen = fix_k >= 0
+    np.testing.assert_allclose(out[seen, 0], 0.5 * acc * (fix_k[seen] * DT) ** 2, rtol=1e-5)
+    T = m * DT
+    later = fix_k >= m  # a velocity needs two fixes: (p(t) - p(t - T)) / T = a (t - T / 2)
+    np.testing.assert_allclose(out[later, 1], acc * (fix_k[later] * DT - T / 2), rtol=1e-4)
+    assert out[-1, 2] == pytest.approx(acc, rel=1e-3)  # the low-pass has settled
+
+
+def test_mahony_loop_flies_and_its_streams_leave_the_imu_alone(realistic):
+    """kind = mahony on the realistic loop: the IMU's roll/pitch gyro and accelerometer draws
+    are those of the complementary loop bit for bit (the yaw axis and the position system have
+    streams of their own), the metrics are finite, and the estimate is not the truth."""
+    sc = realistic.replace(loop=dataclasses.replace(realistic.loop, estimator="mahony"))
+    key = realisation_keys(0, 0, np.arange(1))[0]
+    g = ctl.default_gains("pid")
+    mah = jax.jit(make_rollout(sc, "pid", record_every=1))(g, key, LIGHT).trajectory
+    assert np.all(np.isfinite(mah.meas_angle)) and np.all(np.isfinite(mah.state))
+    assert not np.allclose(mah.meas_angle, mah.state[:, 6:8])
+    # the IMU's draws: the sensing chains of both loops, stepped on the same state
+    from coaxjax.loop import chain
+
+    keys = realisation_keys(0, 0, np.arange(3))
+    x = jnp.zeros((12, 3)).at[2].set(1.0).at[9].set(0.1)
+    buses = []
+    for spec in (realistic.loop, sc.loop):
+        stages = chain(*realism.sensing_stages(spec, realistic.vehicle, DT, np.zeros(3), 0.01))
+        st = _lanes_init(stages, keys)
+        st = stages.block(st)
+        bus = {"k": jnp.int32(7), "x": x, "trig": angle_trig(x)}
+        buses.append(stages.step(bus, st)[0])
+    for k in ("gyro", "accel"):
+        np.testing.assert_array_equal(buses[0][k], buses[1][k], err_msg=k)
