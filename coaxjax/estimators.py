@@ -152,8 +152,8 @@ def mahony_update(s: MahonyState, gyro, accel, acc_lin, yaw_meas, gains, dt: flo
     w_bias, bias_max). Returns (state, rates)."""
     w_acc, w_hdg, w_bias, bias_max = gains
     q = s.q
-    k = rotate_to_body(q, jnp.stack([jnp.zeros_like(q[0]), jnp.zeros_like(q[0]),
-                                     jnp.ones_like(q[0])]))  # fmt: skip
+    w, x, y, z = q
+    k = jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)])  # R^T e_z
     m = accel - rotate_to_body(q, acc_lin)
     m = m / jnp.sqrt(jnp.sum(m * m, axis=0))
     corr = w_acc * jnp.stack([m[1] * k[2] - m[2] * k[1], m[2] * k[0] - m[0] * k[2],
@@ -164,7 +164,6 @@ def mahony_update(s: MahonyState, gyro, accel, acc_lin, yaw_meas, gains, dt: flo
     bias = jnp.clip(s.bias + w_bias * corr * dt, -bias_max, bias_max)
     rates = gyro + bias
     o = corr + rates
-    w, x, y, z = q
     dq = 0.5 * jnp.stack([
         -x * o[0] - y * o[1] - z * o[2],
         w * o[0] + y * o[2] - z * o[1],

@@ -260,9 +260,8 @@ def make_position_sensor(p: PositionParams, dt: float, position0, velocity0) -> 
             jnp.broadcast_to(start, (p.latency + 1, 10)),
         )
 
-    def step(bus: Bus, s: PositionState):
-        x = bus["x"]
-        n = box_muller_at(s.key, bus["k"], 4, x.dtype)  # (4, N): position x, y, z, heading
+    def take_fix(s: PositionState, x, k) -> PositionState:
+        n = box_muller_at(s.key, k, 4, x.dtype)  # (4, N): position x, y, z, heading
         pos = x[0:3] + p.noise * n[0:3]
         vel = (pos - s.last[0:3]) / period
         acc_raw = (vel - s.last[3:6]) / period
@@ -270,15 +269,14 @@ def make_position_sensor(p: PositionParams, dt: float, position0, velocity0) -> 
         z0 = b1 * acc_raw - a1 * acc + s.lowpass[1]
         z1 = b2 * acc_raw - a2 * acc
         fix = jnp.concatenate([pos, vel, (x[8] + p.yaw_noise * n[3])[None], acc])
+        return PositionState(s.key, jnp.concatenate([pos, vel]), jnp.stack([z0, z1]),
+                             jnp.concatenate([s.fifo[1:], fix[None]]))  # fmt: skip
+
+    def step(bus: Bus, s: PositionState):
+        # a fix only at a frame start (k a multiple of m): the other periods hold the state
         frame = jnp.remainder(bus["k"], m) == 0
-        fifo = jnp.where(frame, jnp.concatenate([s.fifo[1:], fix[None]]), s.fifo)
-        out = fifo[0]  # the fix `latency` fixes old (the newest when latency = 0)
-        s = PositionState(
-            s.key,
-            jnp.where(frame, jnp.concatenate([pos, vel]), s.last),
-            jnp.where(frame, jnp.stack([z0, z1]), s.lowpass),
-            fifo,
-        )
+        s = jax.lax.cond(frame, take_fix, lambda s, x, k: s, s, bus["x"], bus["k"])
+        out = s.fifo[0]  # the fix `latency` fixes old (the newest when latency = 0)
         meas = {"pos_meas": out[0:3], "vel_meas": out[3:6], "yaw_meas": out[6],
                 "acc_meas": out[7:10]}  # fmt: skip
         return bus | meas, s
