@@ -27,11 +27,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from coaxjax.config import load_scenario
-from coaxjax.gusts.discrete import explicit_one_minus_cosine
 from coaxjax.rollout import make_batch_rollout, realisation_keys
 from coaxjax.simulate import resolve_controllers, resolve_gains
 from coaxjax.worst_case import (
     DEFAULT_CONFIGS,
+    family_gust,
     grid_variables,
     objective,
     one_minus_cosine_family,
@@ -82,7 +82,7 @@ def main() -> None:
     names = resolve_controllers(a.controller if a.controller == "all" else a.controller.split(","))
     gains = resolve_gains(names, scenario.gains, scenario)
     key = realisation_keys(a.seed, 0, np.arange(1))[0]
-    gust = explicit_one_minus_cosine(dt=scenario.gust_dt, airspeed=family.airspeed)
+    gust = family_gust(scenario, family)
     draws = stream(a.seed, REFERENCE_STREAM)
     z_random = np.asarray(sample_variables(family, draws, a.samples))
     if a.grid_levels:

@@ -634,9 +634,9 @@ def resolve_wind(
     """Scenario fields from the `[wind]` table: mean_wind, wind, gust_options.
 
     The gust model gets the mean air-relative speed |W| as its airspeed (Taylor; unless the
-    [gust] table sets one) and, for turbulence, its u axis along the wind; the rollout adds W
-    itself. Then the gust settings are checked at the scenario's intensity, Taylor included
-    (a too-low speed is reported on wind.speed). docs/gusts.md, "Mean wind".
+    [gust] table sets one) and, for turbulence and 1-cosine, its u axis along the wind; the
+    rollout adds W itself. Then the gust settings are checked at the scenario's intensity,
+    Taylor included (a too-low speed is reported on wind.speed). docs/gusts.md, "Mean wind".
     """
     if "mean_wind" in options:
         raise ConfigError(source, "gust.mean_wind", "set the mean wind in the [wind] table")
@@ -672,7 +672,7 @@ def wind_fields(
 ) -> dict[str, Any]:
     """Scenario fields of the wind `spec` (a wind.WindSpec) at gust intensity `intensity`:
     wind, mean_wind, wind_airspeed and gust_options (`options` plus the airspeed |W| unless
-    they set one, and for turbulence the u axis along the wind).
+    they set one, and for turbulence and 1-cosine the u axis along the wind).
 
     Calm air (intensity 0 with `speed = "from_intensity"`: no mean wind, sigma = 0): the
     turbulence filters still need a sweep speed to be built and get wind.CALM_AIRSPEED; their
@@ -685,7 +685,7 @@ def wind_fields(
         options["airspeed"] = math.hypot(*W)
     elif derived and spec.speed is None and intensity == 0.0 and gust != "none":
         options["airspeed"] = wind_mod.CALM_AIRSPEED
-    if gust in TURBULENCE:
+    if gust in TURBULENCE or gust == "one_minus_cosine":  # u axis along the mean wind
         options.setdefault("axis_azimuth", spec.direction)
     return {
         "wind": spec,

@@ -34,7 +34,7 @@ from coaxjax.gusts import (
     resolve_intensity,
 )
 from coaxjax.gusts import filters as F
-from coaxjax.gusts.discrete import one_minus_cosine_profile
+from coaxjax.gusts.discrete import one_minus_cosine_profile, peak_factor, peak_shape
 from coaxjax.gusts.noise import normal_at
 from coaxjax.gusts.record import gust_record
 
@@ -472,12 +472,14 @@ def test_dt_rule():
 # --------------------------------------------------------------------------- discrete, det.
 def test_one_minus_cosine_profile_matches_formula():
     """The MIL-F-8785C 1-cosine shape, rebuilt in float64 NumPy from the drawn parameters:
-    float32 time k dt (rel. 6e-8) and cos give |error| < 2e-5 V_m."""
+    float32 time k dt (rel. 6e-8) and cos give |error| < 2e-5 V_m; the drawn amplitude is a
+    fraction in [0.5, 1] of intensity * peak_factor(d_m, n) (the default scaling)."""
     V, dt, n = 4.0, 0.01, 6000
     gust = _gust("one_minus_cosine", dt, airspeed=V, direction="sphere")
     keys = jax.random.split(jax.random.key(9), 16)
     states = jax.jit(jax.vmap(gust.init, in_axes=(0, None)))(keys, 3.0)
     w = _batch(gust, keys, 3.0, n)
+    shape = peak_shape(None, "dryden_increment", 0.0)  # the factory's default altitude
     t = np.arange(n) * dt
     for i in range(len(keys)):
         peak, t0, d, h = (
@@ -498,7 +500,8 @@ def test_one_minus_cosine_profile_matches_formula():
         vm = np.linalg.norm(peak)
         np.testing.assert_allclose(w[i], prof[:, None] * peak[None, :], rtol=0, atol=2e-5 * vm)
         assert 1.0 <= t0 <= 20.0 and 2.0 <= d <= 20.0 and 0.0 <= h <= 10.0
-        assert 0.5 * 3.0 <= vm <= 3.0 + 1e-6
+        bound = 3.0 * float(peak_factor(shape, jnp.asarray(d), jnp.asarray(peak / vm)))
+        assert 0.5 * bound * (1 - 1e-6) <= vm <= bound * (1 + 1e-6)
     assert len({float(v) for v in np.asarray(states.onset)}) == len(keys)  # random per key
 
 
@@ -508,7 +511,9 @@ def test_one_minus_cosine_directions():
         ("vertical", lambda p: p[0] == 0.0 and p[1] == 0.0),
         ([0.0, 2.0, 0.0], lambda p: p[0] == 0.0 and p[2] == 0.0 and p[1] > 0),
     ]:
-        gust = _gust("one_minus_cosine", 0.01, direction=direction, amplitude=[1.0, 1.0])
+        gust = _gust(
+            "one_minus_cosine", 0.01, direction=direction, amplitude=[1.0, 1.0], scaling="box"
+        )
         peaks = np.asarray(
             jax.vmap(gust.init, (0, None))(jax.random.split(jax.random.key(1), 8), 2.0).peak
         )
@@ -519,6 +524,59 @@ def test_one_minus_cosine_directions():
     np.testing.assert_allclose(
         prof, [0.0, 1.0, 1.0, 0.5 * (1 - np.cos(np.pi * 1 / 5)), 0.0], atol=1e-7
     )
+
+
+@pytest.mark.parametrize("length", [2.0, 20.0])
+def test_one_minus_cosine_scalings_match_their_formulas(length):
+    """The amplitude bound at two lengths, along the u, v and w axes of a wind blowing towards
+    30 deg, at 1 m (the 10 ft floor of the low-altitude model), against formulas written out
+    here: MIL-F-8785C 3.7.2.3's scales (h = 10 ft: L_w = h, L_u = L_v = h / (0.177 + 0.000823
+    h)^1.2, sigma_u / sigma_w = (0.177 + 0.000823 h)^-0.4); cs25 = (d / 350 ft)^(1/6) times the
+    sigma ratio (CS-25.341(a)(5)); dryden_increment^2 = ratio^2 (1 - rho(d)) with 1 - rho(d)
+    = int_0^inf Phi(Omega) (1 - cos(Omega d)) dOmega for the unit-sigma Dryden spectra of
+    MIL-F-8785C 3.7.2.1 (scipy.integrate.quad with its cosine weight): the correlations the
+    code writes in closed form are checked against the spectra they come from (quad's
+    tolerance 1e-10; float32 arithmetic: rel. 1e-5)."""
+    h = 10.0
+    k = 0.177 + 0.000823 * h
+    L_u, L_w, ratio = h / k**1.2 * 0.3048, h * 0.3048, k**-0.4
+    a = math.radians(30.0)
+    axes = {"u": (math.cos(a), math.sin(a), 0.0), "v": (-math.sin(a), math.cos(a), 0.0),
+            "w": (0.0, 0.0, 1.0)}  # fmt: skip
+
+    def one_minus_rho(L, transverse):
+        def phi(om):  # MIL-F-8785C 3.7.2.1, unit sigma, one-sided in Omega [rad/m]
+            if transverse:
+                return (L / math.pi) * (1 + 3 * (L * om) ** 2) / (1 + (L * om) ** 2) ** 2
+            return (2 * L / math.pi) / (1 + (L * om) ** 2)
+
+        opts = {"epsabs": 1e-12, "epsrel": 1e-10, "limit": 400}
+        total = scipy.integrate.quad(phi, 0.0, np.inf, **opts)[0]
+        cos = scipy.integrate.quad(phi, 0.0, np.inf, weight="cos", wvar=length, **opts)[0]
+        return total - cos
+
+    cs25 = (length / (350 * 0.3048)) ** (1 / 6)
+    expected = {
+        "cs25": {"u": cs25 * ratio, "v": cs25 * ratio, "w": cs25},
+        "dryden_increment": {
+            "u": ratio * math.sqrt(one_minus_rho(L_u, False)),
+            "v": ratio * math.sqrt(one_minus_rho(L_u, True)),
+            "w": math.sqrt(one_minus_rho(L_w, True)),
+        },
+        "box": {"u": 1.0, "v": 1.0, "w": 1.0},
+    }
+    for scaling, values in expected.items():
+        shape = peak_shape(1.0, scaling, 30.0)
+        for axis, want in values.items():
+            got = float(peak_factor(shape, jnp.asarray(length), jnp.asarray(axes[axis])))
+            assert got == pytest.approx(want, rel=1e-5), (scaling, axis)
+    # a long vertical gust reaches the reference amplitude (the intensity) in both rules that
+    # have one there: dryden_increment as d >> L_w, cs25 at d = 350 ft
+    shape = peak_shape(1.0, "dryden_increment", 0.0)
+    w = jnp.asarray([0.0, 0.0, 1.0])
+    assert float(peak_factor(shape, jnp.asarray(60.0), w)) == pytest.approx(1.0, abs=1e-6)
+    shape = peak_shape(1.0, "cs25", 0.0)
+    assert float(peak_factor(shape, jnp.asarray(350 * 0.3048), w)) == pytest.approx(1.0)
 
 
 def test_deterministic_models_match_formulas():
@@ -600,6 +658,8 @@ def test_shipped_configs_load_and_run():
         ({"model": "one_minus_cosine", "length": [5.0, 2.0]}, "gust.length", "low must be <="),
         ({"model": "one_minus_cosine", "amplitude": [0.5, 2.0]}, "gust.amplitude", "<= 1.0"),
         ({"model": "one_minus_cosine", "direction": "up"}, "gust.direction", "unknown value"),
+        ({"model": "one_minus_cosine", "scaling": "far25"}, "gust.scaling", "unknown value"),
+        ({"model": "one_minus_cosine", "axis_azimuth": 400.0}, "gust.axis_azimuth", "<= 360"),
         ({"model": "constant", "direction": [0, 0, 0]}, "gust.direction", "zero vector"),
         ({"model": "sinusoid", "frequency": 0.0}, "gust.frequency", "must be > 0"),
         ({"model": "step", "onset": "soon"}, "gust.onset", "must be a number"),

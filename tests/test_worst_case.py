@@ -19,6 +19,8 @@ from coaxjax.gusts.discrete import (
     OneMinusCosineParams,
     explicit_one_minus_cosine,
     one_minus_cosine,
+    peak_factor,
+    peak_shape,
 )
 from coaxjax.rollout import realisation_keys
 from coaxjax.worst_case import (
@@ -75,15 +77,19 @@ def run(scenario_file, tmp_path_factory):
 
 
 def test_explicit_model_equals_random_model():
-    """For the parameters the random model drew, the explicit model blows the same wind."""
-    kw = {"dt": 0.01, "airspeed": 5.0, "onset": (0.2, 1.2), "length": (1.0, 4.0),
-          "hold": (0.0, 2.0)}  # fmt: skip
+    """For the parameters the random model drew, the explicit model blows the same wind (the
+    amplitude fraction recovered through the length- and direction-scaled bound)."""
+    kw = {"dt": 0.01, "airspeed": 5.0, "altitude": 1.0, "axis_azimuth": 30.0,
+          "onset": (0.2, 1.2), "length": (1.0, 4.0), "hold": (0.0, 2.0)}  # fmt: skip
     rnd = one_minus_cosine(**kw)
-    exp = explicit_one_minus_cosine(dt=0.01, airspeed=5.0)
+    exp = explicit_one_minus_cosine(dt=0.01, airspeed=5.0, altitude=1.0, axis_azimuth=30.0)
+    shape = peak_shape(1.0, "dryden_increment", 30.0)
     for i in range(4):
         s = rnd.init(jax.random.key(i), 2.0)
         vm = jnp.linalg.norm(s.peak)
-        p = OneMinusCosineParams(vm / 2.0, s.length, s.hold, s.onset, s.peak / vm)
+        a = vm / (2.0 * peak_factor(shape, s.length, s.peak / vm))
+        assert 0.5 - 1e-6 <= float(a) <= 1.0 + 1e-6  # inside the amplitude interval
+        p = OneMinusCosineParams(a, s.length, s.hold, s.onset, s.peak / vm)
         e = exp.init(p, 2.0)
         w_r, w_e = [], []
         for _ in range(200):
@@ -107,6 +113,32 @@ def test_variables_stay_in_bounds(scenario_file):
     assert len(grid_variables(family, 1000)) <= 1000
     b = split_budget(1000)
     assert b.n_random + 2 * b.n_starts * b.iterations + b.n_refine == 1000
+
+
+def test_family_bound_follows_the_wind_axis_and_the_scaling(tmp_path):
+    """The searched family takes the scenario's path altitude and [wind] direction as the
+    scaling's altitude and u axis; the reported amplitude is a x intensity x F(d_m, n): a gust
+    along the wind (+y here) scales with the longitudinal Dryden increment, one from above with
+    the vertical; `box` reports a x intensity."""
+    from coaxjax.worst_case.discrete import params_record
+
+    text = SCENARIO.replace("direction = 0.0", "direction = 90.0")
+    for scaling in ("dryden_increment", "box"):
+        path = tmp_path / f"{scaling}.toml"
+        path.write_text(
+            text.replace('direction = "sphere"', f'direction = "sphere"\nscaling = "{scaling}"')
+        )
+        family = one_minus_cosine_family(load_scenario(path))
+        assert (family.altitude, family.axis_azimuth, family.scaling) == (1.0, 90.0, scaling)
+        z = np.zeros(7)  # sigmoid(0): the middle of every interval: a = 0.75, d_m = 2.5 m
+        for n, L, ratio, transverse in (((0, 1, 0), 23.0548, 1.96298, False),
+                                        ((0, 0, 1), 3.048, 1.0, True)):  # fmt: skip
+            z[4:] = n
+            rec = params_record(family, z)
+            r = 2.5 / L
+            rho = (1 - r / 2) * np.exp(-r) if transverse else np.exp(-r)
+            f = ratio * np.sqrt(1 - rho) if scaling == "dryden_increment" else 1.0
+            assert rec["amplitude"] == pytest.approx(0.75 * 2.0 * f, rel=1e-5)
 
 
 def test_gradient_matches_central_differences(scenario_file):

@@ -8,7 +8,20 @@ for the turbulence models; no floor):
          = 0                                                 otherwise
 written branch-free as (V_m/2)(1 - cos(pi min(clip(x/d_m), clip((2 d_m + h - x)/d_m)))).
 Per realisation, `init` draws uniformly from the factory's ranges: onset t_0 [s], gust length
-d_m [m], steady length h [m], amplitude fraction a (V_m = a * intensity) and a direction.
+d_m [m], steady length h [m], amplitude fraction a and a unit direction n; the amplitude is
+V_m = a * intensity * peak_factor(d_m, n), the `scaling` of the amplitude with the length and
+the direction (docs/gusts.md, "1-cosine amplitude scaling"):
+  dryden_increment (default): peak_factor^2 = sum_i n_i^2 (sigma_i/sigma_w)^2 (1 - rho_i(d_m)),
+      n_i the direction's components on the MIL-F-8785C (u, v, w) axes (u along the mean wind),
+      rho_u(r) = exp(-r/L_u), rho_v,w(r) = (1 - r/(2 L)) exp(-r/L): the Dryden correlations of
+      MIL-F-8785C 3.7.2's spectra at the gust's altitude, so V_m is intensity / (sqrt(2) sigma_w)
+      times the RMS velocity increment of the Dryden field along n over the rise length d_m
+      (the same in probability for every length and direction; -> a * intensity for a long
+      vertical gust);
+  cs25: peak_factor = (d_m / 350 ft)^(1/6) sqrt(sum_i n_i^2 (sigma_i/sigma_w)^2): the design gust
+      U_ds = U_ref (H / 350 ft)^(1/6) of CS-25.341(a)(5) / 14 CFR 25.341(a) with H = d_m and
+      U_ref = intensity (vertical), sigma_u/sigma_w times it horizontally;
+  box: peak_factor = 1 (amplitude independent of length and direction).
 """
 
 from __future__ import annotations
@@ -21,6 +34,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from coaxjax.gusts import _options as opt
+from coaxjax.gusts import mil
 from coaxjax.gusts.base import GustModel
 from coaxjax.gusts.turbulence import DEFAULT_ALTITUDE, DT_FRACTION, air_relative_speed
 from coaxjax.validation import ConfigError
@@ -31,7 +45,10 @@ DEFAULTS = {
     "hold": (0.0, 10.0),  # m
     "amplitude": (0.5, 1.0),  # fraction of intensity V_m
     "direction": "sphere",
+    "scaling": "dryden_increment",
 }
+SCALINGS = ("dryden_increment", "cs25", "box")
+CS25_REFERENCE_LENGTH = 350.0 * mil.FT  # m: H of the reference gust, CS-25.341(a)(5)
 
 OPTIONS = {
     "onset": opt.interval(nonnegative=True),
@@ -39,7 +56,50 @@ OPTIONS = {
     "hold": opt.interval(nonnegative=True),
     "amplitude": opt.interval(nonnegative=True, high=1.0),
     "direction": opt.direction_or_choice("sphere", "horizontal", "vertical"),
+    "scaling": opt.choice(*SCALINGS),
+    "axis_azimuth": opt.number(low=-360.0, high=360.0),
 }
+
+
+class PeakShape(NamedTuple):
+    """How the 1-cosine amplitude bound scales with the gust length and direction (fixed
+    settings). scaling: one of SCALINGS; lengths: (L_u, L_v, L_w) [m] (MIL-F-8785C convention)
+    and ratios: (sigma_u/sigma_w, sigma_v/sigma_w, 1) at the gust's altitude (`mil.mil_scales`,
+    Dryden); axis_azimuth [deg]: azimuth of the u axis (the mean wind) from +x towards +y."""
+
+    scaling: str
+    lengths: tuple[float, float, float]
+    ratios: tuple[float, float, float]
+    axis_azimuth: float
+
+
+def peak_shape(altitude: float | None, scaling: str, axis_azimuth: float) -> PeakShape:
+    """The PeakShape at `altitude` [m] (None: the turbulence models' default altitude)."""
+    sc = mil.mil_scales(DEFAULT_ALTITUDE if altitude is None else altitude, "dryden")
+    return PeakShape(scaling, sc.lengths, sc.ratios, float(axis_azimuth))
+
+
+def peak_factor(shape: PeakShape, length: Any, unit: Any) -> Any:
+    """V_m,max / intensity of a gust of rise length `length` d_m [m] (...,) along the unit
+    vector `unit` (..., 3) (jnp; differentiable in both; formulas in the module docstring)."""
+    if shape.scaling == "box":
+        return jnp.ones_like(length)
+    a = math.radians(shape.axis_azimuth)
+    c, s = math.cos(a), math.sin(a)
+    n_u = c * unit[..., 0] + s * unit[..., 1]  # components on the (u, v, w) axes
+    n_v = -s * unit[..., 0] + c * unit[..., 1]
+    n_w = unit[..., 2]
+    r_u, r_v, _ = shape.ratios
+    if shape.scaling == "cs25":  # CS-25.341(a)(5): U_ds = U_ref (H / 350 ft)^(1/6)
+        size = (length / CS25_REFERENCE_LENGTH) ** (1.0 / 6.0)
+        return size * jnp.sqrt((r_u * n_u) ** 2 + (r_v * n_v) ** 2 + n_w**2)
+    L_u, L_v, L_w = shape.lengths
+    # Dryden correlations of MIL-F-8785C 3.7.2's spectra: longitudinal exp(-r/L),
+    # transverse (1 - r/(2L)) exp(-r/L); 1 - rho(d) = half the increment variance / sigma^2
+    one_u = 1.0 - jnp.exp(-length / L_u)
+    one_v = 1.0 - (1.0 - 0.5 * length / L_v) * jnp.exp(-length / L_v)
+    one_w = 1.0 - (1.0 - 0.5 * length / L_w) * jnp.exp(-length / L_w)
+    return jnp.sqrt((r_u * n_u) ** 2 * one_u + (r_v * n_v) ** 2 * one_v + n_w**2 * one_w)
 
 
 class OneMinusCosineState(NamedTuple):
@@ -61,15 +121,17 @@ def one_minus_cosine_profile(x: Any, length: Any, hold: Any) -> Any:
 
 
 def settings(airspeed: Any = None, altitude: Any = None, **options: Any) -> dict[str, Any]:
-    """Validated options with defaults and the air-relative speed used (key 'airspeed')."""
+    """Validated options with defaults, the air-relative speed used (key 'airspeed') and the
+    amplitude bound's PeakShape at the altitude (key 'shape')."""
     o = dict(DEFAULTS)
     o.update(opt.validate(OPTIONS, options, "gust"))
     if airspeed is not None:
         airspeed = opt.number(nonnegative=True)(airspeed, "gust", "airspeed")
-    if altitude is not None:  # accepted for a uniform interface; unused
-        opt.number(positive=True)(altitude, "gust", "altitude")
+    if altitude is not None:  # the MIL-F-8785C scales of the amplitude bound
+        altitude = opt.number(positive=True)(altitude, "gust", "altitude")
     # the gust is a frozen spatial profile swept past at the mean air-relative speed: no floor
     o["airspeed"] = air_relative_speed(airspeed, (0.0, 0.0, 0.0))
+    o["shape"] = peak_shape(altitude, o["scaling"], o.get("axis_azimuth", 0.0))
     return o
 
 
@@ -83,15 +145,19 @@ def one_minus_cosine(
     hold: Any = DEFAULTS["hold"],
     amplitude: Any = DEFAULTS["amplitude"],
     direction: Any = DEFAULTS["direction"],
+    scaling: str = DEFAULTS["scaling"],
+    axis_azimuth: float = 0.0,
 ) -> GustModel:
-    """Random 1-cosine gust: intensity = V_m,max [m/s].
+    """Random 1-cosine gust: intensity = the reference amplitude [m/s] (V_m = a * intensity *
+    peak_factor(d_m, n); `box`: V_m,max).
 
     dt: step [s] (<= shortest rise time d_m,min / V / 5); airspeed [m/s] converts distance to
-    time (required, > 0: the mean wind at hover); altitude is accepted for a uniform interface
-    and unused; onset [s], length d_m [m], hold [m], amplitude (fraction of intensity):
-    [low, high] ranges drawn uniformly per realisation; direction: 'sphere' (uniform on the
+    time (required, > 0: the mean wind at hover); altitude [m]: the MIL-F-8785C scales of the
+    amplitude bound (default 10 m); onset [s], length d_m [m], hold [m], amplitude (fraction
+    a): [low, high] ranges drawn uniformly per realisation; direction: 'sphere' (uniform on the
     unit sphere), 'horizontal' (uniform azimuth, z = 0), 'vertical' (+z or -z) or a fixed
-    [x, y, z].
+    [x, y, z]; scaling: 'dryden_increment' | 'cs25' | 'box' (module docstring); axis_azimuth
+    [deg]: the u axis (a scenario sets it to its [wind] direction).
     init(key, intensity) -> OneMinusCosineState; step -> ((3,) wind [m/s], state).
     """
     o = settings(
@@ -102,8 +168,11 @@ def one_minus_cosine(
         hold=hold,
         amplitude=amplitude,
         direction=direction,
+        scaling=scaling,
+        axis_azimuth=axis_azimuth,
     )
     V = o["airspeed"]
+    shape = o["shape"]
     dt = opt.number(positive=True)(dt, "gust", "dt")
     rise = o["length"][0] / V
     if dt > rise / DT_FRACTION:
@@ -135,12 +204,14 @@ def one_minus_cosine(
 
     def init(key: jax.Array, intensity: Any) -> OneMinusCosineState:
         k = jax.random.split(key, 5)
+        n = unit_direction(k[1])
+        d_m = uniform(k[3], o["length"])
         vm = jnp.asarray(intensity, dtype) * uniform(k[0], o["amplitude"])
         return OneMinusCosineState(
             step=jnp.zeros((), jnp.int32),
-            peak=vm * unit_direction(k[1]),
+            peak=vm * peak_factor(shape, d_m, n) * n,
             onset=uniform(k[2], o["onset"]),
-            length=uniform(k[3], o["length"]),
+            length=d_m,
             hold=uniform(k[4], o["hold"]),
         )
 
@@ -163,7 +234,7 @@ def _make_step(V: float, dt: float, dtype: Any):
 class OneMinusCosineParams(NamedTuple):
     """The continuous parameters of one 1-cosine gust (one lane; leading axis N for a batch).
 
-    amplitude: () fraction a of the intensity (V_m = a * intensity); length: () d_m [m];
+    amplitude: () fraction a (V_m = a * intensity * peak_factor); length: () d_m [m];
     hold: () h [m]; onset: () t_0 [s]; direction: (3,) direction of the gust (normalised by
     `init`, so any non-zero vector)."""
 
@@ -175,7 +246,12 @@ class OneMinusCosineParams(NamedTuple):
 
 
 def explicit_one_minus_cosine(
-    *, dt: float, airspeed: float | None = None, altitude: float | None = None
+    *,
+    dt: float,
+    airspeed: float | None = None,
+    altitude: float | None = None,
+    scaling: str = DEFAULTS["scaling"],
+    axis_azimuth: float = 0.0,
 ) -> GustModel:
     """The 1-cosine gust of `one_minus_cosine` with its parameters given, not drawn.
 
@@ -183,21 +259,24 @@ def explicit_one_minus_cosine(
     every field of params (the onset enters the continuous profile at t - t_0, not as an
     integer step); step is the random model's, so the wind equals the random model's for the
     same parameters (tests/test_worst_case.py). No bounds are applied here: the worst-case
-    search maps its variables into the bounds (coaxjax.worst_case). dt, airspeed: as for
-    `one_minus_cosine` (airspeed > 0 required); altitude unused.
+    search maps its variables into the bounds (coaxjax.worst_case). dt, airspeed, altitude,
+    scaling, axis_azimuth: as for `one_minus_cosine` (airspeed > 0 required).
     """
-    o = settings(airspeed, altitude)
+    o = settings(airspeed, altitude, scaling=scaling, axis_azimuth=axis_azimuth)
+    shape = o["shape"]
     dt = opt.number(positive=True)(dt, "gust", "dt")
     dtype = jax.dtypes.canonicalize_dtype(np.float64)
 
     def init(params: OneMinusCosineParams, intensity: Any) -> OneMinusCosineState:
         d = jnp.asarray(params.direction, dtype)
+        n = d / jnp.linalg.norm(d)
+        d_m = jnp.asarray(params.length, dtype)
         vm = jnp.asarray(intensity, dtype) * jnp.asarray(params.amplitude, dtype)
         return OneMinusCosineState(
             step=jnp.zeros((), jnp.int32),
-            peak=vm * (d / jnp.linalg.norm(d)),
+            peak=vm * peak_factor(shape, d_m, n) * n,
             onset=jnp.asarray(params.onset, dtype),
-            length=jnp.asarray(params.length, dtype),
+            length=d_m,
             hold=jnp.asarray(params.hold, dtype),
         )
 
@@ -215,7 +294,9 @@ def parameters(intensity: float, airspeed: Any, altitude: Any, **options: Any) -
         "length_scale": nan3,
         "airspeed": o["airspeed"],
         "altitude": DEFAULT_ALTITUDE if altitude is None else float(altitude),
-        "peak_max": float(intensity),
+        "reference_amplitude": float(intensity),  # V_m = a * it * peak_factor(d_m, n)
+        "amplitude_scaling": o["scaling"],
+        "axis_azimuth": o["shape"].axis_azimuth,
         "onset": list(o["onset"]),
         "gust_length": list(o["length"]),
         "hold_length": list(o["hold"]),

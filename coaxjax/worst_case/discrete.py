@@ -19,7 +19,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from coaxjax.config import Scenario
-from coaxjax.gusts.discrete import DEFAULTS, OneMinusCosineParams, explicit_one_minus_cosine
+from coaxjax.gusts.base import GustModel
+from coaxjax.gusts.discrete import (
+    DEFAULTS,
+    OneMinusCosineParams,
+    PeakShape,
+    explicit_one_minus_cosine,
+    peak_factor,
+    peak_shape,
+)
 from coaxjax.rollout import make_batch_rollout
 from coaxjax.validation import load_toml
 from coaxjax.worst_case.replay import replay_document
@@ -37,24 +45,55 @@ PATIENCE = 3  # ascent iterations without a better exact value before the refine
 class Family(NamedTuple):
     """A bounded 1-cosine family. lo, hi: (4,) bounds of SCALARS (amplitude fraction, d_m [m],
     h [m], t_0 [s]); direction: 'sphere' | 'horizontal' | 'vertical' | (3,) fixed vector;
-    intensity: V_m,max [m/s]; airspeed [m/s]: the speed converting distance to time."""
+    intensity: the reference amplitude [m/s] (V_m = a * intensity * peak_factor(d_m, n));
+    airspeed [m/s]: the speed converting distance to time; altitude [m], scaling, axis_azimuth
+    [deg]: the amplitude bound's settings (coaxjax.gusts.discrete)."""
 
     lo: np.ndarray
     hi: np.ndarray
     direction: Any
     intensity: float
     airspeed: float
+    altitude: float = 10.0
+    scaling: str = DEFAULTS["scaling"]
+    axis_azimuth: float = 0.0
+
+    @property
+    def shape(self) -> PeakShape:
+        """The amplitude bound's PeakShape."""
+        return peak_shape(self.altitude, self.scaling, self.axis_azimuth)
 
 
 def one_minus_cosine_family(scenario: Scenario) -> Family:
     """The 1-cosine family a sweep of `scenario` draws (its gust options; 1-cosine defaults
-    for the options it does not set). The scenario's gust must be one_minus_cosine."""
-    o = {**DEFAULTS, **dict(scenario.gust_options)}
+    for the options it does not set; the altitude of its path unless [gust] sets one). The
+    scenario's gust must be one_minus_cosine."""
+    o = {**DEFAULTS, "altitude": scenario.path.altitude, **dict(scenario.gust_options)}
     lo = np.array([o[k][0] for k in SCALARS], float)
     hi = np.array([o[k][1] for k in SCALARS], float)
     d = o["direction"]
     d = d if isinstance(d, str) else tuple(float(c) for c in d)
-    return Family(lo, hi, d, float(scenario.intensity), float(o["airspeed"]))
+    return Family(
+        lo,
+        hi,
+        d,
+        float(scenario.intensity),
+        float(o["airspeed"]),
+        float(o["altitude"]),
+        o["scaling"],
+        float(o.get("axis_azimuth", 0.0)),
+    )
+
+
+def family_gust(scenario: Scenario, family: Family) -> GustModel:
+    """The explicit 1-cosine gust model (parameters given per lane) of `family`."""
+    return explicit_one_minus_cosine(
+        dt=scenario.gust_dt,
+        airspeed=family.airspeed,
+        altitude=family.altitude,
+        scaling=family.scaling,
+        axis_azimuth=family.axis_azimuth,
+    )
 
 
 def to_params(family: Family, z: jnp.ndarray) -> OneMinusCosineParams:
@@ -147,12 +186,13 @@ def grid_variables(family: Family, budget: int, levels: Sequence[int] | None = N
 
 def params_record(family: Family, z: np.ndarray) -> dict[str, Any]:
     """The worst gust's parameters of one lane's variables (7,), as summary.json gives them:
-    amplitude [m/s] (V_m), amplitude_fraction, length d_m [m], hold h [m], onset t_0 [s],
-    direction (3,) unit vector."""
+    amplitude [m/s] (V_m = a * intensity * peak_factor), amplitude_fraction a, length d_m [m],
+    hold h [m], onset t_0 [s], direction (3,) unit vector."""
     p = to_params(family, jnp.asarray(z, jnp.float32)[None])
     a = float(np.asarray(p.amplitude)[0])
+    factor = float(np.asarray(peak_factor(family.shape, p.length, p.direction))[0])
     return {
-        "amplitude": a * family.intensity,
+        "amplitude": a * family.intensity * factor,
         "amplitude_fraction": a,
         "length": float(np.asarray(p.length)[0]),
         "hold": float(np.asarray(p.hold)[0]),
@@ -192,7 +232,7 @@ def make_discrete_functions(
     """Jitted exact evaluation and smoothed forward-mode gradient of the metric over the
     variables z. Every lane shares the realisation key `key` (sensor noise and stage
     initialisation: those of `coaxjax simulate --seed`), so lanes differ by their gust only."""
-    gust = explicit_one_minus_cosine(dt=scenario.gust_dt, airspeed=family.airspeed)
+    gust = family_gust(scenario, family)
     exact = make_batch_rollout(scenario, controller, gust_model=gust)
     smooth = make_batch_rollout(scenario, controller, gust_model=gust, eps=eps)
     active = active_variables(family)
@@ -242,6 +282,10 @@ def replay_toml(scenario: Scenario, family: Family, z: np.ndarray, controller: s
         v = p["amplitude_fraction"] if k == "amplitude" else p[k]
         gust[k] = [v, v]
     gust["direction"] = p["direction"]
+    gust["scaling"] = family.scaling
+    gust["axis_azimuth"] = family.axis_azimuth
+    if "altitude" in src:
+        gust["altitude"] = src["altitude"]
     return replay_document(scenario, controller, gust)
 
 
@@ -254,4 +298,7 @@ def family_record(family: Family) -> dict[str, Any]:
         family.direction if isinstance(family.direction, str) else list(family.direction)
     )
     rec["airspeed"] = family.airspeed
+    rec["scaling"] = family.scaling
+    rec["altitude"] = family.altitude
+    rec["axis_azimuth"] = family.axis_azimuth
     return rec
