@@ -52,7 +52,7 @@ def pilot_quantile(sc, name, gains, q, n=4096, seed=1):
 
 def estimate(method, sc, name, gains, threshold, n, budget, seed):
     """One rare-event run (rare_event.METHODS[method]) as the CLI makes it, with wall time."""
-    space = closed_loop_space(sc, name, gains, sc.intensity, seed, METRIC)
+    space = closed_loop_space(sc, name, gains, sc.intensity, seed, Event(METRIC, threshold, ""))
     t = time.time()
     e = rare_event.METHODS[method](space.performance, space.draw, threshold, n=n, budget=budget)
     return {"probability": e.probability, "cov": e.cov, "ci": list(e.ci),

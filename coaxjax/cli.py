@@ -254,7 +254,9 @@ def _cmd_envelope(a: argparse.Namespace) -> dict[str, Any]:
         a.limit,
         a.out,
         probability=a.probability,
+        method=a.method,
         realisations=a.realisations,
+        samples_per_level=a.samples_per_level,
         max_intensity=a.max_intensity,
         steps=a.steps,
         config=a.config,
@@ -426,7 +428,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("rare-event", _cmd_rare_event, help_)
     p.add_argument("--controller", required=True, help=CONTROLLER_HELP)
     p.add_argument("--intensity", required=True, help="gust intensity (number [m/s] or preset)")
-    help_ = "'METRIC > VALUE' (failures count as exceeding) and/or 'failed'"
+    help_ = "'METRIC > VALUE' or 'METRIC < VALUE' (failures always count) and/or 'failed'"
     p.add_argument("--event", action="append", required=True, help=help_)
     p.add_argument("--method", choices=("subset", "cross_entropy"), default="subset")
     help_ = "most simulations per controller (default 50000)"
@@ -438,9 +440,14 @@ def build_parser() -> argparse.ArgumentParser:
     help_ = "gust-tolerance envelope by search on the intensity, with a CI"
     p = add("envelope", _cmd_envelope, help_)
     p.add_argument("--controller", required=True, help=CONTROLLER_HELP)
-    p.add_argument("--limit", required=True, help="'METRIC <= VALUE' a realisation must meet")
+    help_ = "'METRIC <= VALUE' or 'METRIC >= VALUE' a realisation must meet (and not fail)"
+    p.add_argument("--limit", required=True, help=help_)
     p.add_argument("--probability", type=_positive_float, default=0.95, help="q in (0, 1)")
-    p.add_argument("--realisations", type=_realisations, default=1000)
+    help_ = "search: N fixed realisations; subset: subset simulation of the tolerance's tail"
+    p.add_argument("--method", choices=("search", "subset"), default="search", help=help_)
+    p.add_argument("--realisations", type=_realisations, default=1000, help="search: N")
+    help_ = "subset: samples per level (multiple of 10)"
+    p.add_argument("--samples-per-level", type=_positive_int, default=1000, help=help_)
     help_ = "top of the search [m/s] (default: the Taylor limit V / (3 r_u))"
     p.add_argument("--max-intensity", type=_positive_float, default=None, help=help_)
     p.add_argument("--steps", type=_positive_int, default=12, help="bisection steps")

@@ -58,13 +58,20 @@ def gust_noise_shape(scenario: Scenario) -> tuple[int, int]:
     return n_gust_blocks(scenario) + 1, _turbulence.noise_size(scenario.gust)
 
 
-def make_noise_driven_gust(scenario: Scenario) -> GustModel:
+def make_noise_driven_gust(
+    scenario: Scenario, winds: tuple[Scenario, ...] | None = None
+) -> GustModel:
     """The scenario's turbulence model driven by xi (`turbulence.noise_driven`), sampled at the
     rollout's gust step: init(xi (n_blocks + 1, n_noise), intensity), for the rollout's
-    `gust_model=` override."""
+    `gust_model=` override. With winds (K > 1 pinned scenarios, as the rollout's `winds=`):
+    each lane's filter is that of its wind (`turbulence.tabulated`, driven), init(xi,
+    (intensity, wind index))."""
     _check_turbulence(scenario)
     dt = scenario.gust_every * scenario.control_dt
-    return _turbulence.noise_driven(scenario.gust, dt=dt, **_gust_options(scenario))
+    if winds is None or len(winds) == 1:
+        return _turbulence.noise_driven(scenario.gust, dt=dt, **_gust_options(scenario))
+    cells = [{"airspeed": None, "altitude": None, **_gust_options(c)} for c in winds]
+    return _turbulence.tabulated(scenario.gust, dt, cells, driven=True)
 
 
 def replayed_gust(scenario: Scenario) -> GustModel:

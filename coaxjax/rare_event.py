@@ -213,6 +213,44 @@ def subset_simulation(
     )  # fmt: skip
 
 
+def levels_for(p: float, p0: float) -> int:
+    """Populations after level 0 that a threshold-free subset run needs so that its last
+    intermediate threshold lies at P = p0^(k+1) <= p: k = ceil(log p / log p0) - 1 (at least
+    1: two levels, for `tail_quantile`)."""
+    return max(1, math.ceil(math.log(p) / math.log(p0) - 1e-9) - 1)
+
+
+def tail_quantile(levels: list[dict[str, Any]], p: float) -> tuple[float, tuple[float, float]]:
+    """(y_p, (y_lo, y_hi)): the level y with P(Y > y) = p from a subset run's intermediate
+    thresholds, and a 95 % interval.
+
+    Level k's threshold b_k has the estimate P(Y > b_k) = prod_{j<=k} p_j with CoV
+    delta_k = sqrt(sum_{j<=k} delta_j^2) (Au & Beck 2001, eqs. 27-29); between two thresholds
+    log P is interpolated linearly in y (and extrapolated along the last two levels' line
+    beyond the last one). The interval inverts the log-normal 95 % interval of the probability
+    at y_p (`lognormal_ci`, the CoV interpolated likewise): the y at which the estimated tail
+    equals its upper and lower ends. Raises ValueError where the levels do not reach p."""
+    b = np.array([lv["threshold"] for lv in levels], float)
+    logp = np.cumsum([math.log(max(lv["conditional_probability"], 1e-300)) for lv in levels])
+    cov = np.sqrt(np.cumsum([lv["cov"] ** 2 for lv in levels]))
+    if len(b) < 2 or logp[-1] > math.log(p) + 1e-9:
+        reach = math.exp(logp[-1]) if len(b) else 1.0
+        raise ValueError(f"the levels reach P = {reach:.3g} > {p:g} (two levels at least)")
+
+    def at(lp: float) -> float:  # y with log P(Y > y) = lp; log P falls along the levels
+        k = int(np.searchsorted(-logp, -lp, side="left"))  # first level with logp <= lp
+        k = min(max(k, 1), len(b) - 1)
+        if logp[k] == logp[k - 1]:
+            return float(b[k])
+        w = (logp[k - 1] - lp) / (logp[k - 1] - logp[k])
+        return float(b[k - 1] + max(w, 0.0) * (b[k] - b[k - 1]))
+
+    lp = math.log(p)
+    delta = float(np.interp(-lp, -logp, cov))
+    lo_p, hi_p = lognormal_ci(p, delta)
+    return at(lp), (at(math.log(hi_p)), at(math.log(lo_p)))
+
+
 def cross_entropy(
     performance: Performance,
     draw: Draw,

@@ -40,24 +40,30 @@ from coaxjax.rollout import make_batch_rollout, realisation_keys
 from coaxjax.simulate import override_gust, resolve_controllers, resolve_gains
 from coaxjax.validation import ConfigError
 
+ENVELOPE_METHODS = ("search", "subset")
 EVENT_METRICS = tuple(k for k in METRIC_KEYS if k not in ("failed", "failure_time"))
-_CONDITION = re.compile(r"^\s*([A-Za-z_0-9]+)\s*(>|<=)\s*([^\s]+)\s*$")
+_CONDITION = re.compile(r"^\s*([A-Za-z_0-9]+)\s*(<=|>=|>|<)\s*([^\s]+)\s*$")
 
 
 class Event(NamedTuple):
-    """metric > threshold (failed realisations count as exceeding); text: as given."""
+    """The event Y > threshold of the score Y = sign * metric (`event_score`; a failed
+    realisation has Y = +inf, so it always counts): sign +1 for 'METRIC > VALUE' (threshold =
+    VALUE), -1 for 'METRIC < VALUE' (threshold = -VALUE, e.g. failure_margin < 0); text: as
+    given."""
 
     metric: str
     threshold: float
     text: str
+    sign: float = 1.0
 
 
-def _condition(text: str, op: str, source: str) -> tuple[str, float]:
+def _condition(text: str, ops: tuple[str, str], source: str) -> tuple[str, str, float]:
+    """(metric, op, value) of 'METRIC OP VALUE', op one of `ops`."""
     m = _CONDITION.match(text)
-    if not m or m.group(2) != op:
+    if not m or m.group(2) not in ops:
         raise ConfigError(
-            source, "", f"{text!r} is not 'METRIC {op} VALUE' (METRIC one of "
-            f"{', '.join(EVENT_METRICS)})",
+            source, "", f"{text!r} is not 'METRIC {ops[0]} VALUE' or 'METRIC {ops[1]} VALUE' "
+            f"(METRIC one of {', '.join(EVENT_METRICS)})",
         )  # fmt: skip
     metric, value = m.group(1), m.group(3)
     if metric not in EVENT_METRICS:
@@ -69,11 +75,12 @@ def _condition(text: str, op: str, source: str) -> tuple[str, float]:
         raise ConfigError(source, "", f"threshold {value!r} is not a number") from None
     if not math.isfinite(threshold):
         raise ConfigError(source, "", f"threshold {value!r} must be finite")
-    return metric, threshold
+    return metric, m.group(2), threshold
 
 
 def parse_event(texts: Sequence[str], scenario: Scenario, source: str = "--event") -> Event:
-    """The event of --event flags: at most one 'METRIC > VALUE', and/or 'failed'.
+    """The event of --event flags: at most one 'METRIC > VALUE' or 'METRIC < VALUE', and/or
+    'failed' (a failed realisation is always an event).
 
     'failed' alone is max_position_error > the scenario's failure limit (max_position_error,
     m) or failed: the same realisations as `failed`, graded for the level thresholds."""
@@ -83,21 +90,27 @@ def parse_event(texts: Sequence[str], scenario: Scenario, source: str = "--event
         raise ConfigError(source, "", f"at most one 'METRIC > VALUE' event, got {len(conds)}")
     if not conds:
         if not texts:
-            raise ConfigError(source, "", "missing (allowed: 'METRIC > VALUE' or failed)")
+            raise ConfigError(source, "", "missing (allowed: 'METRIC > VALUE', "
+                              "'METRIC < VALUE' or failed)")  # fmt: skip
         return Event("max_position_error", float(scenario.max_position_error), "failed")
-    metric, threshold = _condition(conds[0], ">", source)
-    text = f"{metric} > {threshold:g}" + (" or failed" if "failed" in texts else "")
-    return Event(metric, threshold, text)
+    metric, op, value = _condition(conds[0], (">", "<"), source)
+    text = f"{metric} {op} {value:g}" + (" or failed" if "failed" in texts else "")
+    sign = 1.0 if op == ">" else -1.0
+    return Event(metric, sign * value, text, sign)
 
 
-def parse_limit(text: str, source: str = "--limit") -> tuple[str, float]:
-    """'METRIC <= VALUE' of the envelope: (metric, threshold)."""
-    return _condition(text, "<=", source)
+def parse_limit(text: str, source: str = "--limit") -> Event:
+    """The envelope's 'METRIC <= VALUE' or 'METRIC >= VALUE' a realisation must meet, as the
+    Event of its violation (a failed realisation violates every limit)."""
+    metric, op, value = _condition(text, ("<=", ">="), source)
+    sign = 1.0 if op == "<=" else -1.0
+    return Event(metric, sign * value, f"{metric} {op} {value:g}", sign)
 
 
-def event_score(m: Metrics, metric: str) -> np.ndarray:
-    """(N,) the event's performance Y: the metric, +inf where the realisation failed."""
-    return np.where(np.asarray(m.failed), np.inf, np.asarray(getattr(m, metric), np.float64))
+def event_score(m: Metrics, metric: str, sign: float = 1.0) -> np.ndarray:
+    """(N,) the event's performance Y: sign * the metric, +inf where the realisation failed."""
+    y = sign * np.asarray(getattr(m, metric), np.float64)
+    return np.where(np.asarray(m.failed), np.inf, y)
 
 
 def study_scenario(
@@ -122,28 +135,69 @@ class NoiseSpace(NamedTuple):
     shape: tuple[int, int]
 
 
-def closed_loop_space(
-    scenario: Scenario, controller: str, gains: Any, intensity: float, seed: int, metric: str
-) -> NoiseSpace:
-    """draw: the sweep's realisations start.. of `seed` (their gust normals and keys);
-    performance: the event score of the noise-driven closed loop (rollout `gust_model=`)."""
-    from coaxjax import worker
-
-    shape = gust_noise_shape(scenario)
-    driven = make_noise_driven_gust(scenario)
-    batch = jax.jit(make_batch_rollout(scenario, controller, gust_model=driven))
+def _sweep_draw(scenario: Scenario, seed: int):
+    """draw(start, m) of the sweep's realisations start.. of `seed`: (their gust normals, the
+    data of their keys)."""
     normals = jax.jit(lambda keys: gust_normals(scenario, keys))
 
     def draw(start: int, m: int) -> tuple[np.ndarray, np.ndarray]:
         keys = realisation_keys(seed, 0, np.arange(start, start + m))
         return np.asarray(normals(keys)), np.asarray(jax.random.key_data(keys))
 
+    return draw
+
+
+def closed_loop_space(
+    scenario: Scenario, controller: str, gains: Any, intensity: float, seed: int, event: Event
+) -> NoiseSpace:
+    """draw: the sweep's realisations start.. of `seed` (their gust normals and keys);
+    performance: the event score of the noise-driven closed loop (rollout `gust_model=`)."""
+    from coaxjax import worker
+
+    driven = make_noise_driven_gust(scenario)
+    batch = jax.jit(make_batch_rollout(scenario, controller, gust_model=driven))
+
     def performance(u: np.ndarray, aux: np.ndarray) -> np.ndarray:
         keys = jax.random.wrap_key_data(jnp.asarray(aux))
         run = lambda: batch(gains, keys, intensity, None, jnp.asarray(u))  # noqa: E731
-        return event_score(worker.call_interruptibly(run), metric)
+        return event_score(worker.call_interruptibly(run), event.metric, event.sign)
 
-    return NoiseSpace(draw, performance, shape)
+    return NoiseSpace(_sweep_draw(scenario, seed), performance, gust_noise_shape(scenario))
+
+
+def tolerance_space(
+    scenario: Scenario, controller: str, gains: Any, limit: Event, high: float, steps: int,
+    seed: int,
+) -> NoiseSpace:  # fmt: skip
+    """The envelope as a rare-event problem: performance(u, aux) = -T, T the largest intensity
+    in [0, high] at which the realisation (gust normals u, sensor-noise key aux) meets `limit`,
+    by per-lane bisection (`envelope.tolerated_intensities`, steps + 2 flights per sample, each
+    intensity in its own wind where the scenario's wind follows the intensity). With T falling
+    monotonically into failure, P(-T > -I) = P(T < I) = P(the limit is violated at I)."""
+    from coaxjax import worker
+    from coaxjax.envelope import tolerated_intensities
+
+    winds = envelope_grid(scenario, high, steps)
+    driven = make_noise_driven_gust(scenario, winds)
+    batch = jax.jit(make_batch_rollout(scenario, controller, gust_model=driven, winds=winds))
+
+    def performance(u: np.ndarray, aux: np.ndarray) -> np.ndarray:
+        keys = jax.random.wrap_key_data(jnp.asarray(aux))
+        u = jnp.asarray(u)
+
+        def passes(levels: np.ndarray) -> np.ndarray:
+            lanes = {}
+            if winds is not None:  # the grid point m of each lane, and its wind
+                m = np.rint(np.asarray(levels) / high * 2**steps).astype(np.int32)
+                levels, lanes = high * m / 2**steps, {"wind_index": jnp.asarray(m)}
+            x = jnp.asarray(levels, jnp.float32)
+            run = lambda: batch(gains, keys, x, None, u, **lanes)  # noqa: E731
+            y = event_score(worker.call_interruptibly(run), limit.metric, limit.sign)
+            return ~(y > limit.threshold)
+
+        return -tolerated_intensities(passes, len(aux), high, steps=steps)[0]
+
+    return NoiseSpace(_sweep_draw(scenario, seed), performance, gust_noise_shape(scenario))
 
 
 def crude_monte_carlo(
@@ -158,7 +212,7 @@ def crude_monte_carlo(
     k = 0
     for start in range(0, n, chunk):
         keys = realisation_keys(seed, 0, np.arange(start, min(n, start + chunk)))
-        y = event_score(batch(gains, keys, intensity), event.metric)
+        y = event_score(batch(gains, keys, intensity), event.metric, event.sign)
         k += int(np.sum(y > event.threshold))
     p = k / n
     cov = math.sqrt((1 - p) / (n * p)) if k else math.inf
@@ -314,7 +368,7 @@ def run_rare_event(
                 "gains": str(gains) if gains else None}  # fmt: skip
 
     def compute(name: str, d: Path) -> dict[str, Any]:
-        space = closed_loop_space(sc, name, gain_sets[name], sc.intensity, seed, event.metric)
+        space = closed_loop_space(sc, name, gain_sets[name], sc.intensity, seed, event)
         with _progress(budget, f"rare-event {name}", progress) as bar:
             est = rare_event.METHODS[method](
                 space.performance, space.draw, event.threshold, n=samples_per_level,
@@ -420,7 +474,9 @@ def run_envelope(
     out: str | Path,
     *,
     probability: float = 0.95,
+    method: str = "search",
     realisations: int = 1000,
+    samples_per_level: int = 1000,
     max_intensity: float | None = None,
     steps: int = 12,
     config: str | Path = "paper",
@@ -432,12 +488,27 @@ def run_envelope(
     overwrite: bool = False,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """The gust-tolerance envelope per controller by search (module docstring)."""
+    """The gust-tolerance envelope per controller (module docstring): method "search", the
+    order statistic of `realisations` fixed realisations' tolerated intensities; "subset", the
+    1 - probability quantile of the tolerated intensity by subset simulation
+    (`tolerance_space`, `samples_per_level` per level), for probabilities of violation far
+    below 1 / realisations."""
     from coaxjax import results, rundir, worker
 
-    metric, threshold = parse_limit(limit)
+    lim = parse_limit(limit)
     if not 0.0 < probability < 1.0:
         raise ConfigError("--probability", "", f"must be in (0, 1), got {probability:g}")
+    if method not in ENVELOPE_METHODS:
+        raise ConfigError("--method", "", f"unknown method {method!r} (allowed: "
+                          f"{', '.join(ENVELOPE_METHODS)})")  # fmt: skip
+    p0 = 0.1
+    if method == "subset" and (samples_per_level % 10 or samples_per_level < 20):
+        raise ConfigError("--samples-per-level", "", f"must be a multiple of 10 and >= 20, got "
+                          f"{samples_per_level}")  # fmt: skip
+    if method == "subset" and 1.0 - probability > p0:
+        raise ConfigError("--probability", "", f"the subset method is for q >= {1 - p0:g} (a "
+                          f"violation probability <= {p0:g}), got {probability:g}; use "
+                          "--method search")  # fmt: skip
     sc = study_scenario(config, None, duration, burn_in)
     high = intensity_limit(sc) if max_intensity is None else float(max_intensity)
     if max_intensity is not None:
@@ -446,14 +517,15 @@ def run_envelope(
     names = resolve_controllers(controller)
     gain_sets = resolve_gains(names, gains or sc.gains, sc)
     out = Path(out)
-    text = f"{metric} <= {threshold:g}"
+    text = lim.text
     settings = {"command": "envelope", "config": str(config), "controllers": names,
-                "limit": text, "probability": probability, "realisations": realisations,
+                "limit": text, "probability": probability, "method": method,
+                "realisations": realisations, "samples_per_level": samples_per_level,
                 "max_intensity": high, "steps": steps, "seed": seed, "duration": sc.duration,
                 "burn_in": sc.burn_in, "gains": str(gains) if gains else None}  # fmt: skip
     keys = realisation_keys(seed, 0, np.arange(realisations))
 
-    def compute(name: str, d: Path) -> dict[str, Any]:
+    def search(name: str, d: Path) -> dict[str, Any]:
         batch = jax.jit(make_batch_rollout(sc, name, winds=winds))
 
         def passes(levels: np.ndarray) -> np.ndarray:
@@ -463,13 +535,39 @@ def run_envelope(
                 levels, lanes = high * m / 2**steps, {"wind_index": jnp.asarray(m)}
             x = jnp.asarray(levels, jnp.float32)
             run = lambda: batch(gain_sets[name], keys, x, **lanes)  # noqa: E731
-            return ~(event_score(worker.call_interruptibly(run), metric) > threshold)
+            y = event_score(worker.call_interruptibly(run), lim.metric, lim.sign)
+            return ~(y > lim.threshold)
 
         with _progress((steps + 2) * realisations, f"envelope {name}", progress) as bar:
             env = search_envelope(passes, realisations, probability, high, steps=steps,
                                   progress=bar.update)  # fmt: skip
         results.write_npz(d / "tolerated.npz", tolerated=env.tolerated)
-        return {**envelope_dict(env), "limit": text, "probability": probability}
+        return {**envelope_dict(env), "limit": text, "probability": probability,
+                "method": "search"}  # fmt: skip
+
+    def subset(name: str, d: Path) -> dict[str, Any]:
+        space = tolerance_space(sc, name, gain_sets[name], lim, high, steps, seed)
+        n, p = samples_per_level, 1.0 - probability
+        budget = n + rare_event.levels_for(p, p0) * (n - round(n * p0))
+        with _progress(budget * (steps + 2), f"envelope {name}", progress) as bar:
+            est = rare_event.subset_simulation(
+                space.performance, space.draw, math.inf, n=n, p0=p0, budget=budget,
+                progress=lambda k: bar.update(k * (steps + 2)),
+            )  # fmt: skip
+        y, (y_lo, y_hi) = rare_event.tail_quantile(est.levels, p)
+        est_i, ci = float(-y), (float(-y_hi), float(-y_lo))  # T = -Y
+        cum = np.exp(np.cumsum([np.log(max(lv["conditional_probability"], 1e-300))
+                                for lv in est.levels]))  # fmt: skip
+        covs = np.sqrt(np.cumsum([lv["cov"] ** 2 for lv in est.levels]))
+        tail = [{"intensity": float(-lv["threshold"]), "probability_violated": float(c),
+                 "cov": float(v)}
+                for lv, c, v in zip(est.levels, cum, covs, strict=True)]  # fmt: skip
+        return {"tolerated_intensity": est_i, "ci": list(ci), "at_least": est_i >= high,
+                "ci_high_at_least": ci[1] >= high, "simulations": est.simulations * (steps + 2),
+                "samples": est.simulations, "search_high": high, "tail": tail,
+                "limit": text, "probability": probability, "method": "subset"}  # fmt: skip
+
+    compute = search if method == "search" else subset
 
     with rundir.lock(out):
         warnings = _open_run(out, settings, resume, overwrite)
@@ -478,15 +576,20 @@ def run_envelope(
             "command": "envelope",
             "scenario": sc.to_dict(),
             "limit": text,
-            "limit_units": UNITS[metric],
+            "limit_units": UNITS[lim.metric],
             "probability": probability,
-            "realisations": realisations,
+            "method": method,
+            **(
+                {"realisations": realisations}
+                if method == "search"
+                else {"samples_per_level": samples_per_level}
+            ),
             "seed": seed,
             "controllers": per,
             "files": [
                 "run.json",
                 *[f"{n}/result.json" for n in names],
-                *[f"{n}/tolerated.npz" for n in names],
+                *([f"{n}/tolerated.npz" for n in names] if method == "search" else []),
             ],  # fmt: skip
         }
         if warnings:

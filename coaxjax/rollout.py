@@ -333,8 +333,8 @@ def _make_lane_loop(
     law = CONTROLLERS[controller](model, eps=eps, **settings)
     cells = tuple(winds) if winds else (scenario,)  # the winds of the batch (K of them)
     override = gust_model is not None
-    if len(cells) > 1 and (override or scenario.gust_noise_file):
-        raise ValueError("winds needs the scenario's own gust model (no override, no noise_file)")
+    if len(cells) > 1 and scenario.gust_noise_file:
+        raise ValueError("winds needs a gust model per wind (no noise_file)")
     if not override and scenario.gust_noise_file:  # [gust] noise_file: that one realisation
         gust_model = noise_space.replayed_gust(scenario)
     elif not override:
@@ -492,7 +492,8 @@ def make_batch_rollout(
     leading axis N too; intensity is () or (N,) (one per realisation); gust_inputs (leading axis
     N) feed a gust_model override (module docstring); winds (K > 1 pinned scenarios,
     `Scenario.at_intensity`) with wind_index (N,) int give each lane the wind of its intensity
-    (`_make_lane_loop`). Returns Metrics with (N,) leaves. The N
+    (`_make_lane_loop`; a gust_model override then takes init(inputs, (intensity, index)), e.g.
+    `noise_space.make_noise_driven_gust(scenario, winds)`). Returns Metrics with (N,) leaves. The N
     realisations are lanes of one loop (`_make_lane_loop`), not a vmap of the one-realisation
     rollout: see its docstring.
     N > LANE_CHUNK runs as n = ceil(N / LANE_CHUNK) sequential passes (`lax.map`) of

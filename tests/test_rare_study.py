@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import math
+from types import SimpleNamespace
 
 import jax
 import numpy as np
@@ -19,6 +20,7 @@ from coaxjax.rare_study import (
     crude_monte_carlo,
     event_score,
     parse_event,
+    parse_limit,
     replay_events,
     study_scenario,
 )
@@ -162,6 +164,97 @@ def test_untrustworthy_estimates_are_flagged():
 
 def test_failed_event_is_graded_by_the_failure_limit():
     sc = study_scenario("paper", "light", 0.5, 0.0)
-    assert parse_event(["failed"], sc) == ("max_position_error", sc.max_position_error, "failed")
+    assert parse_event(["failed"], sc) == ("max_position_error", sc.max_position_error, "failed",
+                                           1.0)  # fmt: skip
     both = parse_event([EVENT, "failed"], sc)
     assert both.metric == "max_error_roll" and both.text == EVENT + " or failed"
+
+
+def test_below_event_is_the_negated_score_and_failures_always_count():
+    sc = study_scenario("paper", "light", 0.5, 0.0)
+    ev = parse_event(["failure_margin < 0.25"], sc)
+    assert ev == ("failure_margin", -0.25, "failure_margin < 0.25", -1.0)
+    m = SimpleNamespace(failure_margin=np.array([0.1, 0.3, 0.2]), failed=np.array([0, 0, 1]))
+    y = event_score(m, ev.metric, ev.sign)
+    np.testing.assert_array_equal(y > ev.threshold, [True, False, True])  # 0.1 < 0.25; failed
+    lim = parse_limit("failure_margin >= 0")  # the envelope's limit: its violation as an Event
+    assert (lim.metric, lim.threshold, lim.sign) == ("failure_margin", 0.0, -1.0)
+    assert parse_limit("max_error_roll <= 4").sign == 1.0
+
+
+def test_tail_quantile_of_a_normal_tail():
+    """Subset simulation run without a final threshold on Y = U ~ N(0, 1): its levels' 1e-3
+    and 1e-4 quantiles against Phi^-1, inside their 95 % intervals (fixed seed; the levels'
+    CoV at n = 2000 is about 0.1 per level)."""
+    from scipy.stats import norm
+
+    from coaxjax import rare_event
+
+    rng = np.random.default_rng(3)
+
+    def draw(start, m):
+        return rng.standard_normal((m, 1)).astype(np.float32), np.zeros((m, 0))
+
+    n, p0 = 2000, 0.1
+    budget = n + rare_event.levels_for(1e-4, p0) * (n - 200)
+    est = rare_event.subset_simulation(lambda u, a: u[:, 0], draw, math.inf, n=n, budget=budget)
+    assert len(est.levels) == 4 and not est.converged
+    for p in (1e-3, 1e-4, 3e-4):
+        y, (lo, hi) = rare_event.tail_quantile(est.levels, p)
+        exact = norm.isf(p)
+        assert lo < exact < hi and lo < y < hi, (p, y, lo, hi, exact)
+        assert abs(y - exact) < 0.1 * exact  # a 95 % interval a few tenths of a sigma wide
+    with pytest.raises(ValueError):
+        rare_event.tail_quantile(est.levels, 1e-6)  # beyond the levels
+
+
+def test_subset_envelope_agrees_with_the_search_on_many_realisations(tmp_path):
+    """The envelope at q = 0.99 (a 1 % violation probability) by subset simulation of the
+    tolerated intensity's tail against the order-statistic search over 4096 realisations
+    (independent seeds): the two 95 % intervals overlap, and both answers lie inside the
+    search's range."""
+    limit = "max_error_roll <= 4.1"
+    common = [*SMALL, "--limit", limit, "--probability", "0.99", "--steps", "12"]
+    a = tmp_path / "search"
+    b = tmp_path / "subset"
+    assert main(["envelope", *common, "--realisations", "4096", "--seed", "5",
+                 "--out", str(a)]) == 0  # fmt: skip
+    assert main(["envelope", *common, "--method", "subset", "--samples-per-level", "500",
+                 "--seed", "6", "--out", str(b)]) == 0  # fmt: skip
+    ra = json.loads((a / "summary.json").read_text())["controllers"]["pd"]
+    rb = json.loads((b / "summary.json").read_text())["controllers"]["pd"]
+    assert rb["method"] == "subset" and rb["samples"] == 950 and rb["simulations"] == 950 * 14
+    assert rb["ci"][0] <= rb["tolerated_intensity"] <= rb["ci"][1] and not rb["at_least"]
+    assert rb["ci"][0] < ra["ci"][1] and ra["ci"][0] < rb["ci"][1], (ra, rb)  # overlap
+    p = [t["probability_violated"] for t in rb["tail"]]
+    # p0 per level: ties (tolerances on the search's top / 2^12 grid) lower it only a little
+    assert len(p) == 2 and abs(p[0] - 0.1) < 0.01 and abs(p[1] - 0.01) < 0.002, p
+
+
+def test_envelope_subset_refuses_a_common_violation(tmp_path, capsys):
+    argv = ["envelope", *SMALL, "--limit", "max_error_roll <= 4", "--probability", "0.5",
+            "--method", "subset", "--out", str(tmp_path / "x")]  # fmt: skip
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--probability" in err[0] and "q >= 0.9" in err[0]
+
+
+def test_subset_agrees_with_crude_monte_carlo_on_the_realistic_loop(tmp_path):
+    """A ~1 % event of the realistic loop with a burn-in (PD at the moderate intensity, 1 s
+    burn-in then 1 s of flight; the 1 % quantile of failure_margin is 0.447, probed on 4096
+    flights of seed 1): subset simulation (seed 4; sensor noise redrawn at every proposal)
+    against crude Monte Carlo (seed 9), within 3 combined standard deviations."""
+    event = "failure_margin < 0.45"
+    argv = ["rare-event", "--config", "paper_realistic", "--controller", "pd", "--duration",
+            "1", "--burn-in", "1", "--intensity", "moderate", "--event", event, "--seed", "4",
+            "--samples-per-level", "500", "--budget", "2000", "--out", str(tmp_path)]  # fmt: skip
+    assert main(argv) == 0
+    r = json.loads((tmp_path / "summary.json").read_text())["controllers"]["pd"]
+    assert r["converged"] and r["event"] == event
+    sc = study_scenario("paper_realistic", "moderate", 1.0, 1.0)
+    gains = resolve_gains(["pd"], sc.gains, sc)["pd"]
+    mc = crude_monte_carlo(sc, "pd", gains, sc.intensity, 9, parse_event([event], sc), 4096)
+    assert 3e-3 < mc["probability"] < 3e-2  # the case is what it claims to be
+    sd_mc = math.sqrt(mc["probability"] * (1 - mc["probability"]) / mc["simulations"])
+    sd_ss = r["probability"] * r["cov"]
+    assert abs(r["probability"] - mc["probability"]) < 3 * math.hypot(sd_mc, sd_ss), (r, mc)

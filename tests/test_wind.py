@@ -232,8 +232,10 @@ def test_tabulated_turbulence_is_each_cells_model_bit_for_bit(speeds):
     """The gust alone: a tabulated model's lane equals the one-wind model built at that lane's
     airspeed, sample for sample, compiled on the lane-minor layout the rollout uses (64 lanes:
     rollout.LANE_BLOCK, full-width vector code); 3 cells select, 17 (> SELECT_MAX_CELLS)
-    gather each lane's matrices."""
+    gather each lane's matrices. The noise-driven form (an envelope's rare-event search) fed
+    the normals the key-driven one draws gives the same winds too."""
     from coaxjax.gusts import make_lane_gust
+    from coaxjax.gusts.turbulence import key_normals, noise_size, tabulated
 
     cells = [{"airspeed": float(v), "altitude": 1.0, "axis_azimuth": 0.0} for v in speeds]
     tab = make_lane_gust("dryden", dt=0.01, cells=cells)
@@ -242,8 +244,8 @@ def test_tabulated_turbulence_is_each_cells_model_bit_for_bit(speeds):
     checked = sorted({0, len(cells) // 2, len(cells) - 1})  # the first, a middle, the last cell
     x = np.full(64, 1.2, np.float32)
 
-    def record(model, lane_input):
-        s0 = jax.vmap(model.init, in_axes=(0, 0), out_axes=-1)(keys, lane_input)
+    def record(model, lane_input, inputs=keys):
+        s0 = jax.vmap(model.init, in_axes=(0, 0), out_axes=-1)(inputs, lane_input)
         return jax.lax.scan(lambda s, _: model.step(s)[::-1], s0, None, length=50)[1]
 
     w = jax.jit(record, static_argnums=0)(tab, (x, index))  # (50, 3, 64)
@@ -251,6 +253,11 @@ def test_tabulated_turbulence_is_each_cells_model_bit_for_bit(speeds):
         ref = jax.jit(record, static_argnums=0)(make_gust("dryden", dt=0.01, **cells[j]), x)
         lanes = index == j
         np.testing.assert_array_equal(np.asarray(w)[..., lanes], np.asarray(ref)[..., lanes])
+    full = [{"airspeed": None, "altitude": None, **c} for c in cells]
+    driven = tabulated("dryden", 0.01, full, driven=True)
+    xi = jax.vmap(lambda k: key_normals(k, 50, noise_size("dryden")))(keys)  # (64, 51, n)
+    wd = jax.jit(record, static_argnums=0)(driven, (x, index), xi)
+    np.testing.assert_array_equal(np.asarray(wd), np.asarray(w))
 
 
 def test_simulate_at_severe_reports_failures_exit_0(tmp_path, capsys):

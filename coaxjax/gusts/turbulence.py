@@ -290,17 +290,19 @@ SELECT_MAX_CELLS = 16
 
 
 class TabulatedState(NamedTuple):
-    """State of `tabulated`: a TurbulenceState plus the lane's cell index () int32 (with a
-    trailing lane axis N in the lane-minor loop)."""
+    """State of `tabulated`: a TurbulenceState (DrivenTurbulenceState when driven) plus the
+    lane's cell index () int32 (with a trailing lane axis N in the lane-minor loop)."""
 
     turbulence: TurbulenceState
     index: jax.Array
 
 
-def tabulated(name: str, dt: Any, cells: Any) -> GustModel:
+def tabulated(name: str, dt: Any, cells: Any, *, driven: bool = False) -> GustModel:
     """Turbulence model `name` at K settings (`cells`: K option dicts for `_filter`, e.g. the
     airspeed and axis of K mean winds), the lane's chosen by an index:
     init(key, (intensity, index)) with index () int in [0, K); step -> ((3,) wind, state).
+    driven: init(xi, (intensity, index)) reads its normals from xi (n_steps + 1, n) as
+    `noise_driven` does (searches in the noise space at the wind of each intensity).
 
     Up to SELECT_MAX_CELLS cells, each step applies every cell's filter to all lanes with the
     one-wind model's own shared products (`_advance`) and keeps the lane's (jnp.where): K small
@@ -324,33 +326,53 @@ def tabulated(name: str, dt: Any, cells: Any) -> GustModel:
     has_mean = any(f.has_mean for f in fs)
     first = fs[0]
 
-    def init(key: jax.Array, lane: Any) -> TabulatedState:
+    def advance(index: jax.Array, x: jax.Array, sigma: jax.Array, noise: jax.Array):
+        if len(fs) <= SELECT_MAX_CELLS:  # every cell's `_advance` (shared products), kept per lane
+            wind, x_next = _advance(fs[0], x, sigma, noise)
+            for k in range(1, len(fs)):
+                w_k, x_k = _advance(fs[k], x, sigma, noise)
+                wind = jnp.where(index == k, w_k, wind)
+                x_next = jnp.where(index == k, x_k, x_next)
+            return wind, x_next
+        # the lane's own matrices gathered, applied by per-lane products (einsum)
+        lanes = "" if x.ndim == 1 else "N"  # one realisation, or N lanes (lane-minor)
+        Ad, Lq, C = (jnp.take(table[k], index, axis=-1) for k in ("Ad", "Lq", "C"))
+        mv = lambda M, v: jnp.einsum(f"ij{lanes},j{lanes}->i{lanes}", M, v)  # noqa: E731
+        wind = sigma * mv(C, x)  # as `_advance`, with the lane's own matrices
+        if has_mean:
+            wind = wind + jnp.take(table["mean"], index, axis=-1)
+        return wind, mv(Ad, x) + mv(Lq, noise)
+
+    def start(x0: jax.Array, lane: Any) -> tuple[jax.Array, jax.Array, jax.Array]:
         intensity, index = lane
         index = jnp.asarray(index, jnp.int32)
-        k0, kn = jax.random.split(key)
-        x0 = jax.random.normal(k0, (n,), dtype)
         x0, sigma = _start(first._replace(ratios=table["ratios"][..., index]), x0, intensity)
+        return x0, sigma, index
+
+    def init(key: jax.Array, lane: Any) -> TabulatedState:
+        k0, kn = jax.random.split(key)
+        x0, sigma, index = start(jax.random.normal(k0, (n,), dtype), lane)
         return TabulatedState(TurbulenceState(kn, jnp.zeros((), jnp.int32), x0, sigma), index)
 
     def step(state: TabulatedState) -> tuple[jax.Array, TabulatedState]:
         t = state.turbulence
-        noise = normal_at(t.key, t.step, n, dtype)
-        if len(fs) <= SELECT_MAX_CELLS:  # every cell's `_advance` (shared products), kept per lane
-            wind, x = _advance(fs[0], t.x, t.sigma, noise)
-            for k in range(1, len(fs)):
-                w_k, x_k = _advance(fs[k], t.x, t.sigma, noise)
-                wind = jnp.where(state.index == k, w_k, wind)
-                x = jnp.where(state.index == k, x_k, x)
-        else:  # the lane's own matrices gathered, applied by per-lane products (einsum)
-            lanes = "" if t.x.ndim == 1 else "N"  # one realisation, or N lanes (lane-minor)
-            Ad, Lq, C = (jnp.take(table[k], state.index, axis=-1) for k in ("Ad", "Lq", "C"))
-            mv = lambda M, v: jnp.einsum(f"ij{lanes},j{lanes}->i{lanes}", M, v)  # noqa: E731
-            wind = t.sigma * mv(C, t.x)  # as `_advance`, with the lane's own matrices
-            if has_mean:
-                wind = wind + jnp.take(table["mean"], state.index, axis=-1)
-            x = mv(Ad, t.x) + mv(Lq, noise)
+        wind, x = advance(state.index, t.x, t.sigma, normal_at(t.key, t.step, n, dtype))
         return wind, state._replace(turbulence=TurbulenceState(t.key, t.step + 1, x, t.sigma))
 
+    def init_driven(xi: jax.Array, lane: Any) -> TabulatedState:
+        xi = jnp.asarray(xi, dtype)
+        if xi.ndim != 2 or xi.shape[1] != n:
+            raise ValueError(f"xi must have shape (n_steps + 1, {n}) for {name}, got {xi.shape}")
+        x0, sigma, index = start(xi[0], lane)
+        return TabulatedState(DrivenTurbulenceState(xi, jnp.zeros((), jnp.int32), x0, sigma), index)
+
+    def step_driven(state: TabulatedState) -> tuple[jax.Array, TabulatedState]:
+        t = state.turbulence
+        wind, x = advance(state.index, t.x, t.sigma, _driven_noise(t))
+        return wind, state._replace(turbulence=t._replace(step=t.step + 1, x=x))
+
+    if driven:
+        return GustModel(init_driven, step_driven, lane_minor=True)
     return GustModel(init, step, lane_minor=True)
 
 
@@ -400,15 +422,19 @@ def noise_driven(name: str, *, dt: float, airspeed: Any = None, altitude: Any = 
         return DrivenTurbulenceState(xi, jnp.zeros((), jnp.int32), x0, sigma)
 
     def step(state: DrivenTurbulenceState) -> tuple[jax.Array, DrivenTurbulenceState]:
-        if state.x.ndim == 1:  # one realisation: xi (S, n)
-            noise = jax.lax.dynamic_index_in_dim(state.xi, state.step + 1, 0, keepdims=False)
-        else:  # N lanes: xi (S, n, N), step (N,)
-            idx = (state.step + 1)[None, None, :]
-            noise = jnp.take_along_axis(state.xi, idx, axis=0, mode="clip")[0]
-        wind, x = _advance(f, state.x, state.sigma, noise)
+        wind, x = _advance(f, state.x, state.sigma, _driven_noise(state))
         return wind, DrivenTurbulenceState(state.xi, state.step + 1, x, state.sigma)
 
     return GustModel(init, step, lane_minor=True)
+
+
+def _driven_noise(state: DrivenTurbulenceState) -> jax.Array:
+    """Row step + 1 of xi: (n,) of one realisation's (S, n), or (n, N) of N lanes' (S, n, N)
+    (rows past the end clamped)."""
+    if state.x.ndim == 1:
+        return jax.lax.dynamic_index_in_dim(state.xi, state.step + 1, 0, keepdims=False)
+    idx = (state.step + 1)[None, None, :]
+    return jnp.take_along_axis(state.xi, idx, axis=0, mode="clip")[0]
 
 
 def key_normals(key: jax.Array, n_steps: int, n: int, dtype: Any = None) -> jax.Array:
