@@ -2,6 +2,12 @@
 
   python benchmarks/rare_event_study.py agreement OUT.json   # p ~ 1e-2..1e-3 vs crude MC
   python benchmarks/rare_event_study.py tail OUT.json [pd,smc]  # p <= 1e-6, CoV, simulations
+  python benchmarks/rare_event_study.py check RUN_DIR OUT.json [N]  # a rare-event run vs crude MC
+
+check: every controller of a `coaxjax rare-event` run directory against crude Monte Carlo of
+the same event on N (default 4096) flights of the run's scenario with seed 9 (independent of
+the run's): where the event is too rare for N flights to see it, crude Monte Carlo's Wilson
+interval still bounds it from above.
 
 Scenario: paper (ideal loop, light MIL wind, Dryden at the light intensity), shortened to
 FLIGHT s without burn-in, so crude Monte Carlo of 1e-3 events fits a shared 2-core machine.
@@ -103,5 +109,36 @@ def tail(out):
             json.dump(res, open(out, "w"), indent=1)
 
 
+def check(run_dir, out):
+    from pathlib import Path
+
+    from coaxjax.rare_study import parse_event
+
+    run = Path(run_dir)
+    n = int(sys.argv[4]) if len(sys.argv) > 4 else 4096
+    s = json.loads((run / "run.json").read_text())
+    summary = json.loads((run / "summary.json").read_text())
+    sc = study_scenario(s["config"], s["intensity"], s["duration"], s["burn_in"])
+    text = s["event"]
+    ev = parse_event([text.removesuffix(" or failed")] + (["failed"] * text.endswith("failed")),
+                     sc)  # fmt: skip
+    res = {"run": str(run), "event": text, "samples": n, "seed": 9, "controllers": {}}
+    for name in s["controllers"]:
+        gains = resolve_gains([name], s["gains"] or sc.gains, sc)[name]
+        t = time.time()
+        mc = crude_monte_carlo(sc, name, gains, sc.intensity, 9, ev, n)
+        mc["wall_s"] = time.time() - t
+        r = summary["controllers"][name]
+        overlap = r["ci"][0] <= mc["ci"][1] and mc["ci"][0] <= r["ci"][1]
+        res["controllers"][name] = {"rare_event": {k: r[k] for k in ("probability", "cov", "ci",
+                                    "simulations", "converged")},
+                                    "crude_mc": mc, "cis_overlap": overlap}  # fmt: skip
+        print(name, json.dumps(res["controllers"][name]), flush=True)
+        json.dump(res, open(out, "w"), indent=1)
+
+
 if __name__ == "__main__":
-    {"agreement": agreement, "tail": tail}[sys.argv[1]](sys.argv[2])
+    if sys.argv[1] == "check":
+        check(sys.argv[2], sys.argv[3])
+    else:
+        {"agreement": agreement, "tail": tail}[sys.argv[1]](sys.argv[2])

@@ -121,8 +121,12 @@ def subset_simulation(
     max_levels: int = 30,
     keep_events: int = 100,
     progress: Callable[[int], None] | None = None,
+    down_to: float = 0.0,
 ) -> Estimate:
     """P(Y > threshold) by subset simulation (module docstring).
+
+    down_to > 0: also stop once an intermediate level's P(Y > b_j) <= down_to (threshold
+    +inf: the levels then describe the tail down to that probability, `tail_quantile`).
 
     n: samples per level (a multiple of n p0); p0: conditional probability of each intermediate
     level; budget: at most this many evaluations (a level that would exceed it is not started);
@@ -151,6 +155,9 @@ def subset_simulation(
     for _ in range(max_levels):
         order = np.argsort(-y, kind="stable")
         b = 0.5 * (y[order[nc - 1]] + y[order[nc]])  # Au & Beck: between the nc-th and next
+        if y[order[nc - 1]] == y[order[nc]]:  # a tie (a chain's repeated state, a quantised Y):
+            below = y[y < y[order[nc - 1]]]  # the tied samples go above b, so p_j >= p0 > 0
+            b = 0.5 * (y[order[nc - 1]] + below.max()) if below.size else y[order[nc - 1]]
         if not math.isfinite(b):
             b = y[order[nc - 1]]
         final = b >= threshold
@@ -168,10 +175,17 @@ def subset_simulation(
             converged = True
             break
         prob *= pj
-        if sims + n - nc > budget:
+        if sims + n - nc > budget or prob <= down_to:
             break
-        # --- the next level: nc chains of ns states, the seeds first (Au & Beck 2001)
-        seeds = order[:nc]
+        # --- the next level: nc chains of ns states, the seeds first (Au & Beck 2001); more
+        # than nc samples above b (a tie): nc of them at random, so that the seeds remain a
+        # sample of the conditional distribution (the top nc would favour the largest Y)
+        above = np.flatnonzero(ind)
+        if len(above) > nc:
+            pick = np.random.default_rng((len(levels), counter)).choice(len(above), nc, False)
+            seeds = above[np.sort(pick)]
+        else:
+            seeds = order[:nc]
         cu, caux, cy = u[seeds], aux[seeds], y[seeds]
         sd = cu.std(axis=0) if nc > 1 else np.ones_like(cu[0])
         us, auxs, ys, acc_rates = [cu], [caux], [cy], []
@@ -229,7 +243,8 @@ def tail_quantile(levels: list[dict[str, Any]], p: float) -> tuple[float, tuple[
     log P is interpolated linearly in y (and extrapolated along the last two levels' line
     beyond the last one). The interval inverts the log-normal 95 % interval of the probability
     at y_p (`lognormal_ci`, the CoV interpolated likewise): the y at which the estimated tail
-    equals its upper and lower ends. Raises ValueError where the levels do not reach p."""
+    equals its upper and lower ends (+inf where the CoV is infinite: a level with no sample
+    above its threshold). Raises ValueError where the levels do not reach p."""
     b = np.array([lv["threshold"] for lv in levels], float)
     logp = np.cumsum([math.log(max(lv["conditional_probability"], 1e-300)) for lv in levels])
     cov = np.sqrt(np.cumsum([lv["cov"] ** 2 for lv in levels]))
@@ -247,8 +262,8 @@ def tail_quantile(levels: list[dict[str, Any]], p: float) -> tuple[float, tuple[
 
     lp = math.log(p)
     delta = float(np.interp(-lp, -logp, cov))
-    lo_p, hi_p = lognormal_ci(p, delta)
-    return at(lp), (at(math.log(hi_p)), at(math.log(lo_p)))
+    lo_p, hi_p = lognormal_ci(p, delta)  # lo_p = 0 where a level saw no sample above it
+    return at(lp), (at(math.log(hi_p)), at(math.log(lo_p)) if lo_p > 0 else math.inf)
 
 
 def cross_entropy(

@@ -548,16 +548,17 @@ def run_envelope(
     def subset(name: str, d: Path) -> dict[str, Any]:
         space = tolerance_space(sc, name, gain_sets[name], lim, high, steps, seed)
         n, p = samples_per_level, 1.0 - probability
-        budget = n + rare_event.levels_for(p, p0) * (n - round(n * p0))
-        with _progress(budget * (steps + 2), f"envelope {name}", progress) as bar:
+        levels = rare_event.levels_for(p, p0)  # ties (p_j > p0) may need one more
+        budget = n + (levels + 1) * (n - round(n * p0))
+        with _progress((n + levels * (n - round(n * p0))) * (steps + 2), f"envelope {name}",
+                       progress) as bar:  # fmt: skip
             est = rare_event.subset_simulation(
                 space.performance, space.draw, math.inf, n=n, p0=p0, budget=budget,
-                progress=lambda k: bar.update(k * (steps + 2)),
+                progress=lambda k: bar.update(k * (steps + 2)), down_to=p,
             )  # fmt: skip
         y, (y_lo, y_hi) = rare_event.tail_quantile(est.levels, p)
-        est_i, ci = float(-y), (float(-y_hi), float(-y_lo))  # T = -Y
-        cum = np.exp(np.cumsum([np.log(max(lv["conditional_probability"], 1e-300))
-                                for lv in est.levels]))  # fmt: skip
+        est_i, ci = float(-y), (max(0.0, float(-y_hi)), float(-y_lo))  # T = -Y, T >= 0
+        cum = np.cumprod([lv["conditional_probability"] for lv in est.levels])
         covs = np.sqrt(np.cumsum([lv["cov"] ** 2 for lv in est.levels]))
         tail = [{"intensity": float(-lv["threshold"]), "probability_violated": float(c),
                  "cov": float(v)}

@@ -77,6 +77,23 @@ def test_subset_simulation_is_unbiased_on_a_normal_tail():
     assert np.all(est[0].event_y > beta) and len(est[0].event_y) > 0
 
 
+def test_subset_simulation_with_a_quantised_response():
+    """Y = floor(2 a.u) / 2 (steps of 0.5, as a bisected tolerance or a chain's repeated
+    states make ties): P(Y > 2.9) = P(a.u >= 3) = Phi(-3). Ties at a level's quantile go above
+    the intermediate threshold, so no level's conditional probability collapses to 0; over 20
+    runs the mean estimate is within 3 standard errors of the truth."""
+    p_true = stats.norm.sf(3.0)
+    a = unit_vector(20)
+    step = lambda u: np.floor(2.0 * (np.asarray(u) @ a)) / 2.0  # noqa: E731
+    est = [subset_simulation(lambda u, aux: step(u), make_draw(s, 20), 2.9, n=500)
+           for s in range(20)]  # fmt: skip
+    p = np.array([e.probability for e in est])
+    assert all(e.converged for e in est)
+    assert all(lv["conditional_probability"] >= 0.1 for e in est for lv in e.levels[:-1])
+    se = p.std(ddof=1) / math.sqrt(len(p))
+    assert abs(p.mean() - p_true) < 3 * se, (p.mean(), se, p_true)
+
+
 def test_subset_budget_stops_with_an_upper_estimate():
     beta = -stats.norm.ppf(1e-6)
     e = subset_simulation(linear(unit_vector(10)), make_draw(0, 10), beta, n=500, budget=1500)

@@ -196,9 +196,10 @@ def test_tail_quantile_of_a_normal_tail():
         return rng.standard_normal((m, 1)).astype(np.float32), np.zeros((m, 0))
 
     n, p0 = 2000, 0.1
-    budget = n + rare_event.levels_for(1e-4, p0) * (n - 200)
-    est = rare_event.subset_simulation(lambda u, a: u[:, 0], draw, math.inf, n=n, budget=budget)
-    assert len(est.levels) == 4 and not est.converged
+    budget = n + (rare_event.levels_for(1e-4, p0) + 1) * (n - 200)
+    est = rare_event.subset_simulation(lambda u, a: u[:, 0], draw, math.inf, n=n, budget=budget,
+                                       down_to=1e-4)  # fmt: skip
+    assert len(est.levels) in (4, 5) and not est.converged
     for p in (1e-3, 1e-4, 3e-4):
         y, (lo, hi) = rare_event.tail_quantile(est.levels, p)
         exact = norm.isf(p)
@@ -223,12 +224,13 @@ def test_subset_envelope_agrees_with_the_search_on_many_realisations(tmp_path):
                  "--seed", "6", "--out", str(b)]) == 0  # fmt: skip
     ra = json.loads((a / "summary.json").read_text())["controllers"]["pd"]
     rb = json.loads((b / "summary.json").read_text())["controllers"]["pd"]
-    assert rb["method"] == "subset" and rb["samples"] == 950 and rb["simulations"] == 950 * 14
+    assert rb["method"] == "subset" and rb["samples"] in (950, 1400)
+    assert rb["simulations"] == rb["samples"] * 14  # 12 halvings and the two bracket ends
     assert rb["ci"][0] <= rb["tolerated_intensity"] <= rb["ci"][1] and not rb["at_least"]
     assert rb["ci"][0] < ra["ci"][1] and ra["ci"][0] < rb["ci"][1], (ra, rb)  # overlap
     p = [t["probability_violated"] for t in rb["tail"]]
-    # p0 per level: ties (tolerances on the search's top / 2^12 grid) lower it only a little
-    assert len(p) == 2 and abs(p[0] - 0.1) < 0.01 and abs(p[1] - 0.01) < 0.002, p
+    # p0 per level, a little more where tolerances tie (the search's top / 2^12 grid)
+    assert 0.1 <= p[0] < 0.12 and p[-1] <= 0.01 < p[-2], p
 
 
 def test_envelope_subset_refuses_a_common_violation(tmp_path, capsys):
