@@ -26,7 +26,7 @@ INTO_HELP = (
     "write the run's tables into the generated blocks of a Markdown file "
     "(<!-- begin RUN/FILE.md ... -->, RUN = the name of --out; docs/results.md); repeatable"
 )
-CONTROLLER_HELP = f"controller name ({', '.join(LAW_NAMES)}) or 'all'"
+CONTROLLER_HELP = f"controller name ({', '.join(LAW_NAMES)}), comma-separated names or 'all'"
 
 EPILOG = """\
 Configs and sweeps: a bare name (paper, coax, smoke) is a built-in file shipped with the

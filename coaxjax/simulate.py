@@ -18,9 +18,10 @@ RECORD_HZ = 100.0  # trajectory decimation for files and figures
 
 
 def resolve_controllers(names: str | Sequence[str], source: str = "--controller") -> list[str]:
-    """'all', one name, or a list of names -> validated list in the canonical order."""
+    """'all', one name, comma-separated names or a list of names -> validated list in the
+    canonical order."""
     if isinstance(names, str):
-        names = list(ctl.CONTROLLERS) if names == "all" else [names]
+        names = list(ctl.CONTROLLERS) if names == "all" else [n.strip() for n in names.split(",")]
     for n in names:
         if n not in ctl.CONTROLLERS:
             raise ConfigError(source, "", f"unknown controller {n!r} (allowed: all, "

@@ -260,3 +260,12 @@ def test_subset_agrees_with_crude_monte_carlo_on_the_realistic_loop(tmp_path):
     sd_mc = math.sqrt(mc["probability"] * (1 - mc["probability"]) / mc["simulations"])
     sd_ss = r["probability"] * r["cov"]
     assert abs(r["probability"] - mc["probability"]) < 3 * math.hypot(sd_mc, sd_ss), (r, mc)
+
+
+def test_controllers_by_comma_separated_names():
+    from coaxjax.simulate import resolve_controllers
+    from coaxjax.validation import ConfigError
+
+    assert resolve_controllers("smc, pd") == ["pd", "smc"]  # the canonical order
+    with pytest.raises(ConfigError, match="unknown controller 'xyz'"):
+        resolve_controllers("pd,xyz")
