@@ -540,3 +540,24 @@ def test_search_finds_the_tuned_1_cosine_gust_of_a_band_pass_response():
     assert float(p.length[0]) == pytest.approx(best.x, rel=0.05)
     cos = abs(float(np.asarray(p.direction)[0] @ c)) / np.linalg.norm(c)
     assert np.arccos(min(cos, 1.0)) < 0.05
+
+
+def test_bound_probes_move_one_scalar_to_a_bound_or_mirror_the_direction():
+    """The search's probes of the incumbent: each active scalar at its lower and its upper
+    bound (the others kept), and the direction mirrored in x, y and z on the sphere; an inactive
+    scalar (hold fixed here) is not probed."""
+    from coaxjax.worst_case.discrete import Z_CLIP, Family, bound_probes, to_params
+
+    family = Family(np.array([0.5, 2.0, 1.0, 1.0]), np.array([1.0, 20.0, 1.0, 8.0]), "sphere",
+                    2.0, 5.0)  # fmt: skip
+    z = jnp.asarray([0.3, -0.4, 0.0, 1.1, 0.6, 0.0, 0.8], jnp.float32)
+    zp = np.asarray(bound_probes(family)(z))
+    assert zp.shape == (3 * 2 + 3, 7)
+    p = to_params(family, jnp.asarray(zp))
+    # at the bounds to within the logit clip: sigmoid(-Z_CLIP) = 0.25 % of the interval
+    np.testing.assert_allclose(np.asarray(p.amplitude)[:2], [0.5, 1.0], atol=0.0025 * 0.5)
+    np.testing.assert_allclose(np.asarray(p.length)[2:4], [2.0, 20.0], atol=0.0025 * 18)
+    np.testing.assert_allclose(np.asarray(p.onset)[4:6], [1.0, 8.0], atol=0.0025 * 7)
+    assert np.all(np.abs(zp[:6, :4][np.arange(6), [0, 0, 1, 1, 3, 3]]) == Z_CLIP)
+    np.testing.assert_allclose(zp[6:, 4:], [[-0.6, 0, 0.8], [0.6, 0, 0.8], [0.6, 0, -0.8]],
+                               atol=1e-6)  # fmt: skip

@@ -11,7 +11,7 @@ loop (one tangent per active variable, all lanes at once), sliding-mode signs sm
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, NamedTuple
 
 import jax
@@ -208,6 +208,23 @@ def project(z: jnp.ndarray) -> jnp.ndarray:
     return jnp.concatenate([jnp.clip(z[:, :4], -Z_CLIP, Z_CLIP), d], axis=1)
 
 
+def bound_probes(family: Family) -> Callable[[jnp.ndarray], jnp.ndarray]:
+    """probes(z (7,)) -> (k, 7): z with one active scalar at its lower or upper bound (logit
+    -+Z_CLIP: the sigmoid's gradient vanishes there, so an ascent in z approaches a bound only
+    slowly) and z with the direction mirrored in each axis that the family's directions span."""
+    scal = [i for i in range(4) if family.hi[i] > family.lo[i]]
+    d = family.direction
+    axes = {"sphere": (4, 5, 6), "horizontal": (4, 5), "vertical": (6,)}.get(d, ()) \
+        if isinstance(d, str) else ()  # fmt: skip
+
+    def probes(z: jnp.ndarray) -> jnp.ndarray:
+        moves = [z.at[i].set(s * Z_CLIP) for i in scal for s in (-1.0, 1.0)]
+        moves += [z.at[j].multiply(-1.0) for j in axes]
+        return project(jnp.stack(moves)) if moves else z[None]
+
+    return probes
+
+
 def discrete_space(family: Family) -> Space:
     """The search space of the 1-cosine family."""
     return Space(
@@ -216,6 +233,7 @@ def discrete_space(family: Family) -> Space:
         learning_rate=LEARNING_RATE,
         refine_sigma=REFINE_SIGMA,
         patience=PATIENCE,
+        probes=bound_probes(family),
     )
 
 

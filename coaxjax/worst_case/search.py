@@ -10,7 +10,9 @@ carries its tangents or its adjoint through one simulation and counts as one):
 2. local: the n_starts worst start a batched Adam ascent (optax) through `project`, or the
    space's own ascent step (the inverse-FORM fixed point on the turbulence sphere), every
    iterate re-evaluated with the exact law;
-3. refine: Gaussian perturbations around the best exact point, projected, exact law.
+3. probes (where the space has them): the incumbent moved to the family's bounds and mirror
+   images, repeated from each better point;
+4. refine: Gaussian perturbations around the best exact point, projected, exact law.
 `random_search` draws the same number of points from an independent stream (equal budget).
 Ranking values are the metric (minus the metric for one searched as its minimum, MINIMISED:
 the failure margin) with +inf for a failed realisation (a failure is worse than any finite
@@ -90,7 +92,9 @@ class Space(NamedTuple):
     stop the ascent after that many iterations without a better exact value and give the
     simulations left to the refinement (None: run every iteration of `split_budget`);
     ascent(z, g) -> the next iterates from the iterates and their gradients (None: Adam at
-    `learning_rate`, then `project`)."""
+    `learning_rate`, then `project`); probes(z (*shape,)) -> (k, *shape) points a move away
+    from the incumbent that a local step does not reach (the family's bounds, mirror images),
+    tried before the refinement until none is better (None: no probes)."""
 
     sample: Callable[[jax.Array, int], Any]
     project: Callable[[jnp.ndarray], jnp.ndarray]
@@ -99,6 +103,7 @@ class Space(NamedTuple):
     max_starts: int = 16
     patience: int | None = None
     ascent: Callable[[jnp.ndarray, jnp.ndarray], jnp.ndarray] | None = None
+    probes: Callable[[jnp.ndarray], jnp.ndarray] | None = None
 
 
 class SearchFunctions(NamedTuple):
@@ -193,10 +198,26 @@ def search(
         if space.patience is not None and stalled >= space.patience:
             break  # rugged metric: the ascent wanders; the refinement climbs (docs/stress.md)
     phases["gradient"] = best_v
+    left = b.n_refine + 2 * b.n_starts * (b.iterations - done)  # what the ascent left
+    # probes: the incumbent's bound and mirror moves, again from each better one (a pattern
+    # search on the moves a Gaussian step in the unbounded variables cannot make)
+    while space.probes is not None:
+        zp = np.asarray(space.probes(jnp.asarray(best_z)))[: max(0, left - 1)]
+        if not len(zp):
+            break
+        vp = evaluate_many(fns, zp)
+        tick(len(zp))
+        history.append(vp)
+        left -= len(zp)
+        i = _argmax(vp)
+        if not vp[i] > best_v:
+            break
+        best_z, best_v = zp[i], float(vp[i])
+    phases["probes"] = best_v
+    probed = b.n_refine + 2 * b.n_starts * (b.iterations - done) - left
     # refinement: rounds of up to EVAL_LANES Gaussian perturbations around the incumbent; the
     # step halves after a round that does not improve (a (1, lambda) local random search)
     sigma, r = space.refine_sigma, 0
-    left = b.n_refine + 2 * b.n_starts * (b.iterations - done)  # what the ascent left
     while left > 0:
         n = min(EVAL_LANES, left)
         key = jax.random.fold_in(stream(seed, REFINE_STREAM), r)
@@ -221,7 +242,8 @@ def search(
         "budget_split": {
             **b._asdict(),
             "iterations_run": done,
-            "refinements_run": b.n_refine + 2 * b.n_starts * (b.iterations - done),
+            "refinements_run": b.n_refine + 2 * b.n_starts * (b.iterations - done) - probed,
+            "probes_run": probed,
         },  # fmt: skip
     }
 
