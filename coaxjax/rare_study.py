@@ -41,6 +41,7 @@ from coaxjax.simulate import override_gust, resolve_controllers, resolve_gains
 from coaxjax.validation import ConfigError
 
 ENVELOPE_METHODS = ("search", "subset")
+OWN_FILES = ("run.json", "summary.json", "summary.md", "violation_tail.png")  # besides DIR/<law>/
 EVENT_METRICS = tuple(k for k in METRIC_KEYS if k not in ("failed", "failure_time"))
 _CONDITION = re.compile(r"^\s*([A-Za-z_0-9]+)\s*(<=|>=|>|<)\s*([^\s]+)\s*$")
 
@@ -255,8 +256,8 @@ def _open_run(out: Path, settings: dict[str, Any], resume: bool, overwrite: bool
 
 
 def _remove_own_files(out: Path) -> None:
-    """What rare-event and envelope write into DIR: run.json, summary.*, one folder per
-    controller; nothing else in DIR is touched."""
+    """What rare-event and envelope write into DIR: OWN_FILES and one folder per controller;
+    nothing else in DIR is touched."""
     import shutil
 
     from coaxjax.controllers import CONTROLLERS
@@ -264,7 +265,7 @@ def _remove_own_files(out: Path) -> None:
     for p in out.iterdir():
         if p.is_dir() and not p.is_symlink() and p.name in CONTROLLERS:
             shutil.rmtree(p)
-        elif p.name in ("run.json", "summary.json", "summary.md") and p.is_file():
+        elif p.name in OWN_FILES and p.is_file():
             p.unlink()
 
 
@@ -591,8 +592,13 @@ def run_envelope(
                 "run.json",
                 *[f"{n}/result.json" for n in names],
                 *([f"{n}/tolerated.npz" for n in names] if method == "search" else []),
+                *(["violation_tail.png"] if method == "subset" else []),
             ],  # fmt: skip
         }
+        if method == "subset":
+            from coaxjax.plots.rare_events import violation_tail_figure
+
+            violation_tail_figure(per, text, probability, out / "violation_tail.png")
         if warnings:
             summary["warnings"] = warnings
         results.write_summary(out, summary)

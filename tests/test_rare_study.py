@@ -228,6 +228,7 @@ def test_subset_envelope_agrees_with_the_search_on_many_realisations(tmp_path):
     assert rb["simulations"] == rb["samples"] * 14  # 12 halvings and the two bracket ends
     assert rb["ci"][0] <= rb["tolerated_intensity"] <= rb["ci"][1] and not rb["at_least"]
     assert rb["ci"][0] < ra["ci"][1] and ra["ci"][0] < rb["ci"][1], (ra, rb)  # overlap
+    assert (b / "violation_tail.png").stat().st_size > 0  # the figure of the tail
     p = [t["probability_violated"] for t in rb["tail"]]
     # p0 per level, a little more where tolerances tie (the search's top / 2^12 grid)
     assert 0.1 <= p[0] < 0.12 and p[-1] <= 0.01 < p[-2], p
