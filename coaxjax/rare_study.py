@@ -166,6 +166,27 @@ def closed_loop_space(
     return NoiseSpace(_sweep_draw(scenario, seed), performance, gust_noise_shape(scenario))
 
 
+def _passes_at(
+    batch: Callable[..., Metrics], gains: Any, keys: jax.Array, limit: Event, high: float,
+    steps: int, winds: tuple[Scenario, ...] | None, gust_inputs: Any = None,
+) -> Callable[[np.ndarray], np.ndarray]:  # fmt: skip
+    """passes(levels (N,)) -> (N,) bool: lane i meets `limit` at intensity levels[i] (snapped to
+    the envelope grid's point high m / 2^steps and flown in that point's wind, where winds)."""
+    from coaxjax import worker
+
+    def passes(levels: np.ndarray) -> np.ndarray:
+        lanes = {}
+        if winds is not None:  # the grid point m of each lane, and its wind
+            m = np.rint(np.asarray(levels) / high * 2**steps).astype(np.int32)
+            levels, lanes = high * m / 2**steps, {"wind_index": jnp.asarray(m)}
+        x = jnp.asarray(levels, jnp.float32)
+        run = lambda: batch(gains, keys, x, None, gust_inputs, **lanes)  # noqa: E731
+        y = event_score(worker.call_interruptibly(run), limit.metric, limit.sign)
+        return ~(y > limit.threshold)
+
+    return passes
+
+
 def tolerance_space(
     scenario: Scenario, controller: str, gains: Any, limit: Event, high: float, steps: int,
     seed: int,
@@ -175,7 +196,6 @@ def tolerance_space(
     by per-lane bisection (`envelope.tolerated_intensities`, steps + 2 flights per sample, each
     intensity in its own wind where the scenario's wind follows the intensity). With T falling
     monotonically into failure, P(-T > -I) = P(T < I) = P(the limit is violated at I)."""
-    from coaxjax import worker
     from coaxjax.envelope import tolerated_intensities
 
     winds = envelope_grid(scenario, high, steps)
@@ -184,18 +204,7 @@ def tolerance_space(
 
     def performance(u: np.ndarray, aux: np.ndarray) -> np.ndarray:
         keys = jax.random.wrap_key_data(jnp.asarray(aux))
-        u = jnp.asarray(u)
-
-        def passes(levels: np.ndarray) -> np.ndarray:
-            lanes = {}
-            if winds is not None:  # the grid point m of each lane, and its wind
-                m = np.rint(np.asarray(levels) / high * 2**steps).astype(np.int32)
-                levels, lanes = high * m / 2**steps, {"wind_index": jnp.asarray(m)}
-            x = jnp.asarray(levels, jnp.float32)
-            run = lambda: batch(gains, keys, x, None, u, **lanes)  # noqa: E731
-            y = event_score(worker.call_interruptibly(run), limit.metric, limit.sign)
-            return ~(y > limit.threshold)
-
+        passes = _passes_at(batch, gains, keys, limit, high, steps, winds, jnp.asarray(u))
         return -tolerated_intensities(passes, len(aux), high, steps=steps)[0]
 
     return NoiseSpace(_sweep_draw(scenario, seed), performance, gust_noise_shape(scenario))
@@ -494,7 +503,7 @@ def run_envelope(
     1 - probability quantile of the tolerated intensity by subset simulation
     (`tolerance_space`, `samples_per_level` per level), for probabilities of violation far
     below 1 / realisations."""
-    from coaxjax import results, rundir, worker
+    from coaxjax import results, rundir
 
     lim = parse_limit(limit)
     if not 0.0 < probability < 1.0:
@@ -528,16 +537,7 @@ def run_envelope(
 
     def search(name: str, d: Path) -> dict[str, Any]:
         batch = jax.jit(make_batch_rollout(sc, name, winds=winds))
-
-        def passes(levels: np.ndarray) -> np.ndarray:
-            lanes = {}
-            if winds is not None:  # the grid point m of each lane, and its wind
-                m = np.rint(np.asarray(levels) / high * 2**steps).astype(np.int32)
-                levels, lanes = high * m / 2**steps, {"wind_index": jnp.asarray(m)}
-            x = jnp.asarray(levels, jnp.float32)
-            run = lambda: batch(gain_sets[name], keys, x, **lanes)  # noqa: E731
-            y = event_score(worker.call_interruptibly(run), lim.metric, lim.sign)
-            return ~(y > lim.threshold)
+        passes = _passes_at(batch, gain_sets[name], keys, lim, high, steps, winds)
 
         with _progress((steps + 2) * realisations, f"envelope {name}", progress) as bar:
             env = search_envelope(passes, realisations, probability, high, steps=steps,
