@@ -166,6 +166,24 @@ def closed_loop_space(
     return NoiseSpace(_sweep_draw(scenario, seed), performance, gust_noise_shape(scenario))
 
 
+def decade_envelopes(tail: Sequence[dict[str, Any]], p_min: float) -> dict[str, Any]:
+    """The subset envelope at every decade P = 1e-1, 1e-2, ... >= p_min (and at p_min): {P:
+    {"tolerated_intensity", "ci"}} from a result's `tail` (each level's intensity, cumulative P
+    and CoV), by `rare_event.tail_quantile` on the levels it describes (T = -Y)."""
+    cum = [t["probability_violated"] for t in tail]
+    cov = [0.0 if t["cov"] is None else t["cov"] for t in tail]
+    levels = [{"threshold": -t["intensity"],
+               "conditional_probability": c / (cum[k - 1] if k else 1.0),
+               "cov": math.sqrt(max(0.0, v**2 - (cov[k - 1] ** 2 if k else 0.0)))}
+              for k, (t, c, v) in enumerate(zip(tail, cum, cov, strict=True))]  # fmt: skip
+    ps = [10.0**-k for k in range(1, 1 + math.floor(-math.log10(p_min) + 1e-9))]
+    out = {}
+    for p in sorted({*ps, p_min}, reverse=True):
+        y, (y_lo, y_hi) = rare_event.tail_quantile(levels, p)
+        out[f"{p:g}"] = {"tolerated_intensity": -y, "ci": [max(0.0, -y_hi), -y_lo]}
+    return out
+
+
 def _passes_at(
     batch: Callable[..., Metrics], gains: Any, keys: jax.Array, limit: Event, high: float,
     steps: int, winds: tuple[Scenario, ...] | None, gust_inputs: Any = None,
@@ -597,6 +615,9 @@ def run_envelope(
         }
         if method == "subset":
             from coaxjax.plots.rare_events import violation_tail_figure
+
+            for r in per.values():  # derived from `tail`, so a resumed run has them too
+                r["envelopes"] = decade_envelopes(r["tail"], 1.0 - probability)
 
             violation_tail_figure(per, text, probability, out / "violation_tail.png")
         if warnings:

@@ -229,6 +229,10 @@ def test_subset_envelope_agrees_with_the_search_on_many_realisations(tmp_path):
     assert rb["ci"][0] <= rb["tolerated_intensity"] <= rb["ci"][1] and not rb["at_least"]
     assert rb["ci"][0] < ra["ci"][1] and ra["ci"][0] < rb["ci"][1], (ra, rb)  # overlap
     assert (b / "violation_tail.png").stat().st_size > 0  # the figure of the tail
+    env = rb["envelopes"]  # every decade down to 1 - q, from the tail: q's is the envelope
+    assert list(env) == ["0.1", "0.01"] and env["0.1"]["tolerated_intensity"] > env["0.01"][
+        "tolerated_intensity"
+    ] == pytest.approx(rb["tolerated_intensity"], rel=1e-9)
     p = [t["probability_violated"] for t in rb["tail"]]
     # p0 per level, a little more where tolerances tie (the search's top / 2^12 grid)
     assert 0.1 <= p[0] < 0.12 and p[-1] <= 0.01 < p[-2], p
