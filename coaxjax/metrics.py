@@ -6,15 +6,15 @@ held constant over each control period, and a left-rectangle rule for the error 
 
 Clearance metrics (docs/closed_loop.md, "Metrics"): max_attitude = max over the window of
 max(|phi|, |theta|) of the true attitude [deg], and the failure margin, how far the flight
-stayed from the failure limits (dimensionless, 1 at rest on the path, 0 at a limit):
+stayed from the failure limits (dimensionless, 1 at rest on the path, 0 at a limit), over the
+whole flight, burn-in included, as the failure check itself:
 
   failure_margin = min_t min(1 - max(|phi|, |theta|) / max_attitude_deg,
                              1 - |p_d - p| / max_position_error)
-                 = min(1 - max_attitude / max_attitude_deg,
-                       1 - max_position_error / max_position_error_limit)
+                 = min(1 - flight_att / max_attitude_deg, 1 - flight_pos / max_position_error)
 
 (the min over t of a min of decreasing functions of two maxima is the same expression of the
-maxima, so no accumulator is needed beyond max_attitude).
+maxima: flight_att, flight_pos are running maxima from the start of the burn-in).
 
 Estimation and control (docs/closed_loop.md, "Metrics"): the tracking error e = ref - x splits
 at the attitude the law sees, x_hat (the estimator's; the true state in the ideal loop), into
@@ -150,6 +150,8 @@ class MetricState(NamedTuple):
     shift: jnp.ndarray  # (2,) the torque at the window's first sample [N m]
     dsum: jnp.ndarray  # (2,) sum (u - shift) dt
     dsq: jnp.ndarray  # (2,) sum (u - shift)^2 dt
+    flight_att: jnp.ndarray  # () max of max(|phi|, |theta|) over the flight, burn-in included
+    flight_pos: jnp.ndarray  # () max |p_d - p| over the flight, burn-in included
 
 
 class Metrics(NamedTuple):
@@ -197,7 +199,7 @@ def init_metrics(dtype=jnp.float32) -> MetricState:
     z = jnp.zeros((), dtype)
     nan = jnp.array(jnp.nan, dtype)
     return MetricState(z2, z2, z, z2, z, z2, z2, z2, z2, jnp.array(False), nan, z, z2, z2, z2,
-                       z2, z2)  # fmt: skip
+                       z2, z2, z, z)  # fmt: skip
 
 
 def update_metrics(
@@ -253,6 +255,12 @@ def update_metrics(
         shift=shift,
         dsum=m.dsum + w * d,
         dsq=m.dsq + w * d**2,
+        flight_att=m.flight_att
+        if attitude is None
+        else jnp.where(
+            m.failed, m.flight_att, jnp.maximum(m.flight_att, jnp.max(jnp.abs(attitude), axis=0))
+        ),
+        flight_pos=jnp.where(m.failed, m.flight_pos, jnp.maximum(m.flight_pos, jnp.sqrt(pe2))),
     )
 
 
@@ -280,7 +288,9 @@ def finalize_metrics(
     # `failure_time` say what happened.
     nan_if_failed = lambda x: jnp.where(m.failed, jnp.nan, x)  # noqa: E731
     max_att_deg = m.max_att * RAD2DEG
-    margin = jnp.minimum(1.0 - max_att_deg / max_attitude_deg, 1.0 - m.max_pos / max_position_error)
+    margin = jnp.minimum(  # over the whole flight (module docstring)
+        1.0 - m.flight_att * RAD2DEG / max_attitude_deg, 1.0 - m.flight_pos / max_position_error
+    )
     l2x = jnp.sqrt(m.est2 / span) * RAD2DEG if estimated else jnp.zeros_like(l2e)
     l2c = jnp.sqrt(m.ctl2 / span) * RAD2DEG if estimated else l2e
     mean_d = m.dsum / span

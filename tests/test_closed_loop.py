@@ -92,17 +92,29 @@ def test_metrics_match_trapezoid_on_the_trajectory(scenario):
     maxe = np.max(np.abs(e), axis=0) * RAD2DEG
     np.testing.assert_allclose([out.metrics.max_error_roll, out.metrics.max_error_pitch], maxe,
                                rtol=1e-5)  # fmt: skip
-    # clearance metrics (docs/closed_loop.md): the largest true |phi|, |theta| in the window and
-    # min_t min(1 - max(|phi|, |theta|) / limit, 1 - |p_d - p| / limit), from the samples
+    # clearance metrics (docs/closed_loop.md): the largest true |phi|, |theta| in the window, and
+    # min_t min(1 - max(|phi|, |theta|) / limit, 1 - |p_d - p| / limit) over the whole flight,
+    # burn-in included (recorded from t = 0: at most the window's value here)
     att = np.max(np.abs(np.asarray(tr.state)[win, 6:8])) * RAD2DEG
     np.testing.assert_allclose(out.metrics.max_attitude, att, rtol=1e-5)  # float32 deg scaling
-    att_t = np.max(np.abs(np.asarray(tr.state)[win, 6:8]), axis=1) * RAD2DEG
-    pos_t = np.linalg.norm(pe[win], axis=1)
-    margin = np.min(
-        np.minimum(1.0 - att_t / sc.max_attitude_deg, 1.0 - pos_t / sc.max_position_error)
-    )
-    np.testing.assert_allclose(out.metrics.failure_margin, margin, rtol=1e-5)
+
+    def margin_of(tr, mask):
+        att_t = np.max(np.abs(np.asarray(tr.state)[mask, 6:8]), axis=1) * RAD2DEG
+        pos_t = np.linalg.norm(
+            (np.asarray(tr.pos_ref) - np.asarray(tr.state)[:, 0:3])[mask], axis=1
+        )
+        lim = np.minimum(1.0 - att_t / sc.max_attitude_deg, 1.0 - pos_t / sc.max_position_error)
+        return np.min(lim)
+
+    assert float(out.metrics.failure_margin) <= margin_of(tr, win) * (1 + 1e-6)
     assert 0.0 < float(out.metrics.failure_margin) < 1.0
+    # without a burn-in the recording is the whole flight: the margin is its minimum, [0, t0)
+    # outside the window included
+    flight = jax.jit(make_rollout(sc.with_burn_in(0.0, "test", ""), "pid", record_every=1))
+    out0 = flight(ctl.default_gains("pid"), realisation_keys(0, 0, np.arange(1))[0], 1.0)
+    every = np.ones(len(np.asarray(out0.trajectory.t)), bool)
+    np.testing.assert_allclose(out0.metrics.failure_margin, margin_of(out0.trajectory, every),
+                               rtol=1e-5)  # fmt: skip
     # dynamic effort: the population standard deviation of the window's torque samples (the
     # scan sums u - u(t0) in float32: 3000 samples, worst-case relative rounding 3000 x 6e-8 =
     # 1.8e-4 on each sum, so 5e-4 on the difference of mean square and squared mean)
