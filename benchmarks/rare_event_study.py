@@ -109,19 +109,41 @@ def tail(out):
             json.dump(res, open(out, "w"), indent=1)
 
 
-def check(run_dir, out):
+def _run_event(run_dir, intensity=None):
+    """(run.json settings, scenario at the run's or the given intensity, Event) of a
+    `coaxjax rare-event` run directory."""
     from pathlib import Path
 
     from coaxjax.rare_study import parse_event
 
-    run = Path(run_dir)
-    n = int(sys.argv[4]) if len(sys.argv) > 4 else 4096
-    s = json.loads((run / "run.json").read_text())
-    summary = json.loads((run / "summary.json").read_text())
-    sc = study_scenario(s["config"], s["intensity"], s["duration"], s["burn_in"])
+    s = json.loads((Path(run_dir) / "run.json").read_text())
+    inten = s["intensity"] if intensity is None else intensity
+    sc = study_scenario(s["config"], inten, s["duration"], s["burn_in"])
     text = s["event"]
     ev = parse_event([text.removesuffix(" or failed")] + (["failed"] * text.endswith("failed")),
                      sc)  # fmt: skip
+    return s, sc, ev
+
+
+def crude(run_dir, out, name, intensity, n):
+    s, sc, ev = _run_event(run_dir, intensity)
+    gains = resolve_gains([name], s["gains"] or sc.gains, sc)[name]
+    t = time.time()
+    r = crude_monte_carlo(sc, name, gains, sc.intensity, 9, ev, int(n))
+    r |= {"wall_s": time.time() - t, "intensity": sc.intensity, "controller": name,
+          "run": str(run_dir), "seed": 9}  # fmt: skip
+    print(json.dumps(r), flush=True)
+    json.dump(r, open(out, "w"), indent=1)
+
+
+def check(run_dir, out):
+    from pathlib import Path
+
+    run = Path(run_dir)
+    n = int(sys.argv[4]) if len(sys.argv) > 4 else 4096
+    s, sc, ev = _run_event(run)
+    summary = json.loads((run / "summary.json").read_text())
+    text = s["event"]
     res = {"run": str(run), "event": text, "samples": n, "seed": 9, "controllers": {}}
     for name in s["controllers"]:
         gains = resolve_gains([name], s["gains"] or sc.gains, sc)[name]
@@ -140,5 +162,7 @@ def check(run_dir, out):
 if __name__ == "__main__":
     if sys.argv[1] == "check":
         check(sys.argv[2], sys.argv[3])
+    elif sys.argv[1] == "crude":
+        crude(*sys.argv[2:7])
     else:
         {"agreement": agreement, "tail": tail}[sys.argv[1]](sys.argv[2])
