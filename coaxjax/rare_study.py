@@ -171,11 +171,15 @@ def decade_envelopes(tail: Sequence[dict[str, Any]], p_min: float) -> dict[str, 
     {"tolerated_intensity", "ci"}} from a result's `tail` (each level's intensity, cumulative P
     and CoV), by `rare_event.tail_quantile` on the levels it describes (T = -Y)."""
     cum = [t["probability_violated"] for t in tail]
-    cov = [0.0 if t["cov"] is None else t["cov"] for t in tail]
+    cov = [math.inf if t["cov"] is None else t["cov"] for t in tail]  # None: written for inf
+
+    def level_cov(k: int) -> float:  # delta_k from the cumulative CoVs (squares add)
+        prev = cov[k - 1] if k else 0.0
+        return math.sqrt(max(0.0, cov[k] ** 2 - prev**2)) if math.isfinite(cov[k]) else math.inf
+
     levels = [{"threshold": -t["intensity"],
-               "conditional_probability": c / (cum[k - 1] if k else 1.0),
-               "cov": math.sqrt(max(0.0, v**2 - (cov[k - 1] ** 2 if k else 0.0)))}
-              for k, (t, c, v) in enumerate(zip(tail, cum, cov, strict=True))]  # fmt: skip
+               "conditional_probability": c / (cum[k - 1] if k else 1.0), "cov": level_cov(k)}
+              for k, (t, c) in enumerate(zip(tail, cum, strict=True))]  # fmt: skip
     ps = [10.0**-k for k in range(1, 1 + math.floor(-math.log10(p_min) + 1e-9))]
     out = {}
     for p in sorted({*ps, p_min}, reverse=True):

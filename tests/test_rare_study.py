@@ -274,3 +274,22 @@ def test_controllers_by_comma_separated_names():
     assert resolve_controllers("smc, pd") == ["pd", "smc"]  # the canonical order
     with pytest.raises(ConfigError, match="unknown controller 'xyz'"):
         resolve_controllers("pd,xyz")
+
+
+def test_decade_envelopes_read_the_tail_at_its_levels():
+    """A tail whose levels sit exactly at P = 0.1, 0.01, 0.001 gives those levels' intensities as
+    the envelopes, with intervals around them; an infinite CoV (written as null) widens the
+    interval to 0."""
+    from coaxjax.rare_study import decade_envelopes
+
+    tail = [{"intensity": 3.0, "probability_violated": 0.1, "cov": 0.1},
+            {"intensity": 2.0, "probability_violated": 0.01, "cov": 0.15},
+            {"intensity": 1.0, "probability_violated": 0.001, "cov": 0.2}]  # fmt: skip
+    env = decade_envelopes(tail, 1e-3)
+    assert list(env) == ["0.1", "0.01", "0.001"]
+    for p, x in (("0.01", 2.0), ("0.001", 1.0)):
+        assert env[p]["tolerated_intensity"] == pytest.approx(x)
+        lo, hi = env[p]["ci"]
+        assert lo < x < hi
+    tail[2]["cov"] = None
+    assert decade_envelopes(tail, 1e-3)["0.001"]["ci"][0] == 0.0
