@@ -198,7 +198,8 @@ def search(
         if space.patience is not None and stalled >= space.patience:
             break  # rugged metric: the ascent wanders; the refinement climbs (docs/stress.md)
     phases["gradient"] = best_v
-    left = b.n_refine + 2 * b.n_starts * (b.iterations - done)  # what the ascent left
+    after_ascent = b.n_refine + 2 * b.n_starts * (b.iterations - done)  # what the ascent left
+    left = after_ascent
     # probes: the incumbent's bound and mirror moves, again from each better one (a pattern
     # search on the moves a Gaussian step in the unbounded variables cannot make)
     while space.probes is not None:
@@ -214,7 +215,7 @@ def search(
             break
         best_z, best_v = zp[i], float(vp[i])
     phases["probes"] = best_v
-    probed = b.n_refine + 2 * b.n_starts * (b.iterations - done) - left
+    probed = after_ascent - left
     # refinement: rounds of up to EVAL_LANES Gaussian perturbations around the incumbent; the
     # step halves after a round that does not improve (a (1, lambda) local random search)
     sigma, r = space.refine_sigma, 0
@@ -242,7 +243,7 @@ def search(
         "budget_split": {
             **b._asdict(),
             "iterations_run": done,
-            "refinements_run": b.n_refine + 2 * b.n_starts * (b.iterations - done) - probed,
+            "refinements_run": after_ascent - probed,
             "probes_run": probed,
         },  # fmt: skip
     }
