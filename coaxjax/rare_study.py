@@ -114,6 +114,13 @@ def event_score(m: Metrics, metric: str, sign: float = 1.0) -> np.ndarray:
     return np.where(np.asarray(m.failed), np.inf, y)
 
 
+def check_samples_per_level(n: int) -> None:
+    """Subset simulation's n: a whole number of chains n p0 (p0 = 0.1) dividing n, n >= 20."""
+    if n < 20 or n % round(n * 0.1):
+        raise ConfigError("--samples-per-level", "", f"must be a multiple of 10 and >= 20, got "
+                          f"{n}")  # fmt: skip
+
+
 def study_scenario(
     config: str | Path, intensity: Any, duration: float | None, burn_in: float | None
 ) -> Scenario:
@@ -383,10 +390,7 @@ def run_rare_event(
     sc = study_scenario(config, intensity, duration, burn_in)
     shape = gust_noise_shape(sc)  # ConfigError for a gust without a noise space
     event = parse_event(events, sc)
-    p0 = 0.1
-    if samples_per_level % round(samples_per_level * p0) or samples_per_level < 20:
-        raise ConfigError("--samples-per-level", "", f"must be a multiple of 10 and >= 20, got "
-                          f"{samples_per_level}")  # fmt: skip
+    check_samples_per_level(samples_per_level)
     if budget < 2 * samples_per_level:
         raise ConfigError("--budget", "", f"must be at least 2 x --samples-per-level = "
                           f"{2 * samples_per_level}, got {budget}")  # fmt: skip
@@ -534,9 +538,8 @@ def run_envelope(
         raise ConfigError("--method", "", f"unknown method {method!r} (allowed: "
                           f"{', '.join(ENVELOPE_METHODS)})")  # fmt: skip
     p0 = 0.1
-    if method == "subset" and (samples_per_level % 10 or samples_per_level < 20):
-        raise ConfigError("--samples-per-level", "", f"must be a multiple of 10 and >= 20, got "
-                          f"{samples_per_level}")  # fmt: skip
+    if method == "subset":
+        check_samples_per_level(samples_per_level)
     if method == "subset" and 1.0 - probability > p0:
         raise ConfigError("--probability", "", f"the subset method is for q >= {1 - p0:g} (a "
                           f"violation probability <= {p0:g}), got {probability:g}; use "
@@ -579,14 +582,14 @@ def run_envelope(
                 space.performance, space.draw, math.inf, n=n, p0=p0, budget=budget,
                 progress=lambda k: bar.update(k * (steps + 2)), down_to=p,
             )  # fmt: skip
-        y, (y_lo, y_hi) = rare_event.tail_quantile(est.levels, p)
-        est_i, ci = float(-y), (max(0.0, float(-y_hi)), float(-y_lo))  # T = -Y, T >= 0
         cum = np.cumprod([lv["conditional_probability"] for lv in est.levels])
         covs = np.sqrt(np.cumsum([lv["cov"] ** 2 for lv in est.levels]))
         tail = [{"intensity": float(-lv["threshold"]), "probability_violated": float(c),
                  "cov": float(v)}
                 for lv, c, v in zip(est.levels, cum, covs, strict=True)]  # fmt: skip
-        return {"tolerated_intensity": est_i, "ci": list(ci), "at_least": est_i >= high,
+        env = decade_envelopes(tail, p)[f"{p:g}"]
+        est_i, ci = env["tolerated_intensity"], env["ci"]
+        return {"tolerated_intensity": est_i, "ci": ci, "at_least": est_i >= high,
                 "ci_high_at_least": ci[1] >= high, "simulations": est.simulations * (steps + 2),
                 "samples": est.simulations, "search_high": high, "tail": tail,
                 "limit": text, "probability": probability, "method": "subset"}  # fmt: skip
