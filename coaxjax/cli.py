@@ -518,9 +518,11 @@ def handle_ctrl_c() -> None:
     """SIGINT raises KeyboardInterrupt in this process, whatever disposition it inherited.
 
     Python installs that handler only when SIGINT is not ignored at start-up, and a process
-    started by one that ignores SIGINT inherits the ignoring (POSIX exec). A native library in
-    a long-lived parent (a test worker, a notebook kernel) can leave SIGINT, SIGHUP and SIGQUIT
-    ignored there; every `coaxjax` it then starts would swallow Ctrl-C and run on for minutes.
+    started by one that ignores SIGINT inherits the ignoring (POSIX exec). A job started in
+    the background by a non-interactive shell ignores SIGINT and SIGQUIT (POSIX Shell Command
+    Language 2.11; `nohup` adds SIGHUP), and so does everything below it: a test suite or a
+    batch script launched that way, its workers, and every `coaxjax` they start, which would
+    then swallow Ctrl-C (and `kill -INT`) and run on for minutes.
     The commands' contract is that Ctrl-C stops them at once with exit 130 and the line that
     continues them (docs/run_directories.md), so the CLI sets the handler itself. The handler
     also records the interrupt (`worker.INTERRUPTED`): a KeyboardInterrupt raised while the

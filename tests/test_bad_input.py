@@ -611,19 +611,8 @@ def test_damaged_sweep_files_are_named_and_recomputed(what, how, finished, sweep
     _same(out, finished)
 
 
-@pytest.fixture(scope="module")
-def tuned(tmp_path_factory) -> tuple[Path, list[str]]:
-    """A finished tuning run (uninterrupted) and the argv that made it, less --out."""
-    base = tmp_path_factory.mktemp("tuned")
-    cfg = base / "tune.toml"
-    cfg.write_text(TUNE)
-    argv = ["tune", "--controller", "pd", "--config", str(cfg)]
-    assert main([*argv, "--out", str(base / "ref")]) == 0
-    return base / "ref", argv
-
-
-def test_damaged_tuning_checkpoint_is_named_and_recomputed(tuned, tmp_path, capsys):
-    ref, argv = tuned
+def test_damaged_tuning_checkpoint_is_named_and_recomputed(tuned_pd, tmp_path, capsys):
+    ref, argv = tuned_pd  # conftest: a finished tuning run, once per test run
     out = tmp_path / "o"
     shutil.copytree(ref, out)
     ck = out / "checkpoints" / "pd.npz"
@@ -640,8 +629,8 @@ def test_damaged_tuning_checkpoint_is_named_and_recomputed(tuned, tmp_path, caps
     assert (out / "gains.toml").read_text() == (ref / "gains.toml").read_text()
 
 
-def test_checkpoint_with_wrong_arrays_exits_2_naming_it(tuned, tmp_path, capsys):
-    ref, argv = tuned
+def test_checkpoint_with_wrong_arrays_exits_2_naming_it(tuned_pd, tmp_path, capsys):
+    ref, argv = tuned_pd
     out = tmp_path / "o"
     shutil.copytree(ref, out)
     ck = out / "checkpoints" / "pd.npz"

@@ -46,23 +46,22 @@ def test_simulate_writes_metrics_trajectory_and_figures(short, tmp_path):
 
 
 @pytest.mark.slow
-def test_paper_tables(short, tmp_path):
-    assert main(["paper", "--config", str(short), "--realisations", "3", "--out",
-                 str(tmp_path)]) == 0  # fmt: skip
-    s = json.loads((tmp_path / "summary.json").read_text())
+def test_paper_tables(paper_small):
+    out = paper_small / "paper"  # `coaxjax paper` at the paper notebook's small size (conftest)
+    s = json.loads((out / "summary.json").read_text())
     for t in ("table1", "table2"):
-        lines = (tmp_path / f"{t}.csv").read_text().splitlines()
+        lines = (out / f"{t}.csv").read_text().splitlines()
         # the seven laws, then super-twisting, twisting and Levant's 3-sliding beside them
         assert len(lines) == 11 and lines[0].startswith("controller,form,label,paper_l2_error")
         assert [ln.split(",")[0] for ln in lines[8:]] == list(GENUINE_FORMS)
-        assert (tmp_path / f"{t}.md").is_file()
+        assert (out / f"{t}.md").is_file()
     assert [f["claim"] for f in s["findings_monte_carlo"]] == [f.claim for f in PAPER_FINDINGS]
     for f in s["findings_monte_carlo"]:
         # holds only if significant after Holm (and Friedman) at 0.05
         assert f["holds"] == (f["p_value"] is not None and f["p_value"] < 0.05)
         assert {"p_value", "effect_size", "ci"} <= set(f)
     # findings.md is rendered from summary.json's records
-    md = (tmp_path / "findings.md").read_text()
+    md = (out / "findings.md").read_text()
     for f in s["findings_monte_carlo"]:
         assert f"**{f['claim']}: {'holds' if f['holds'] else 'does not hold'}**" in md
     # the nominal findings are the argmin / argmax of the nominal table's values

@@ -221,9 +221,10 @@ def test_pure_roll_matches_decoupled_model_14_15():
     torque = jnp.array([tau, 0.0, 0.0])
     x_full = jnp.zeros(12).at[6].set(0.1).at[9].set(-0.5)
     x_axis = jnp.array([0.1, -0.5])
+    full_step = jax.jit(lambda x: rk4_step(full_f, x, torque, 1e-3))  # 500 steps: compiled,
+    axis_step = jax.jit(lambda x: rk4_step(axis_f, x, torque, 1e-3))  # not op by op
     for _ in range(500):
-        x_full = rk4_step(full_f, x_full, torque, 1e-3)
-        x_axis = rk4_step(axis_f, x_axis, torque, 1e-3)
+        x_full, x_axis = full_step(x_full), axis_step(x_axis)
     np.testing.assert_allclose(x_full[jnp.array([6, 9])], x_axis, rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(x_full[jnp.array([7, 8, 10, 11])], 0.0, atol=1e-6)
 

@@ -80,18 +80,25 @@ def test_kernel_runs_this_interpreter(tmp_path):
 
 
 @pytest.fixture(scope="module")
-def executed(tmp_path_factory):
-    """name -> (executed NotebookNode, its OUT directory); each notebook run once, small."""
-    root = tmp_path_factory.mktemp("notebooks")
-    cache = {}
+def executed(once_per_run, request):
+    """name -> (executed NotebookNode, its OUT directory); each notebook run once per test
+    run, small, whichever worker asks first (conftest's once_per_run; the executed notebook is
+    read back from DIR/executed.ipynb). The paper notebook runs after conftest's paper_small,
+    `coaxjax paper` at the same size: its kernel loads those programs from the persistent
+    compilation cache."""
 
     def run(name):
-        if name not in cache:
+        if name == "paper_reproduction":
+            request.getfixturevalue("paper_small")
+
+        def make(root):
             before = _digest(notebooks.notebook_path(name))
             nb = notebooks.execute_notebook(name, out=root)  # NotebookError names the cell
             assert _digest(notebooks.notebook_path(name)) == before, "committed file changed"
-            cache[name] = (nb, root / name)
-        return cache[name]
+            nbformat.write(nb, root / "executed.ipynb")
+
+        root = once_per_run(f"notebook_{name}", make)
+        return nbformat.read(root / "executed.ipynb", as_version=4), root / name
 
     return run
 

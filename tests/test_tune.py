@@ -34,38 +34,16 @@ from coaxjax.tune import (
 
 NAMES = list(ctl.CONTROLLERS)
 
-TINY = """
-[tuning]
-scenario = "paper"
-duration = 1.0
-burn_in = 0.5
-intensities = ["light"]
-iterations = 4
-realisations = 8
-seed = 5
-checkpoint_every = 1
-[objective]
-lambda_effort = 1.0
-[optimizer]
-learning_rate = 0.1
-[heldout]
-seed = 6
-realisations = 16
-eval_every = 2
-"""
+
+@pytest.fixture(scope="module")
+def tiny(tiny_tuning):
+    return tiny_tuning  # conftest: the tiny tuning job test files share
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    path = tmp_path_factory.mktemp("cfg") / "tiny.toml"
-    path.write_text(TINY)
-    return path
-
-
-@pytest.fixture(scope="module")
-def tuned(tiny, tmp_path_factory):
-    out = tmp_path_factory.mktemp("tuned")
-    return out, run_tune("pd", str(tiny), None, None, out, False, progress=False)
+def tuned(tuned_pd):
+    out, _ = tuned_pd  # `coaxjax tune --controller pd` of it, once per test run (conftest)
+    return out, json.loads((out / "summary.json").read_text())
 
 
 # ------------------------------------------------------------------------------ gradients
