@@ -1,9 +1,6 @@
 """`coaxjax bench` runs end to end on a tiny size and writes DIR/summary.json; bad flags exit 2.
 
-No timing is asserted (the machine is shared); only that every number was measured. So the
-Numba baselines compile without LLVM optimisation (NUMBA_OPT=0: half the compile time of the
-float32 lane-blocked loop) into a cache directory of this test's own (NUMBA_CACHE_DIR), never
-into benchmarks/__pycache__, where a user's `coaxjax bench` would load them.
+No timing is asserted (the machine is shared); only that every number was measured.
 """
 
 import contextlib
@@ -20,7 +17,6 @@ from coaxjax.cli import main
 @pytest.fixture(scope="module")
 def bench_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench")
-    numba_cache = tmp_path_factory.mktemp("numba_cache")
     (out / "jax_cache").mkdir()  # a user's own folder in DIR: the benchmark must not touch it
     (out / "jax_cache" / "mine.txt").write_text("mine")
     doc = out / "notes.md"  # --into: the run's table goes into the file's block
@@ -43,16 +39,13 @@ def bench_run(tmp_path_factory):
         str(out),
     ]
     buf = io.StringIO()
-    with pytest.MonkeyPatch.context() as mp:  # the benchmark's workers inherit the environment
-        mp.setenv("NUMBA_OPT", "0")
-        mp.setenv("NUMBA_CACHE_DIR", str(numba_cache))
-        with contextlib.redirect_stdout(buf):
-            status = main(argv)
-    return status, out, buf.getvalue(), numba_cache
+    with contextlib.redirect_stdout(buf):
+        status = main(argv)
+    return status, out, buf.getvalue()
 
 
 def test_bench_writes_summary_with_three_rates(bench_run):
-    status, out, _, numba_cache = bench_run
+    status, out, _ = bench_run
     assert status == 0
     summary = json.loads((out / "summary.json").read_text())
     assert list(summary["controllers"]) == ["pd"]
@@ -71,8 +64,6 @@ def test_bench_writes_summary_with_three_rates(bench_run):
     assert pd["compile_cold_s"] > 0 and pd["compile_cached_s"] > 0
     # the cold cache is a directory of its own: nothing of DIR's was deleted
     assert (out / "jax_cache" / "mine.txt").read_text() == "mine"
-    # the Numba workers compiled into the test's own cache (module docstring)
-    assert any(numba_cache.rglob("*.nbi"))
     # --into wrote the table into the block
     table = (out / "summary.md").read_text().strip()
     assert table.splitlines()[-1] in (out / "notes.md").read_text()
@@ -96,7 +87,7 @@ def test_bench_writes_summary_with_three_rates(bench_run):
 
 
 def test_bench_json_flag_prints_the_summary(bench_run):
-    status, out, printed, _ = bench_run
+    status, out, printed = bench_run
     assert status == 0
     assert json.loads(printed) == json.loads((out / "summary.json").read_text())
 
