@@ -451,8 +451,10 @@ def run_bench(
     names, ns, d = _validate(realisations, duration, controllers)
     if baselines:
         check_baselines()
-    out = Path(out)
     from coaxjax.laws import REGISTRY
+    from coaxjax.rundir import make_out
+
+    out = make_out(out)  # before the timings: an --out that cannot be created is refused
 
     # the cold compile's empty cache: a directory of the benchmark's own, never one in DIR
     cache_dir = Path(tempfile.mkdtemp(prefix="coaxjax-bench-jax-cache-"))

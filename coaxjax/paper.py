@@ -86,12 +86,13 @@ def run_paper(
     from coaxjax.findings import decide_findings, render_findings_markdown
     from coaxjax.plots.closed_loop import closed_loop_figures
     from coaxjax.rollout import make_batch_rollout, realisation_keys
+    from coaxjax.rundir import make_out
     from coaxjax.simulate import resolve_gains, simulate_one, write_trajectories
 
     scenario = load_scenario(config)
     names = list(ctl.CONTROLLERS)
     gain_sets = resolve_gains(names, gains or scenario.gains, scenario)
-    out = Path(out)
+    out = make_out(out)  # before the flights: an --out that cannot be created is refused
     nominal, trajs, mc = {}, {}, {}
     import jax
 

@@ -4,6 +4,9 @@ never overwritten by accident, damaged files detected.
 Contract:
 * `check_out(path, flag)`: DIR is a usable directory path (not "", not an existing file, no
   ancestor that is a file); raises ConfigError otherwise.
+* `make_out(path, flag)`: check_out, then DIR created; a DIR that cannot be created raises
+  ConfigError (the commands without a lock, gust, simulate, paper and bench, call it before
+  any work, as `lock` does).
 * `lock(DIR)`: context manager holding an exclusive `flock` on DIR/.coaxjax.lock for the whole
   run. A second run into DIR is refused with ConfigError naming DIR. The kernel drops the lock
   when the process dies (SIGKILL included), so a lock is never stale. The lock file is opened
@@ -55,6 +58,18 @@ def check_out(path: str | Path, flag: str = "--out") -> Path:
     return path
 
 
+def make_out(path: str | Path, flag: str = "--out") -> Path:
+    """`check_out(path)`, then create it (and its parents): a command calls this before any
+    work, so that an output directory it cannot create is refused (ConfigError(flag): exit 2,
+    nothing computed) rather than found after the computation."""
+    out = check_out(path, flag)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ConfigError(flag, "", f"cannot create {out}: {err.strerror}") from None
+    return out
+
+
 def holds_run(out: Path) -> bool:
     """True when `out` exists and holds anything besides the lock file and stale .tmp files."""
     if not out.is_dir():
@@ -80,11 +95,7 @@ def lock(out: Path, flag: str = "--out") -> Iterator[Path]:
     Raises ConfigError(flag) when another process holds the lock (a run in progress), or when
     DIR/.coaxjax.lock is a symbolic link, not a regular file, or has other hard links.
     """
-    out = check_out(out, flag)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise ConfigError(flag, "", f"cannot create {out}: {err.strerror}") from None
+    out = make_out(out, flag)
     path = out / LOCK_NAME
     why = None
     try:

@@ -103,11 +103,12 @@ def run_simulate(
     """Simulate every requested controller on one gust realisation; write files to `out`."""
     from coaxjax import results
     from coaxjax.plots.closed_loop import closed_loop_figures
+    from coaxjax.rundir import make_out
 
     scenario = override_gust(load_scenario(config), gust, intensity)
     names = resolve_controllers(controller)
     gain_sets = resolve_gains(names, gains or scenario.gains, scenario)
-    out = Path(out)
+    out = make_out(out)  # before the flights: an --out that cannot be created is refused
     per, trajs = {}, {}
     for name in names:
         per[name], trajs[name] = simulate_one(scenario, name, gain_sets[name], seed)

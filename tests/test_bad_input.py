@@ -83,9 +83,10 @@ def _cli(capsys, *argv: str) -> tuple[int, str]:
     return rc, capsys.readouterr().err
 
 
-# exec(python -m coaxjax) from a process that ignores SIGHUP, SIGINT and SIGQUIT: the state
-# a parent passed on in the failures this reproduces (a native library had left a pytest-xdist
-# worker so), which exec keeps; no preexec_fn (a fork of the multithreaded test process)
+# exec(python -m coaxjax) from a process that ignores SIGHUP, SIGINT and SIGQUIT: the state of
+# every child of a suite started as `nohup make test &` by a script (POSIX: a background job
+# of a non-interactive shell ignores SIGINT and SIGQUIT; docs/development.md), which exec
+# keeps; no preexec_fn (a fork of the multithreaded test process)
 IGNORING_PARENT = (
     "import os, signal, sys\n"
     "for s in (signal.SIGHUP, signal.SIGINT, signal.SIGQUIT): signal.signal(s, signal.SIG_IGN)\n"
@@ -865,3 +866,24 @@ def test_stale_lock_of_a_dead_process_does_not_block(finished, sweep_file, tmp_p
     rc, err = _cli(capsys, "sweep", sweep_file, "--out", out, "--resume")
     assert rc == 0, err
     _same(out, finished)
+
+
+UNCREATABLE = "/proc/coaxjax-no-such/x"  # mkdir fails there (ENOENT) even for root
+
+
+@pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs Linux /proc")
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["gust", "--model", "dryden", "--duration", "1", "--dt", "0.01", "--mean-wind", "5"],
+        ["simulate", "--controller", "pd"],
+        ["paper", "--realisations", "1"],
+        ["bench", "--controller", "pd", "--realisations", "4", "--duration", "0.01",
+         "--no-baselines"],
+    ],
+    ids=lambda a: a[0],
+)  # fmt: skip
+def test_an_out_that_cannot_be_created_is_refused_before_any_work(argv, capsys):
+    rc, err = _cli(capsys, *argv, "--out", UNCREATABLE)
+    assert rc == 2, err
+    _one_line(err, "--out", "cannot create", UNCREATABLE)

@@ -127,9 +127,9 @@ def run_gust(
             f"{duration:g} s is only {n} steps of dt = {dt:g} s; need at least {MIN_SAMPLES} "
             f"(duration >= {MIN_SAMPLES * dt:g} s)",
         )
-    from coaxjax.rundir import check_out
+    from coaxjax.rundir import make_out
 
-    out = check_out(out)
+    out = make_out(out)
 
     # --- simulate
     key = jax.random.key(seed)
