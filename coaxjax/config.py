@@ -196,6 +196,16 @@ class Scenario:
         # a noise file is a realisation of the old model's filters: not one of the new model
         return self.replace(gust=gust, gust_options=opts, gust_noise_file=None)
 
+    def check_onset(self, source: Any, key: str) -> Scenario:
+        """The scenario itself, once its 1-cosine onset interval (if it has one) starts inside
+        its own burn-in + duration; ConfigError(source, key) otherwise. For a flight whose
+        length was set after the scenario file was read (a sweep's or tuning job's duration
+        and burn_in, --duration, --burn-in): the file's own check saw the file's length."""
+        onset = dict(self.gust_options).get("onset")
+        if self.gust == "one_minus_cosine" and onset is not None:
+            _check_onset(onset, self.burn_in, self.duration, source, key)
+        return self
+
     def with_burn_in(self, value: Any, source: Any, key: str) -> Scenario:
         """The scenario with burn-in `value` [s] (>= 0, a whole multiple of gust_dt, at most
         MAX_CONTROL_STEPS control steps, the bound of the flight itself)."""
@@ -695,14 +705,17 @@ def wind_fields(
     }
 
 
-def _check_onset(onset: Any, burn_in: float, duration: float, source: Any) -> None:
+def _check_onset(
+    onset: Any, burn_in: float, duration: float, source: Any, key: str = "gust.onset"
+) -> None:
     """A 1-cosine onset interval [s] (counted from the start of the run, burn-in included) must
     start inside the run: a gust drawn to start after it never acts, and a search over that
     interval would report a worst gust that never happens."""
     end = burn_in + duration
     lo, hi = (float(v) for v in onset)
     if hi >= end:
-        raise ConfigError(source, "gust.onset", f"[{lo:g}, {hi:g}] s reaches past the end of the "
+        what = "" if key == "gust.onset" else "the scenario's 1-cosine gust.onset "
+        raise ConfigError(source, key, f"{what}[{lo:g}, {hi:g}] s reaches past the end of the "
                           f"run at {end:g} s (burn-in {burn_in:g} s + duration {duration:g} s; "
                           "the onset counts from the start of the run): every onset must be "
                           f"below {end:g} s")  # fmt: skip

@@ -131,6 +131,7 @@ def study_scenario(
     if duration is not None:
         d = check_duration(duration, sc.control_dt, sc.gust_dt, sc.t0, "--duration", "")
         sc = sc.replace(duration=d)
+    sc = sc.check_onset("--duration" if duration is not None else "--burn-in", "")
     return override_gust(sc, None, None if intensity is None else str(intensity))
 
 

@@ -232,6 +232,7 @@ def load_sweep(path: str | Path, realisations: int | None = None) -> SweepSpec:
         scenario = scenario.replace(duration=duration)
     if "burn_in" in sw:  # default: the scenario's (docs/closed_loop.md, "Metric window")
         scenario = scenario.with_burn_in(sw["burn_in"], path, "sweep.burn_in")
+    scenario = scenario.check_onset(path, "sweep.duration" if "duration" in sw else "sweep.burn_in")
     seed = as_seed(sw.get("seed", 0), path, "sweep.seed")
     chunk = as_int(sw.get("chunk_size", DEFAULT_CHUNK), path, "sweep.chunk_size", minimum=1)
 

@@ -795,6 +795,35 @@ def test_a_1_cosine_onset_after_the_run_is_refused(tmp_path, capsys):
     assert not out.exists()
 
 
+SHORTENED = {  # worst_case_realistic cut to a 1 s flight after its 5 s burn-in
+    "sweep": '[sweep]\ncontrollers = ["pd"]\nintensities = ["light"]\nrealisations = 2\n',
+    "tune": '[tuning]\nintensities = ["light"]\niterations = 1\nrealisations = 2\n',
+}
+RARE_SHORTENED = ["rare-event", "--controller", "pd", "--intensity", "light", "--duration", "1",
+                  "--config", "worst_case_realistic", "--event", "l2_error_roll > 5"]  # fmt: skip
+
+
+@pytest.mark.parametrize("command", ["sweep", "tune", "rare-event"])
+def test_a_1_cosine_onset_after_a_shortened_run_is_refused(command, tmp_path, capsys):
+    """worst_case_realistic's onset [6, 13] s is inside its own 5 + 10 s run, not inside the
+    5 + 1 s one a sweep, a tuning job or --duration makes of it."""
+    out = tmp_path / "o"
+    path = tmp_path / "c.toml"
+    if command == "rare-event":
+        argv, key, src = RARE_SHORTENED, "--duration", "--duration"
+    else:
+        path.write_text(SHORTENED[command] + 'scenario = "worst_case_realistic"\n'
+                        'gust = "one_minus_cosine"\nduration = 1.0\n')  # fmt: skip
+        table = "sweep" if command == "sweep" else "tuning"
+        argv = ["sweep", path] if command == "sweep" else ["tune", "--controller", "pd",
+                                                           "--config", path]  # fmt: skip
+        key, src = f"{table}.duration", str(path)
+    rc, err = _cli(capsys, *argv, "--out", out)
+    assert rc == 2, err
+    _one_line(err, src, key, "gust.onset [6, 13] s", "past the end of the run at 6 s")
+    assert not out.exists() or not any(out.iterdir())
+
+
 # ------------------------------------------------------------------------------- 10. --out
 
 

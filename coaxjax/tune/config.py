@@ -247,6 +247,9 @@ def load_tune_config(
         scenario = scenario.replace(duration=duration)
     if "burn_in" in tu:  # default: the scenario's, so the horizon starts after the start-up
         scenario = scenario.with_burn_in(tu["burn_in"], path, "tuning.burn_in")
+    scenario = scenario.check_onset(
+        path, "tuning.duration" if "duration" in tu else "tuning.burn_in"
+    )
     if "wind_of" in tu:  # every training intensity in the wind of that one intensity
         scenario = wind_of(scenario, tu["wind_of"], path, "tuning.wind_of")
     pinned = tu.get("wind_of")
