@@ -24,7 +24,8 @@ import hashlib
 import itertools
 import json
 import math
-import shutil
+import os
+import re
 import time
 import zipfile
 from collections.abc import Mapping
@@ -502,6 +503,37 @@ def _chunk_path(cache: Path, c: str, g: str, cell: str, start: int) -> Path:
     return cache / c / g / f"{cell}_{start:08d}.npz"
 
 
+_CHUNK_NAME = re.compile(r".+_\d{8}\.npz")  # _chunk_path's file names
+_PART_NAME = re.compile(r"p\d+\.json")  # a part manifest's (PARTS_DIR)
+
+
+def _remove_cache(cache: Path) -> None:
+    """Delete what run_sweep writes into the chunk cache `cache` (its manifest, part manifests,
+    chunk files and their temporaries), then the folders that leaves empty. Any other file (a
+    user's), the folders holding it and symbolic links stay: --overwrite and a damaged
+    manifest remove the tool's files only (docs/run_directories.md)."""
+    from coaxjax.rundir import is_temporary
+
+    for root, dirs, files in os.walk(cache, topdown=False):  # never follows a symlink
+        here = Path(root)
+        for name in files:
+            p = here / name
+            own = (
+                (here == cache and name == "manifest.json")
+                or (here.name == PARTS_DIR and _PART_NAME.fullmatch(name) is not None)
+                or _CHUNK_NAME.fullmatch(name) is not None
+                or is_temporary(p)
+            )
+            if own and not p.is_symlink():
+                p.unlink()
+        for name in dirs:
+            d = here / name
+            if not d.is_symlink() and not any(d.iterdir()):
+                d.rmdir()
+    if cache.is_dir() and not cache.is_symlink() and not any(cache.iterdir()):
+        cache.rmdir()
+
+
 def _read_manifest(path: Path, fingerprint: str) -> dict[str, Any]:
     """The chunk manifest {fingerprint, chunk_size, source, chunks: {relative path: sha256}};
     ValueError when it is not what run_sweep wrote."""
@@ -556,7 +588,7 @@ def _prepare_cache(
         except ValueError as err:
             warnings.append(f"{manifest_path}: damaged chunk manifest ({err}); every chunk of "
                             "this sweep is recomputed")  # fmt: skip
-            shutil.rmtree(cache)
+            _remove_cache(cache)
     elif resume and holds_run(out) and not cache.exists():
         raise ConfigError(
             "--resume",
@@ -572,7 +604,7 @@ def _prepare_cache(
             "replace it with --overwrite, or choose another directory",
         )
     elif cache.exists():  # --overwrite (or a stray cache): this sweep starts over
-        shutil.rmtree(cache)
+        _remove_cache(cache)
     return {"fingerprint": fp, "chunk_size": spec.chunk_size, "source": spec.source,
             "chunks": {}}  # fmt: skip
 
@@ -697,7 +729,7 @@ def _run_locked(
     for other in (out / CHUNK_DIR).iterdir():  # caches of the replaced run: now superseded
         # only a chunk cache of this tool (a folder with its manifest), never a user's file
         if other != cache and _is_chunk_cache(other):
-            shutil.rmtree(other)
+            _remove_cache(other)
     return summary
 
 

@@ -335,6 +335,9 @@ def test_overwrite_replaces_a_finished_run(finished, sweep_file, tmp_path, capsy
     out = tmp_path / "o"
     shutil.copytree(finished, out)
     (out / "chunks" / "mine.txt").write_text("mine")  # a user's file: not the tool's to delete
+    (old,) = [p for p in (out / "chunks").iterdir() if p.is_dir()]
+    (old / "notes.txt").write_text("mine")  # and inside the tool's own folders
+    (next(old.glob("*/*/*.npz")).parent / "mine.npz").write_text("mine")
     other = tmp_path / "other.toml"
     other.write_text(SWEEP.replace("seed = 3", "seed = 4"))
     rc, err = _cli(capsys, "sweep", other, "--out", out, "--overwrite")
@@ -342,7 +345,11 @@ def test_overwrite_replaces_a_finished_run(finished, sweep_file, tmp_path, capsy
     s = json.loads((out / "summary.json").read_text())
     assert s["complete"] and s["sweep"]["seed"] == 4
     names = sorted(p.name for p in (out / "chunks").iterdir())
-    assert names == sorted([s["fingerprint"], "mine.txt"])  # the old cache went, mine stayed
+    assert names == sorted([s["fingerprint"], old.name, "mine.txt"])
+    # of the old cache, the user's files alone are left (with the folders that hold them)
+    mine = next(old.glob("*/*/mine.npz")).relative_to(old).as_posix()
+    left = sorted(p.relative_to(old).as_posix() for p in old.rglob("*") if p.is_file())
+    assert left == sorted([mine, "notes.txt"])
     assert load_results(out).attrs["seed"] == 4
 
 
