@@ -135,6 +135,11 @@ def subset_simulation(
     CoV: sqrt(sum_j delta_j^2), delta_j^2 = (1 - p_j) / (n p_j) (1 + gamma_j) (Au & Beck 2001,
     eqs. 27-29; gamma_0 = 0), which treats the level estimates as uncorrelated; extra holds
     the fully correlated upper bound sum_j delta_j.
+
+    A level with no sample above it (every sample tied at the top: a metric that saturates,
+    or a quantised one at its largest value) cannot rise: the run stops there, not converged,
+    with the product of the levels before as the upper estimate (P(Y > b) <= P(Y > b_prev))
+    and extra["stalled"] = True; more budget would not move it.
     """
     nc = int(round(n * p0))
     if nc < 1 or n % nc:
@@ -151,7 +156,7 @@ def subset_simulation(
     lam = 0.6  # Papaioannou et al. 2015: initial scaling
     levels: list[dict[str, Any]] = []
     prob, delta2, delta_sum = 1.0, 0.0, 0.0
-    converged = False
+    converged = stalled = False
     for _ in range(max_levels):
         order = np.argsort(-y, kind="stable")
         b = 0.5 * (y[order[nc - 1]] + y[order[nc]])  # Au & Beck: between the nc-th and next
@@ -168,6 +173,9 @@ def subset_simulation(
         dj2 = (1.0 - pj) / (n * pj) * (1.0 + gamma) if pj > 0 else math.inf
         levels.append({"threshold": float(level_b), "conditional_probability": pj,
                        "gamma": gamma, "cov": math.sqrt(dj2)})  # fmt: skip
+        if pj == 0.0:  # no sample above the level (all tied at it): stop with the upper
+            stalled = True  # estimate of the levels before (docstring)
+            break
         delta2 += dj2
         delta_sum += math.sqrt(dj2)
         if final:
@@ -223,7 +231,8 @@ def subset_simulation(
         ci = (0.0, ci[1])
     return Estimate(
         float(prob), cov, ci, sims, "subset", converged, levels, *ev,
-        {"cov_correlated_levels": delta_sum, "samples_per_level": n, "p0": p0},
+        {"cov_correlated_levels": delta_sum, "samples_per_level": n, "p0": p0,
+         "stalled": stalled},
     )  # fmt: skip
 
 

@@ -457,7 +457,14 @@ def estimate_warnings(per: dict[str, dict[str, Any]], shape: Sequence[int]) -> l
                 f"{MIN_EFFECTIVE_SAMPLES} in a {dim}-dimensional noise space: the estimate "
                 "and its CI are not to be trusted; use --method subset"
             )
-        if not r.get("converged", True):
+        if r.get("stalled"):
+            top = r["levels"][-1]["threshold"]
+            out.append(
+                f"{name}: no sample above level {len(r['levels']) - 1} (every one at "
+                f"{top:.6g}: the metric saturates there): the levels cannot rise; "
+                f"{r['probability']:.3g} is an upper estimate that more --budget does not lower"
+            )
+        elif not r.get("converged", True):
             out.append(
                 f"{name}: the budget ran out at level {len(r['levels'])}: "
                 f"{r['probability']:.3g} is an upper estimate; raise --budget"

@@ -106,6 +106,26 @@ def test_subset_budget_stops_with_an_upper_estimate():
     assert not never.converged and never.ci[0] == 0.0
 
 
+def test_a_saturated_response_stops_with_an_upper_estimate():
+    """Y = min(a.u, 1) never exceeds 2: once the levels reach the cap every sample is tied at
+    1.0 and no level can rise. The run stops there with the product of the levels before,
+    P(Y > b_prev) >= P(Y > 2) = 0, and a CI from 0, never the estimate 0 with CI [0, 0]."""
+    a = unit_vector(10)
+    e = subset_simulation(lambda u, aux: np.minimum(u.astype(np.float64) @ a, 1.0),
+                          make_draw(2, 10), 2.0, n=500, budget=20_000)  # fmt: skip
+    assert e.extra["stalled"] and not e.converged
+    assert e.levels[-1]["conditional_probability"] == 0.0
+    assert e.levels[-1]["threshold"] == 1.0  # the cap, where every sample is tied
+    # the first level already puts every sample at the cap above it (the tie rule), so the
+    # upper estimate is crude Monte Carlo's P(a.u >= 1) = 0.1587 from 500 samples: within 4
+    # binomial standard deviations (0.0163)
+    assert abs(e.probability - stats.norm.sf(1.0)) < 4 * 0.0163
+    assert e.ci[0] == 0.0 and e.ci[1] >= e.probability
+    assert e.simulations < 20_000  # stopped at the stall, not at the budget
+    free = subset_simulation(linear(a), make_draw(2, 10), 2.0, n=500)
+    assert not free.extra["stalled"] and free.converged
+
+
 def test_cross_entropy_is_unbiased_on_a_normal_tail():
     """P = 1e-5 in 20 dimensions: the mean of 20 runs within 3 standard errors; the optimal
     shift is beta a (the design point), which the adapted mean approaches."""

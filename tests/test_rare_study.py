@@ -156,10 +156,16 @@ def test_untrustworthy_estimates_are_flagged():
 
     per = {"pd": {"effective_sample_size": 2.5, "converged": True},
            "smc": {"converged": False, "levels": [{}, {}], "probability": 1e-2},
-           "pid": {"effective_sample_size": 400.0, "converged": True}}  # fmt: skip
+           "pid": {"effective_sample_size": 400.0, "converged": True},
+           "hosm": {"converged": False, "stalled": True, "probability": 0.02,
+                    "levels": [{"threshold": 0.5}, {"threshold": 0.75}]}}  # fmt: skip
     w = estimate_warnings(per, (201, 5))
-    assert len(w) == 2 and w[0].startswith("pd: cross-entropy") and "1005-dimensional" in w[0]
+    assert len(w) == 3 and w[0].startswith("pd: cross-entropy") and "1005-dimensional" in w[0]
     assert w[1].startswith("smc: the budget ran out")
+    # a stalled run (rare_event.subset_simulation: no sample above a level) is not told to
+    # raise the budget
+    assert w[2].startswith("hosm: no sample above level 1 (every one at 0.75")
+    assert "upper estimate" in w[2] and "more --budget does not lower" in w[2]
 
 
 def test_failed_event_is_graded_by_the_failure_limit():
