@@ -46,13 +46,13 @@ format: $(STAMP)
 	$(VENV)/bin/ruff check --fix coaxjax tests benchmarks
 
 paper: $(STAMP)
-	$(VENV)/bin/coaxjax paper --out $(OUT)/paper --realisations 200
+	$(VENV)/bin/coaxjax paper --out $(OUT)/paper --realisations 200 --overwrite
 
 tune: $(STAMP)
 	$(VENV)/bin/coaxjax tune --controller all --out $(OUT)/tune --overwrite
 
 bench: $(STAMP)
-	$(VENV)/bin/coaxjax bench --out $(OUT)/bench
+	$(VENV)/bin/coaxjax bench --out $(OUT)/bench --overwrite
 
 notebooks: $(STAMP)
 	$(PY) -m coaxjax.notebooks --full --html

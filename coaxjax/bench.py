@@ -439,22 +439,37 @@ def run_bench(
     as_json: bool = False,
     repeats: int = REPEATS,
     realistic: bool = False,
+    overwrite: bool = False,
 ) -> dict[str, Any]:
-    """Measure and write DIR/summary.json; returns the summary (summary["message"]: the table
+    """Measure and write DIR/summary.json (DIR: a run directory of coaxjax.studies, replaced
+    only with `overwrite`); returns the summary (summary["message"]: the table
     or, with as_json, the JSON text). realistic: also time the JAX loop of
     configs/scenarios/paper_realistic.toml (servos, rotor lag, IMU, estimator, delay) against
     the ideal one at the largest N, both in one worker, interleaved, REALISTIC_ROUNDS runs of
     REALISTIC_DURATION s each (or `duration` when given), and report the ratio of the minimum
     times per realisation-step (`_jax_pair_worker`)."""
-    from coaxjax import results
+
+    from coaxjax.studies import open_run
 
     names, ns, d = _validate(realisations, duration, controllers)
     if baselines:
         check_baselines()
-    from coaxjax.laws import REGISTRY
-    from coaxjax.rundir import make_out
+    request = {"controllers": names, "realisations": ns, "duration": d, "repeats": repeats,
+               "baselines": baselines, "realistic": realistic}  # fmt: skip
+    with open_run(out, "bench", request, overwrite=overwrite) as run:  # before the timings
+        summary = run.complete(_bench(names, ns, d, duration, baselines, repeats, realistic,
+                                      run.out))  # fmt: skip
+    summary["message"] = (
+        (run.out / "summary.json").read_text().rstrip() if as_json else summary["table"]
+    )
+    return summary
 
-    out = make_out(out)  # before the timings: an --out that cannot be created is refused
+
+def _bench(names: list[str], ns: list[int], d: float, duration: float | None, baselines: bool,
+           repeats: int, realistic: bool, out: Path) -> dict[str, Any]:  # fmt: skip
+    """The timings of `run_bench`; writes DIR/summary.md, returns the summary."""
+    from coaxjax import results
+    from coaxjax.laws import REGISTRY
 
     # the cold compile's empty cache: a directory of the benchmark's own, never one in DIR
     cache_dir = Path(tempfile.mkdtemp(prefix="coaxjax-bench-jax-cache-"))
@@ -509,9 +524,7 @@ def run_bench(
     }
     text = _table(summary)
     summary["table"] = text
-    path = results.write_summary(out, summary)
     results.write_text(out / "summary.md", text)
-    summary["message"] = path.read_text().rstrip() if as_json else text
     return summary
 
 

@@ -1,5 +1,14 @@
 """Command-line interface: argument parsing and exit codes only.
 
+Every command is one row of `COMMANDS`: its name and help, its run function (as a lazy
+"module:function" path, imported only when the command runs, so that importing this module
+imports no JAX or NumPy), its flag groups, and what an interrupted run keeps (`kept`; None for a
+command that cannot be resumed). A `FlagGroup` is a tuple of `Flag`s (one `add_argument` call
+each) plus `collect`, which turns the group's parsed values into keyword arguments of the run
+function; groups shared by several commands (`OUT`, `RUN_DIR`, `SEED`, `GAINS`, ...) are
+defined once. `build_parser` builds every subparser from the table, and `run_command` calls the
+run function with the merged keyword arguments of the command's groups.
+
 Exit status: 0 success, 2 bad input (one line on stderr naming the file, key or flag), 1 other.
 Every command writes DIR/summary.json; the studies themselves live in their modules.
 """
@@ -7,14 +16,20 @@ Every command writes DIR/summary.json; the studies themselves live in their modu
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import functools
+import operator
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from coaxjax import __version__
 from coaxjax.laws import NAMES as LAW_NAMES
 from coaxjax.validation import ConfigError
+
+if TYPE_CHECKING:
+    from coaxjax.distributed import ProcessGroup
 
 DESCRIPTION = f"""\
 coaxjax: JAX-vectorised Monte Carlo gust-robustness studies for the coaxial-rotor MAV of
@@ -35,6 +50,8 @@ DIR/summary.json next to its other outputs. Exit status: 0 success, 2 bad input 
 stderr naming the file, key or flag), 1 anything else. `coaxjax COMMAND --help` for the flags
 of one command; README.md and docs/ for the method."""
 
+NOT_RESUMABLE = "interrupted; nothing was left half-written (every file is replaced whole)"
+
 
 class UsageError(Exception):
     """A bad flag or flag value (exit 2)."""
@@ -45,6 +62,9 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{self.prog}: {message}")
 
 
+# ---------------------------------------------------------------------------- flag value types
+
+
 def _positive_int(text: str) -> int:
     try:
         value = int(text)
@@ -52,6 +72,16 @@ def _positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}") from None
     if value <= 0:
         raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
+    return value
+
+
+def _nonnegative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
     return value
 
 
@@ -112,43 +142,101 @@ def _nonnegative_float(text: str) -> float:
     return value
 
 
-def _cmd_gust(a: argparse.Namespace) -> dict[str, Any]:
-    from coaxjax.gusts.record import run_gust
-
-    return run_gust(
-        model=a.model,
-        intensity=a.intensity,
-        airspeed=a.airspeed,
-        altitude=a.altitude,
-        mean_wind=a.mean_wind,
-        duration=a.duration,
-        dt=a.dt,
-        seed=a.seed,
-        out=a.out,
-    )
+# ------------------------------------------------------------------------------ the table types
 
 
-def _cmd_simulate(a: argparse.Namespace) -> dict[str, Any]:
-    from coaxjax.simulate import run_simulate
+@dataclasses.dataclass(frozen=True)
+class Flag:
+    """One `add_argument` call (`names`, `options`) and how its value reaches the run function:
+    as `keyword` (None: the flag's dest), through `convert` (None: as parsed)."""
 
-    return run_simulate(
-        config=a.config,
-        controller=a.controller,
-        gust=a.gust,
-        intensity=a.intensity,
-        seed=a.seed,
-        gains=a.gains,
-        out=a.out,
-    )
+    names: tuple[str, ...]
+    options: Mapping[str, Any] = dataclasses.field(default_factory=dict, hash=False)
+    keyword: str | None = None
+    convert: Callable[[Any], Any] | None = None
+
+    @property
+    def dest(self) -> str:
+        """The namespace attribute argparse stores the value in."""
+        return self.options.get("dest") or self.names[0].lstrip("-").replace("-", "_")
+
+    def value(self, namespace: argparse.Namespace) -> Any:
+        """The parsed value, converted for the run function."""
+        value = getattr(namespace, self.dest)
+        return value if self.convert is None else self.convert(value)
 
 
-def _cmd_paper(a: argparse.Namespace) -> dict[str, Any]:
-    from coaxjax.paper import run_paper
+def flag(
+    *names: str,
+    keyword: str | None = None,
+    convert: Callable[[Any], Any] | None = None,
+    **options: Any,
+) -> Flag:
+    """`Flag` with the `add_argument` call's own spelling: flag("--seed", type=_seed, ...)."""
+    return Flag(names, dict(options), keyword, convert)
 
-    return run_paper(out=a.out, realisations=a.realisations, gains=a.gains, config=a.config)
+
+@dataclasses.dataclass(frozen=True)
+class FlagGroup:
+    """Flags added together, and `collector`: namespace -> run-function keyword arguments
+    (None: `{flag.keyword or flag.dest: value}` for every flag)."""
+
+    name: str
+    flags: tuple[Flag, ...]
+    collector: Callable[[argparse.Namespace], dict[str, Any]] | None = None
+
+    def collect(self, namespace: argparse.Namespace) -> dict[str, Any]:
+        """The run function's keyword arguments from this group's parsed values."""
+        if self.collector is not None:
+            return self.collector(namespace)
+        return {f.keyword or f.dest: f.value(namespace) for f in self.flags}
+
+    def add_to(self, parser: argparse.ArgumentParser) -> None:
+        """Add every flag of the group to `parser`."""
+        for f in self.flags:
+            parser.add_argument(*f.names, **f.options)
 
 
-def _process_group(a: argparse.Namespace):
+@dataclasses.dataclass(frozen=True)
+class Command:
+    """One subcommand: `run` is "module:function", imported only when the command runs;
+    `kept` completes "interrupted; the ... kept in DIR" (None: the command cannot be
+    resumed)."""
+
+    name: str
+    help: str
+    run: str
+    groups: tuple[FlagGroup, ...]
+    kept: str | None = None
+
+    def flags(self) -> tuple[Flag, ...]:
+        """Every flag of the command, in the order they are added."""
+        return tuple(f for g in self.groups for f in g.flags)
+
+    def keywords(self, namespace: argparse.Namespace) -> dict[str, Any]:
+        """The run function's keyword arguments: the merged `collect` of every group."""
+        kwargs: dict[str, Any] = {}
+        for g in self.groups:
+            kwargs.update(g.collect(namespace))
+        return kwargs
+
+    def function(self) -> Callable[..., dict[str, Any]]:
+        """Import and return the run function."""
+        import importlib
+
+        module, name = self.run.split(":")
+        return getattr(importlib.import_module(module), name)
+
+
+# ---------------------------------------------------------------------------- the flag groups
+
+
+def _nothing(namespace: argparse.Namespace) -> dict[str, Any]:
+    """No keyword arguments: flags that `main` handles itself."""
+    return {}
+
+
+def _process_group(a: argparse.Namespace) -> ProcessGroup:
     """--distributed [--coordinator --num-processes --process-id]: jax.distributed (before
     anything touches a device), else the one-process run (docs/distributed.md)."""
     from coaxjax import distributed
@@ -163,149 +251,307 @@ def _process_group(a: argparse.Namespace):
     return distributed.initialize(a.coordinator, a.num_processes, a.process_id)
 
 
-def _cmd_sweep(a: argparse.Namespace) -> dict[str, Any]:
-    group = _process_group(a)  # first: importing the studies already touches the backend
-    from coaxjax.sweep import run_sweep
-
-    return run_sweep(
-        a.sweep,
-        out=a.out,
-        realisations=a.realisations,
-        chunk_size=a.chunk_size,
-        resume=a.resume,
-        overwrite=a.overwrite,
-        group=group,
-    )
+def _distributed(namespace: argparse.Namespace) -> dict[str, Any]:
+    """`group=` of the run function: the process group, joined here, before the run function's
+    module is imported (importing the studies already touches the backend)."""
+    return {"group": _process_group(namespace)}
 
 
-def _cmd_tune(a: argparse.Namespace) -> dict[str, Any]:
-    from coaxjax.tune import run_tune
+OVERWRITE = flag("--overwrite", action="store_true", help="replace the run already in --out")
+RESUME = flag("--resume", action="store_true", help="continue an interrupted run in --out")
+SEED_FLAG = flag("--seed", type=_seed, default=0, help="0 <= seed < 2^31")
+GAINS_FLAG = flag("--gains", default=None, help="gains TOML (e.g. from coaxjax tune)")
+CONTROLLER = flag("--controller", required=True, help=CONTROLLER_HELP)
 
-    return run_tune(
-        controller=a.controller,
-        config=a.config,
-        iterations=a.iterations,
-        realisations=a.realisations,
-        out=a.out,
-        resume=a.resume,
-        overwrite=a.overwrite,
-        pareto=a.pareto,
-    )
+OUT = FlagGroup("out", (flag("--out", type=_out_dir, required=True, help="output directory"),))
+RUN_DIR = FlagGroup("run-dir", (RESUME, OVERWRITE))
+OVERWRITE_ONLY = FlagGroup("overwrite", (OVERWRITE,))
+SEED = FlagGroup("seed", (SEED_FLAG,))
+GAINS = FlagGroup("gains", (GAINS_FLAG,))
+SCENARIO = FlagGroup(
+    "scenario",
+    (
+        flag("--config", default="paper", help="scenario TOML (path or configs name)"),
+        flag("--duration", type=_positive_float, default=None, help="flight time [s]"),
+        flag("--burn-in", type=_nonnegative_float, default=None, help="burn-in [s]"),
+    ),
+)
+INTO = FlagGroup(
+    "into",
+    (flag("--into", action="append", default=None, metavar="FILE.md", help=INTO_HELP),),
+    collector=_nothing,  # main writes the tables after the run
+)
+DISTRIBUTED = FlagGroup(
+    "distributed",
+    (
+        flag(
+            "--distributed",
+            action="store_true",
+            help="one process of a multi-process run (jax.distributed; SLURM and Open MPI are "
+            "detected, else give the three flags below); every process runs its share of the "
+            "chunks into the shared --out, process 0 assembles (docs/distributed.md)",
+        ),
+        flag(
+            "--coordinator",
+            default=None,
+            metavar="HOST:PORT",
+            help="address of process 0's coordination service",
+        ),
+        flag("--num-processes", type=_positive_int, default=None, metavar="N"),
+        flag("--process-id", type=_nonnegative_int, default=None, metavar="I"),
+    ),
+    collector=_distributed,
+)
+
+GUST = FlagGroup(
+    "gust",
+    (
+        flag("--model", required=True, help="gust model name (dryden, von_karman, ...)"),
+        flag("--intensity", default="light", help="number [m/s] or preset name"),
+        flag("--airspeed", type=_nonnegative_float, default=None, help="m/s"),
+        flag(
+            "--mean-wind",
+            type=_nonnegative_float,
+            default=None,
+            metavar="SPEED",
+            help="mean wind at the flight altitude [m/s], along +x: added to the turbulence and "
+            "its air-relative speed (Taylor) unless --airspeed is given",
+        ),
+        flag("--altitude", type=_positive_float, default=None, help="m"),
+        flag("--duration", type=_positive_float, required=True, help="s"),
+        flag("--dt", type=_positive_float, required=True, help="s"),
+    ),
+)
+SIMULATE = FlagGroup(
+    "simulate",
+    (
+        flag("--config", default="paper", help="scenario TOML (path or configs/scenarios name)"),
+        flag("--controller", default="all", help=CONTROLLER_HELP),
+        flag("--gust", default=None, help="override the scenario's gust model"),
+        flag("--intensity", default=None, help="override the gust intensity (number|preset)"),
+    ),
+)
+PAPER = FlagGroup(
+    "paper",
+    (
+        flag("--realisations", type=_realisations, default=100),
+        flag("--config", default="paper", help="scenario TOML"),
+    ),
+)
+SWEEP = FlagGroup(
+    "sweep",
+    (
+        flag("sweep", type=Path, help="sweep definition TOML (sweeps/*.toml)"),
+        flag("--realisations", type=_realisations, default=None, help="override per cell"),
+        flag("--chunk-size", type=_positive_int, default=None, help="realisations per chunk"),
+    ),
+)
+TUNE = FlagGroup(
+    "tune",
+    (
+        CONTROLLER,
+        flag("--config", default=None, help="tuning TOML (configs/tuning/*.toml)"),
+        flag("--iterations", type=_positive_int, default=None),
+        flag("--realisations", type=_realisations, default=None),
+        flag(
+            "--pareto",
+            type=_positive_int,
+            default=None,
+            metavar="K",
+            help="error-effort fronts: tune each controller at K effort weights ([pareto] table)",
+        ),
+    ),
+)
+WORST_CASE = FlagGroup(
+    "worst-case",
+    (
+        CONTROLLER,
+        flag("--gust", required=True, help="one_minus_cosine | dryden"),
+        flag(
+            "--config",
+            default=None,
+            help="scenario TOML (default worst_case_realistic, or worst_case_turbulence for "
+            "dryden)",
+        ),
+        flag("--gains", default=None, help="gains TOML replacing the scenario's (e.g. tune)"),
+        flag(
+            "--exceedance",
+            type=_positive_float,
+            default=0.01,
+            help="dryden: target probability p of the design point (inverse FORM: the metric is "
+            "maximised on ||xi|| = beta = Phi^-1(1 - p))",
+        ),
+        flag("--budget", type=_positive_int, default=1000, help="simulations per controller"),
+        flag(
+            "--metric",
+            default="l2_error_roll",
+            help="metric key to maximise (or max_attitude_error); failure_margin is minimised",
+        ),
+    ),
+)
+BENCH = FlagGroup(
+    "bench",
+    (
+        flag("--realisations", type=_realisations, nargs="+", default=None),
+        flag("--duration", type=_positive_float, default=None, help="simulated s per run"),
+        flag("--controller", default="all", help=CONTROLLER_HELP, keyword="controllers"),
+        flag(
+            "--no-baselines",
+            action="store_true",
+            help="time only the JAX path",
+            keyword="baselines",
+            convert=operator.not_,
+        ),
+        flag(
+            "--realistic",
+            action="store_true",
+            help="also time the realistic loop (scenario paper_realistic) in the same run",
+        ),
+        flag(
+            "--json",
+            action="store_true",
+            help="print summary.json instead of the table",
+            keyword="as_json",
+        ),
+    ),
+)
+RARE_EVENT = FlagGroup(
+    "rare-event",
+    (
+        CONTROLLER,
+        flag("--intensity", required=True, help="gust intensity (number [m/s] or preset)"),
+        flag(
+            "--event",
+            action="append",
+            required=True,
+            help="'METRIC > VALUE' or 'METRIC < VALUE' (failures always count) and/or 'failed'",
+            keyword="events",
+        ),
+        flag("--method", choices=("subset", "cross_entropy"), default="subset"),
+        flag(
+            "--budget",
+            type=_positive_int,
+            default=50_000,
+            help="most simulations per controller (default 50000)",
+        ),
+        flag(
+            "--samples-per-level",
+            type=_positive_int,
+            default=2000,
+            help="samples per subset level / cross-entropy step (multiple of 10)",
+        ),
+    ),
+)
+ENVELOPE = FlagGroup(
+    "envelope",
+    (
+        CONTROLLER,
+        flag(
+            "--limit",
+            required=True,
+            help="'METRIC <= VALUE' or 'METRIC >= VALUE' a realisation must meet (and not fail)",
+        ),
+        flag("--probability", type=_positive_float, default=0.95, help="q in (0, 1)"),
+        flag(
+            "--method",
+            choices=("search", "subset"),
+            default="search",
+            help="search: N fixed realisations; subset: subset simulation of the tolerance's tail",
+        ),
+        flag("--realisations", type=_realisations, default=1000, help="search: N"),
+        flag(
+            "--samples-per-level",
+            type=_positive_int,
+            default=1000,
+            help="subset: samples per level (multiple of 10)",
+        ),
+        flag(
+            "--max-intensity",
+            type=_positive_float,
+            default=None,
+            help="top of the search [m/s] (default: the Taylor limit V / (3 r_u))",
+        ),
+        flag("--steps", type=_positive_int, default=12, help="bisection steps"),
+    ),
+)
+
+# ----------------------------------------------------------------------------- the commands
+
+COMMANDS: tuple[Command, ...] = (
+    Command(
+        "gust",
+        "generate one gust record, its PSD and the analytic PSD",
+        "coaxjax.gusts.record:run_gust",
+        (OUT, GUST, SEED),
+    ),
+    Command(
+        "simulate",
+        "one closed-loop realisation per controller, with figures",
+        "coaxjax.simulate:run_simulate",
+        (OUT, SIMULATE, SEED, GAINS),
+    ),
+    Command(
+        "paper",
+        "the paper's Tables 1-2 and Figures 2-21, nominal and Monte Carlo",
+        "coaxjax.paper:run_paper",
+        (OUT, PAPER, GAINS, OVERWRITE_ONLY, INTO),
+    ),
+    Command(
+        "sweep",
+        "Monte Carlo sweep over controllers, gust intensities, gain sets",
+        "coaxjax.sweep:run_sweep",
+        (OUT, SWEEP, RUN_DIR, INTO, DISTRIBUTED),
+        kept="finished chunks are",
+    ),
+    Command(
+        "tune",
+        "tune controller gains with optax against the L2 cost",
+        "coaxjax.tune:run_tune",
+        (OUT, TUNE, RUN_DIR),
+        kept="the last checkpoints are",
+    ),
+    Command(
+        "worst-case",
+        "worst gust per controller: gradient search against random search",
+        "coaxjax.worst_case:run_worst_case",
+        (OUT, WORST_CASE, SEED, RUN_DIR, INTO),
+        kept="finished controllers are",
+    ),
+    Command(
+        "bench",
+        "throughput of the JAX path against NumPy and Numba baselines",
+        "coaxjax.bench:run_bench",
+        (OUT, BENCH, OVERWRITE_ONLY, INTO),
+    ),
+    Command(
+        "rare-event",
+        "probability of a rare event (subset simulation, cross-entropy)",
+        "coaxjax.rare_study:run_rare_event",
+        (OUT, RARE_EVENT, SCENARIO, SEED, GAINS, RUN_DIR),
+        kept="finished controllers are",
+    ),
+    Command(
+        "envelope",
+        "gust-tolerance envelope by search on the intensity, with a CI",
+        "coaxjax.rare_study:run_envelope",
+        (OUT, ENVELOPE, SCENARIO, SEED, GAINS, RUN_DIR),
+        kept="finished controllers are",
+    ),
+)
+BY_NAME: Mapping[str, Command] = {c.name: c for c in COMMANDS}
 
 
-def _cmd_worst_case(a: argparse.Namespace) -> dict[str, Any]:
-    from coaxjax.worst_case import run_worst_case
-
-    return run_worst_case(
-        controller=a.controller,
-        gust=a.gust,
-        config=a.config,
-        budget=a.budget,
-        metric=a.metric,
-        seed=a.seed,
-        out=a.out,
-        resume=a.resume,
-        overwrite=a.overwrite,
-        exceedance=a.exceedance,
-        gains=a.gains,
-    )
-
-
-def _cmd_bench(a: argparse.Namespace) -> dict[str, Any]:
-    from coaxjax.bench import run_bench
-
-    return run_bench(
-        realisations=a.realisations,
-        duration=a.duration,
-        controllers=a.controller,
-        baselines=not a.no_baselines,
-        out=a.out,
-        as_json=a.json,
-        realistic=a.realistic,
-    )
-
-
-def _cmd_rare_event(a: argparse.Namespace) -> dict[str, Any]:
-    from coaxjax.rare_study import run_rare_event
-
-    return run_rare_event(
-        a.controller,
-        a.intensity,
-        a.event,
-        a.out,
-        method=a.method,
-        budget=a.budget,
-        samples_per_level=a.samples_per_level,
-        config=a.config,
-        duration=a.duration,
-        burn_in=a.burn_in,
-        seed=a.seed,
-        gains=a.gains,
-        resume=a.resume,
-        overwrite=a.overwrite,
-    )
-
-
-def _cmd_envelope(a: argparse.Namespace) -> dict[str, Any]:
-    from coaxjax.rare_study import run_envelope
-
-    return run_envelope(
-        a.controller,
-        a.limit,
-        a.out,
-        probability=a.probability,
-        method=a.method,
-        realisations=a.realisations,
-        samples_per_level=a.samples_per_level,
-        max_intensity=a.max_intensity,
-        steps=a.steps,
-        config=a.config,
-        duration=a.duration,
-        burn_in=a.burn_in,
-        seed=a.seed,
-        gains=a.gains,
-        resume=a.resume,
-        overwrite=a.overwrite,
-    )
-
-
-def _add_study_flags(p: argparse.ArgumentParser) -> None:
-    """Scenario, seed, gains and run-directory flags of rare-event and envelope."""
-    p.add_argument("--config", default="paper", help="scenario TOML (path or configs name)")
-    p.add_argument("--duration", type=_positive_float, default=None, help="flight time [s]")
-    p.add_argument("--burn-in", type=_nonnegative_float, default=None, help="burn-in [s]")
-    p.add_argument("--seed", type=_seed, default=0, help="0 <= seed < 2^31")
-    p.add_argument("--gains", default=None, help="gains TOML (e.g. from coaxjax tune)")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
-    p.add_argument("--overwrite", action="store_true", help="replace the run already in --out")
-
-
-def _nonnegative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be an integer >= 0, got {text!r}")
-    return value
-
-
-def _add_distributed_flags(p: argparse.ArgumentParser) -> None:
-    """The jax.distributed flags of a command that splits its chunks over processes."""
-    p.add_argument(
-        "--distributed",
-        action="store_true",
-        help="one process of a multi-process run (jax.distributed; SLURM and Open MPI are "
-        "detected, else give the three flags below); every process runs its share of the "
-        "chunks into the shared --out, process 0 assembles (docs/distributed.md)",
-    )
-    p.add_argument("--coordinator", default=None, metavar="HOST:PORT",
-                   help="address of process 0's coordination service")  # fmt: skip
-    p.add_argument("--num-processes", type=_positive_int, default=None, metavar="N")
-    p.add_argument("--process-id", type=_nonnegative_int, default=None, metavar="I")
+def run_command(command: Command, namespace: argparse.Namespace) -> dict[str, Any]:
+    """Run `command` on its parsed flags and return its summary. Every group is collected
+    before the run function is imported (the distributed group joins jax.distributed, which
+    must come before anything touches a device)."""
+    kwargs = command.keywords(namespace)
+    return command.function()(**kwargs)
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The `coaxjax` parser: one subparser per row of `COMMANDS`, each with the flags of its
+    groups and `handler` (namespace -> summary) as a default."""
     parser = _Parser(
         prog="coaxjax",
         description=DESCRIPTION,
@@ -316,143 +562,17 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(
         dest="command", required=True, parser_class=_Parser, title="commands", metavar="COMMAND"
     )
-
-    def add(name: str, handler: Callable, help_: str) -> argparse.ArgumentParser:
-        p = sub.add_parser(name, help=help_, description=help_)
-        p.add_argument("--out", type=_out_dir, required=True, help="output directory")
-        p.set_defaults(handler=handler)
-        return p
-
-    p = add("gust", _cmd_gust, "generate one gust record, its PSD and the analytic PSD")
-    p.add_argument("--model", required=True, help="gust model name (dryden, von_karman, ...)")
-    p.add_argument("--intensity", default="light", help="number [m/s] or preset name")
-    p.add_argument("--airspeed", type=_nonnegative_float, default=None, help="m/s")
-    p.add_argument(
-        "--mean-wind",
-        type=_nonnegative_float,
-        default=None,
-        metavar="SPEED",
-        help="mean wind at the flight altitude [m/s], along +x: added to the turbulence and "
-        "its air-relative speed (Taylor) unless --airspeed is given",
-    )
-    p.add_argument("--altitude", type=_positive_float, default=None, help="m")
-    p.add_argument("--duration", type=_positive_float, required=True, help="s")
-    p.add_argument("--dt", type=_positive_float, required=True, help="s")
-    p.add_argument("--seed", type=_seed, default=0, help="0 <= seed < 2^31")
-
-    p = add("simulate", _cmd_simulate, "one closed-loop realisation per controller, with figures")
-    p.add_argument(
-        "--config", default="paper", help="scenario TOML (path or configs/scenarios name)"
-    )
-    p.add_argument("--controller", default="all", help=CONTROLLER_HELP)
-    p.add_argument("--gust", default=None, help="override the scenario's gust model")
-    p.add_argument("--intensity", default=None, help="override the gust intensity (number|preset)")
-    p.add_argument("--seed", type=_seed, default=0, help="0 <= seed < 2^31")
-    p.add_argument("--gains", default=None, help="gains TOML (e.g. from coaxjax tune)")
-
-    p = add("paper", _cmd_paper, "the paper's Tables 1-2 and Figures 2-21, nominal and Monte Carlo")
-    p.add_argument("--realisations", type=_realisations, default=100)
-    p.add_argument("--gains", default=None, help="gains TOML (e.g. from coaxjax tune)")
-    p.add_argument("--config", default="paper", help="scenario TOML")
-    p.add_argument("--into", action="append", default=None, metavar="FILE.md", help=INTO_HELP)
-
-    p = add("sweep", _cmd_sweep, "Monte Carlo sweep over controllers, gust intensities, gain sets")
-    p.add_argument("sweep", type=Path, help="sweep definition TOML (sweeps/*.toml)")
-    p.add_argument("--realisations", type=_realisations, default=None, help="override per cell")
-    p.add_argument("--chunk-size", type=_positive_int, default=None, help="realisations per chunk")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted sweep in --out")
-    p.add_argument("--overwrite", action="store_true", help="replace the run already in --out")
-    p.add_argument("--into", action="append", default=None, metavar="FILE.md", help=INTO_HELP)
-    _add_distributed_flags(p)
-
-    p = add("tune", _cmd_tune, "tune controller gains with optax against the L2 cost")
-    p.add_argument("--controller", required=True, help=CONTROLLER_HELP)
-    p.add_argument("--config", default=None, help="tuning TOML (configs/tuning/*.toml)")
-    p.add_argument("--iterations", type=_positive_int, default=None)
-    p.add_argument("--realisations", type=_realisations, default=None)
-    p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
-    p.add_argument("--overwrite", action="store_true", help="replace the run already in --out")
-    p.add_argument(
-        "--pareto",
-        type=_positive_int,
-        default=None,
-        metavar="K",
-        help="error-effort fronts: tune each controller at K effort weights ([pareto] table)",
-    )
-
-    p = add(
-        "worst-case",
-        _cmd_worst_case,
-        "worst gust per controller: gradient search against random search",
-    )
-    p.add_argument("--controller", required=True, help=CONTROLLER_HELP)
-    p.add_argument("--gust", required=True, help="one_minus_cosine | dryden")
-    p.add_argument(
-        "--config",
-        default=None,
-        help="scenario TOML (default worst_case_realistic, or worst_case_turbulence for dryden)",
-    )
-    p.add_argument("--gains", default=None, help="gains TOML replacing the scenario's (e.g. tune)")
-    p.add_argument(
-        "--exceedance",
-        type=_positive_float,
-        default=0.01,
-        help="dryden: target probability p of the design point (inverse FORM: the metric is "
-        "maximised on ||xi|| = beta = Phi^-1(1 - p))",
-    )
-    p.add_argument("--budget", type=_positive_int, default=1000, help="simulations per controller")
-    p.add_argument(
-        "--metric",
-        default="l2_error_roll",
-        help="metric key to maximise (or max_attitude_error); failure_margin is minimised",
-    )
-    p.add_argument("--seed", type=_seed, default=0, help="0 <= seed < 2^31")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
-    p.add_argument("--overwrite", action="store_true", help="replace the run already in --out")
-    p.add_argument("--into", action="append", default=None, metavar="FILE.md", help=INTO_HELP)
-
-    p = add("bench", _cmd_bench, "throughput of the JAX path against NumPy and Numba baselines")
-    p.add_argument("--realisations", type=_realisations, nargs="+", default=None)
-    p.add_argument("--duration", type=_positive_float, default=None, help="simulated s per run")
-    p.add_argument("--controller", default="all", help=CONTROLLER_HELP)
-    p.add_argument("--no-baselines", action="store_true", help="time only the JAX path")
-    p.add_argument(
-        "--realistic",
-        action="store_true",
-        help="also time the realistic loop (scenario paper_realistic) in the same run",
-    )
-    p.add_argument("--json", action="store_true", help="print summary.json instead of the table")
-    p.add_argument("--into", action="append", default=None, metavar="FILE.md", help=INTO_HELP)
-
-    help_ = "probability of a rare event (subset simulation, cross-entropy)"
-    p = add("rare-event", _cmd_rare_event, help_)
-    p.add_argument("--controller", required=True, help=CONTROLLER_HELP)
-    p.add_argument("--intensity", required=True, help="gust intensity (number [m/s] or preset)")
-    help_ = "'METRIC > VALUE' or 'METRIC < VALUE' (failures always count) and/or 'failed'"
-    p.add_argument("--event", action="append", required=True, help=help_)
-    p.add_argument("--method", choices=("subset", "cross_entropy"), default="subset")
-    help_ = "most simulations per controller (default 50000)"
-    p.add_argument("--budget", type=_positive_int, default=50_000, help=help_)
-    help_ = "samples per subset level / cross-entropy step (multiple of 10)"
-    p.add_argument("--samples-per-level", type=_positive_int, default=2000, help=help_)
-    _add_study_flags(p)
-
-    help_ = "gust-tolerance envelope by search on the intensity, with a CI"
-    p = add("envelope", _cmd_envelope, help_)
-    p.add_argument("--controller", required=True, help=CONTROLLER_HELP)
-    help_ = "'METRIC <= VALUE' or 'METRIC >= VALUE' a realisation must meet (and not fail)"
-    p.add_argument("--limit", required=True, help=help_)
-    p.add_argument("--probability", type=_positive_float, default=0.95, help="q in (0, 1)")
-    help_ = "search: N fixed realisations; subset: subset simulation of the tolerance's tail"
-    p.add_argument("--method", choices=("search", "subset"), default="search", help=help_)
-    p.add_argument("--realisations", type=_realisations, default=1000, help="search: N")
-    help_ = "subset: samples per level (multiple of 10)"
-    p.add_argument("--samples-per-level", type=_positive_int, default=1000, help=help_)
-    help_ = "top of the search [m/s] (default: the Taylor limit V / (3 r_u))"
-    p.add_argument("--max-intensity", type=_positive_float, default=None, help=help_)
-    p.add_argument("--steps", type=_positive_int, default=12, help="bisection steps")
-    _add_study_flags(p)
+    for command in COMMANDS:
+        p = sub.add_parser(command.name, help=command.help, description=command.help)
+        for group in command.groups:
+            group.add_to(p)
+        p.set_defaults(handler=_handler(command))
     return parser
+
+
+def _handler(command: Command) -> Callable[[argparse.Namespace], dict[str, Any]]:
+    """namespace -> summary of `command` (the `handler` default of its subparser)."""
+    return functools.partial(run_command, command)
 
 
 def configure_jax() -> None:
@@ -482,17 +602,16 @@ def configure_jax() -> None:
 
 
 def _interrupted_message(args: argparse.Namespace, argv: Sequence[str] | None) -> str:
-    """What an interrupted command kept, and the command line that continues it."""
+    """What an interrupted command kept (its `kept`), and the command line that continues it:
+    the same words without --overwrite, with --resume."""
     import shlex
 
-    if args.command not in ("sweep", "tune", "rare-event", "envelope", "worst-case"):
-        return "interrupted; nothing was left half-written (every file is replaced whole)"
+    kept = BY_NAME[args.command].kept
+    if kept is None:
+        return NOT_RESUMABLE
     words = [w for w in (sys.argv[1:] if argv is None else argv) if w != "--overwrite"]
     if "--resume" not in words:
         words.append("--resume")
-    kept = {"sweep": "finished chunks are", "tune": "the last checkpoints are"}.get(
-        args.command, "finished controllers are"
-    )
     return f"interrupted; the {kept} kept in {args.out}; continue with: " + shlex.join(
         ["coaxjax", *words]
     )

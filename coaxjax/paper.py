@@ -79,23 +79,38 @@ def run_paper(
     realisations: int = 100,
     gains: str | Path | None = None,
     config: str | Path = "paper",
+    overwrite: bool = False,
 ) -> dict[str, Any]:
-    """Nominal run (realisation 0) with figures, then `realisations` Monte Carlo runs."""
-    from coaxjax import results, stats
+    """Nominal run (realisation 0) with figures, then `realisations` Monte Carlo runs; `out`
+    is a run directory of coaxjax.studies (a run already there is replaced only with
+    `overwrite`)."""
     from coaxjax.config import load_scenario
-    from coaxjax.findings import decide_findings, render_findings_markdown
-    from coaxjax.plots.closed_loop import closed_loop_figures
-    from coaxjax.rollout import make_batch_rollout, realisation_keys
-    from coaxjax.rundir import make_out
-    from coaxjax.simulate import resolve_gains, simulate_one, write_trajectories
+    from coaxjax.rundir import file_digest
+    from coaxjax.simulate import resolve_gains
+    from coaxjax.studies import open_run
 
     scenario = load_scenario(config)
     names = list(ctl.CONTROLLERS)
     gain_sets = resolve_gains(names, gains or scenario.gains, scenario)
-    out = make_out(out)  # before the flights: an --out that cannot be created is refused
-    nominal, trajs, mc = {}, {}, {}
+    gains_file = gains or scenario.gains
+    request = {"scenario": scenario.to_dict(), "realisations": realisations,
+               "gains_sha256": file_digest(gains_file) if gains_file else None}  # fmt: skip
+    with open_run(out, "paper", request, overwrite=overwrite) as run:  # before the flights
+        return run.complete(_paper(scenario, names, gain_sets, realisations, run.out))
+
+
+def _paper(scenario: Any, names: list[str], gain_sets: dict[str, Any], realisations: int,
+           out: Path) -> dict[str, Any]:  # fmt: skip
+    """The flights, tables and figures of `run_paper` into `out`; returns the summary."""
     import jax
 
+    from coaxjax import results, stats
+    from coaxjax.findings import decide_findings, render_findings_markdown
+    from coaxjax.plots.closed_loop import closed_loop_figures
+    from coaxjax.rollout import make_batch_rollout, realisation_keys
+    from coaxjax.simulate import simulate_one, write_trajectories
+
+    nominal, trajs, mc = {}, {}, {}
     # rows: the seven laws in the scenario's forms (the paper's printed laws in paper.toml),
     # then the genuine sliding-mode forms beside them
     rows_spec = {n: (n, scenario.settings_for(n).get("form")) for n in names}
@@ -190,5 +205,4 @@ def run_paper(
             *[f.name for f in figures],
         ],  # fmt: skip
     }
-    results.write_summary(out, summary)
     return summary

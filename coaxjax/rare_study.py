@@ -15,7 +15,7 @@ by per-lane bisection on the intensity of N fixed realisations (common random nu
 
 Both write DIR/summary.json and one DIR/<controller>/ per controller (result.json, plus the
 event realisations' normals and keys in events.npz for replay, or tolerated.npz); a run is
-resumable per controller (--resume).
+resumable per controller (--resume; coaxjax.studies owns the run directory).
 """
 
 from __future__ import annotations
@@ -38,10 +38,10 @@ from coaxjax.metrics import METRIC_KEYS, UNITS, Metrics
 from coaxjax.noise_space import gust_noise_shape, gust_normals, make_noise_driven_gust
 from coaxjax.rollout import make_batch_rollout, realisation_keys
 from coaxjax.simulate import override_gust, resolve_controllers, resolve_gains
+from coaxjax.studies import Run, Study, run_study
 from coaxjax.validation import ConfigError
 
 ENVELOPE_METHODS = ("search", "subset")
-OWN_FILES = ("run.json", "summary.json", "summary.md", "violation_tail.png")  # besides DIR/<law>/
 EVENT_METRICS = tuple(k for k in METRIC_KEYS if k not in ("failed", "failure_time"))
 _CONDITION = re.compile(r"^\s*([A-Za-z_0-9]+)\s*(<=|>=|>|<)\s*([^\s]+)\s*$")
 
@@ -260,86 +260,33 @@ def crude_monte_carlo(
             "simulations": n, "method": "crude_monte_carlo", "event": event.text}  # fmt: skip
 
 
-# --- run directories (per-controller resume) -----------------------------------------------
+# --- run directories (per-controller resume: coaxjax.studies) -------------------------------
 
 
-def _open_run(out: Path, settings: dict[str, Any], resume: bool, overwrite: bool) -> list[str]:
-    """Check that `out` (locked) may take this run: empty, or --overwrite of a run of the same
-    command (its files removed, nothing else), or --resume of a run with the same settings
-    (DIR/run.json; a damaged one: the run starts over, with a warning). Returns the
-    warnings."""
-    from coaxjax import results, rundir
-
-    warnings: list[str] = []
-    run_file = out / "run.json"
-    if rundir.holds_run(out):
-        if overwrite:
-            if _run_command(run_file) != settings["command"]:
-                command = settings["command"]
-                raise ConfigError("--overwrite", "", f"{out} holds no coaxjax {command} run "
-                                  f"({run_file} missing or of another command): nothing in it "
-                                  "is deleted; choose another --out")  # fmt: skip
-            _remove_own_files(out)
-        elif not resume:
-            raise ConfigError("--out", "", f"{out} already holds a run; use --resume to continue "
-                              "it or --overwrite to replace it")  # fmt: skip
-        elif run_file.is_file() and _run_command(run_file) is None:  # unreadable: start over
-            warnings.append(f"{run_file}: damaged; every controller is computed again")
-            _remove_own_files(out)
-        elif not run_file.is_file() or json.loads(run_file.read_text()) != settings:
-            raise ConfigError("--resume", "", f"{out} holds a run with other settings (see "
-                              f"{run_file}); use --overwrite or another --out")  # fmt: skip
-    rundir.remove_stale_temporaries(out)  # of a killed write; only once the run goes ahead
-    results.write_json(run_file, settings)
-    return warnings
-
-
-def _remove_own_files(out: Path) -> None:
-    """What rare-event and envelope write into DIR: OWN_FILES and one folder per controller;
-    nothing else in DIR is touched."""
-    import shutil
-
-    from coaxjax.controllers import CONTROLLERS
-
-    for p in out.iterdir():
-        if p.is_dir() and not p.is_symlink() and p.name in CONTROLLERS:
-            shutil.rmtree(p)
-        elif p.name in OWN_FILES and p.is_file():
-            p.unlink()
-
-
-def _run_command(run_file: Path) -> str | None:
-    """The `command` recorded in a run.json, or None where there is no readable one."""
-    try:
-        data = json.loads(run_file.read_text())
-    except (OSError, ValueError):
-        return None
-    return data.get("command") if isinstance(data, dict) else None
-
-
-def _per_controller(
-    out: Path, names: Sequence[str], compute: Callable[[str, Path], dict], warnings: list[str]
-) -> dict[str, dict]:
-    """result.json of each controller: computed, or read back where a run left it (a damaged
-    one is computed again, with a line in `warnings`)."""
+def _study(command: str, request: dict[str, Any], names: Sequence[str],
+           compute: Callable[[str, Path], dict], finish: Callable) -> Study:  # fmt: skip
+    """The Study of rare-event or envelope: one unit per controller, computed into
+    DIR/<controller>/ (its result.json written beside the files `compute` writes there)."""
     from coaxjax import results
 
-    per = {}
-    for name in names:
-        d = out / name
-        f = d / "result.json"
-        if f.is_file():
-            try:
-                per[name] = json.loads(f.read_text())
-                if not isinstance(per[name], dict):
-                    raise ValueError("not a result record")
-                continue
-            except ValueError as err:
-                warnings.append(f"{f}: damaged ({type(err).__name__}); {name} computed again")
+    def unit(name: str, run: Run) -> dict[str, Any]:
+        d = run.out / name
         d.mkdir(exist_ok=True)
-        per[name] = compute(name, d)
-        results.write_json(f, per[name])
-    return per
+        record = compute(name, d)
+        results.write_json(d / "result.json", record)
+        return record
+
+    return Study(command, request, tuple(names), unit, finish)
+
+
+def _request(sc: Scenario, gains: str | Path | None, **settings: Any) -> dict[str, Any]:
+    """What a rare-event or envelope run computes: its settings, the resolved scenario and the
+    digest of a --gains file (a resumed run must ask for the same)."""
+    from coaxjax.rundir import file_digest
+
+    digest = file_digest(gains) if gains and Path(gains).is_file() else None
+    return {**settings, "duration": sc.duration, "burn_in": sc.burn_in, "scenario": sc.to_dict(),
+            "gains": str(gains) if gains else None, "gains_sha256": digest}  # fmt: skip
 
 
 def _progress(total: int, desc: str, enabled: bool):
@@ -383,7 +330,7 @@ def run_rare_event(
     progress: bool = True,
 ) -> dict[str, Any]:
     """Estimate P(event) per controller (module docstring); writes `out`, returns the summary."""
-    from coaxjax import results, rundir
+    from coaxjax import results
 
     if method not in rare_event.METHODS:
         raise ConfigError("--method", "", f"unknown method {method!r} (allowed: "
@@ -397,12 +344,9 @@ def run_rare_event(
                           f"{2 * samples_per_level}, got {budget}")  # fmt: skip
     names = resolve_controllers(controller)
     gain_sets = resolve_gains(names, gains or sc.gains, sc)
-    out = Path(out)
-    settings = {"command": "rare-event", "config": str(config), "controllers": names,
-                "intensity": sc.intensity, "event": event.text, "method": method,
-                "budget": budget, "samples_per_level": samples_per_level, "seed": seed,
-                "duration": sc.duration, "burn_in": sc.burn_in,
-                "gains": str(gains) if gains else None}  # fmt: skip
+    request = _request(sc, gains, config=str(config), controllers=names, intensity=sc.intensity,
+                       event=event.text, method=method, budget=budget,
+                       samples_per_level=samples_per_level, seed=seed)  # fmt: skip
 
     def compute(name: str, d: Path) -> dict[str, Any]:
         space = closed_loop_space(sc, name, gain_sets[name], sc.intensity, seed, event)
@@ -415,9 +359,7 @@ def run_rare_event(
                           score=est.event_y, intensity=np.float64(sc.intensity))  # fmt: skip
         return estimate_dict(est, event)
 
-    with rundir.lock(out):
-        warnings = _open_run(out, settings, resume, overwrite)
-        per = _per_controller(out, names, compute, warnings)
+    def finish(per: dict[str, dict], run: Run) -> dict[str, Any]:
         summary = {
             "command": "rare-event",
             "scenario": sc.to_dict(),
@@ -429,16 +371,15 @@ def run_rare_event(
             "seed": seed,
             "controllers": per,
             "files": [
-                "run.json",
                 *[f"{n}/result.json" for n in names],
                 *[f"{n}/events.npz" for n in names],
             ],  # fmt: skip
         }
-        warnings += estimate_warnings(per, shape)
-        if warnings:
-            summary["warnings"] = warnings
-        results.write_summary(out, summary)
-    return summary
+        warnings = estimate_warnings(per, shape)
+        return summary | ({"warnings": warnings} if warnings else {})
+
+    study = _study("rare-event", request, names, compute, finish)
+    return run_study(study, out, resume=resume, overwrite=overwrite)
 
 
 MIN_EFFECTIVE_SAMPLES = 30  # below this an importance-sampling CI is not trusted (docs)
@@ -475,8 +416,10 @@ def estimate_warnings(per: dict[str, dict[str, Any]], shape: Sequence[int]) -> l
 def replay_events(out: str | Path, controller: str) -> Metrics:
     """Fly again the event realisations saved by `coaxjax rare-event` in `out` for
     `controller` (events.npz: their gust normals and keys); returns their Metrics."""
+    from coaxjax.studies import MANIFEST
+
     out = Path(out)
-    s = json.loads((out / "run.json").read_text())
+    s = json.loads((out / MANIFEST).read_text())["request"]
     sc = study_scenario(s["config"], s["intensity"], s["duration"], s["burn_in"])
     gains = resolve_gains([controller], s["gains"] or sc.gains, sc)[controller]
     data = np.load(out / controller / "events.npz")
@@ -537,7 +480,7 @@ def run_envelope(
     1 - probability quantile of the tolerated intensity by subset simulation
     (`tolerance_space`, `samples_per_level` per level), for probabilities of violation far
     below 1 / realisations."""
-    from coaxjax import results, rundir
+    from coaxjax import results
 
     lim = parse_limit(limit)
     if not 0.0 < probability < 1.0:
@@ -559,13 +502,11 @@ def run_envelope(
     winds = envelope_grid(sc, high, steps)
     names = resolve_controllers(controller)
     gain_sets = resolve_gains(names, gains or sc.gains, sc)
-    out = Path(out)
     text = lim.text
-    settings = {"command": "envelope", "config": str(config), "controllers": names,
-                "limit": text, "probability": probability, "method": method,
-                "realisations": realisations, "samples_per_level": samples_per_level,
-                "max_intensity": high, "steps": steps, "seed": seed, "duration": sc.duration,
-                "burn_in": sc.burn_in, "gains": str(gains) if gains else None}  # fmt: skip
+    request = _request(sc, gains, config=str(config), controllers=names, limit=text,
+                       probability=probability, method=method, realisations=realisations,
+                       samples_per_level=samples_per_level, max_intensity=high, steps=steps,
+                       seed=seed)  # fmt: skip
     keys = realisation_keys(seed, 0, np.arange(realisations))
 
     def search(name: str, d: Path) -> dict[str, Any]:
@@ -604,9 +545,7 @@ def run_envelope(
 
     compute = search if method == "search" else subset
 
-    with rundir.lock(out):
-        warnings = _open_run(out, settings, resume, overwrite)
-        per = _per_controller(out, names, compute, warnings)
+    def finish(per: dict[str, dict], run: Run) -> dict[str, Any]:
         summary = {
             "command": "envelope",
             "scenario": sc.to_dict(),
@@ -622,7 +561,6 @@ def run_envelope(
             "seed": seed,
             "controllers": per,
             "files": [
-                "run.json",
                 *[f"{n}/result.json" for n in names],
                 *([f"{n}/tolerated.npz" for n in names] if method == "search" else []),
                 *(["violation_tail.png"] if method == "subset" else []),
@@ -634,8 +572,8 @@ def run_envelope(
             for r in per.values():  # derived from `tail`, so a resumed run has them too
                 r["envelopes"] = decade_envelopes(r["tail"], 1.0 - probability)
 
-            violation_tail_figure(per, text, probability, out / "violation_tail.png")
-        if warnings:
-            summary["warnings"] = warnings
-        results.write_summary(out, summary)
-    return summary
+            violation_tail_figure(per, text, probability, run.out / "violation_tail.png")
+        return summary
+
+    study = _study("envelope", request, names, compute, finish)
+    return run_study(study, out, resume=resume, overwrite=overwrite)

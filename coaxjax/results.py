@@ -1,26 +1,48 @@
 """Result files: every write is atomic (temporary file + os.replace), so an interrupted command
-never leaves a half-written or corrupted file, and an existing file is replaced only whole."""
+never leaves a half-written or corrupted file, and an existing file is replaced only whole.
+
+Every finished write is reported to the recorder of the context it runs in (`recording`): the
+run directory's driver (coaxjax.studies) lists there, with its sha256, each file its run wrote.
+"""
 
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import csv
 import io
 import json
 import math
 import os
 import tempfile
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import tomli_w
 
+# called with the path of every file atomic_path has just put in place (studies.open_run)
+_RECORDER: contextvars.ContextVar[Callable[[Path], None] | None] = contextvars.ContextVar(
+    "coaxjax_results_recorder", default=None
+)
+
+
+@contextlib.contextmanager
+def recording(record: Callable[[Path], None]) -> Iterator[None]:
+    """While the block runs (in this context and the worker threads it starts through
+    coaxjax.worker), `record(path)` is called after each file written here is in place."""
+    token = _RECORDER.set(record)
+    try:
+        yield
+    finally:
+        _RECORDER.reset(token)
+
 
 @contextlib.contextmanager
 def atomic_path(path: str | Path):
-    """Yield a temporary path next to `path`; on success it replaces `path` atomically."""
+    """Yield a temporary path next to `path`; on success it replaces `path` atomically (and
+    reports it to the active recorder, `recording`)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -31,6 +53,9 @@ def atomic_path(path: str | Path):
     try:
         yield Path(tmp)
         os.replace(tmp, path)
+        record = _RECORDER.get()
+        if record is not None:
+            record(path)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)

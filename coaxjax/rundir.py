@@ -18,7 +18,8 @@ Contract:
   write killed midway left behind (results.atomic_path); a caller removes them with the lock
   held (no other writer can own them then) and only once it has decided to run, never before
   refusing a directory.
-* `holds_run(DIR)`: whether DIR already holds outputs (anything but the lock file).
+* `holds_run(DIR)`: whether DIR already holds files (anything but the lock file, stale
+  temporaries and empty folders).
 * `file_digest(path)`: sha256 of a file's bytes (fingerprints of input files, chunk checksums).
 """
 
@@ -73,10 +74,18 @@ def make_out(path: str | Path, flag: str = "--out") -> Path:
 
 
 def holds_run(out: Path) -> bool:
-    """True when `out` exists and holds anything besides the lock file and stale .tmp files."""
+    """True when `out` holds a file (anywhere below it) besides its lock file and stale .tmp
+    files, or a symbolic link; empty folders (a run stopped before its first file) do not
+    count."""
     if not out.is_dir():
         return False
-    return any(p.name != LOCK_NAME and not is_temporary(p) for p in out.iterdir())
+    for root, dirs, files in os.walk(out):  # never follows a symbolic link
+        here = Path(root)
+        if any(not (here == out and f == LOCK_NAME) and not is_temporary(here / f) for f in files):
+            return True
+        if any((here / d).is_symlink() for d in dirs):
+            return True
+    return False
 
 
 def remove_stale_temporaries(out: Path) -> list[Path]:

@@ -50,6 +50,7 @@ from coaxjax.gusts import MAX_INTENSITY  # noqa: F401 - re-exported (sweep.MAX_I
 from coaxjax.metrics import METRIC_KEYS, UNITS, display_unit, summary_metrics
 from coaxjax.resources import resolve_sweep
 from coaxjax.rollout import LANE_BLOCK, lane_chunk, make_batch_rollout, realisation_keys
+from coaxjax.studies import Run
 from coaxjax.validation import (
     MAX_REALISATIONS,
     REALISATIONS_WHY,
@@ -554,56 +555,29 @@ def _read_manifest(path: Path, fingerprint: str) -> dict[str, Any]:
     return m
 
 
-def _describe_runs(out: Path) -> str:
-    """What `out` holds, for messages: the sources of its chunk caches, else its files."""
-    sources = []
-    for mp in sorted((out / CHUNK_DIR).glob("*/manifest.json")):
-        try:
-            sources.append(str(json.loads(mp.read_text()).get("source")))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError):
-            sources.append(f"{mp} (damaged)")
-    if sources:
-        return "sweep " + ", ".join(sources)
-    names = sorted(p.name for p in out.iterdir() if not p.name.startswith("."))
-    return ", ".join(names[:4]) + (", ..." if len(names) > 4 else "")
-
-
-def _prepare_cache(
-    spec: SweepSpec, out: Path, cache: Path, resume: bool, overwrite: bool, warnings: list[str]
-) -> dict[str, Any]:
-    """Decide what happens to `out` (run directory semantics, docs/run_directories.md) and
-    return the manifest to continue: resume an existing cache of this fingerprint, start a
-    fresh one, or refuse (ConfigError) a directory that holds another run."""
-    from coaxjax.rundir import holds_run
-
-    fp = spec.fingerprint()
-    manifest_path = cache / "manifest.json"
+def _check_chunk_folder(out: Path) -> None:
+    """ConfigError where DIR/chunks is a symbolic link or not a folder (checked before the run
+    directory is touched: the chunks are written and deleted only inside DIR)."""
     chunks = out / CHUNK_DIR
     if chunks.is_symlink() or (chunks.exists() and not chunks.is_dir()):
         raise ConfigError("--out", "", f"{chunks} is a symbolic link or not a folder: coaxjax "
                           "writes and deletes its chunks only inside DIR; remove it")  # fmt: skip
-    if resume and manifest_path.exists():
+
+
+def _prepare_cache(spec: SweepSpec, cache: Path, continued: bool,
+                   warnings: list[str]) -> dict[str, Any]:  # fmt: skip
+    """The chunk manifest to continue: this sweep's cache when the run continues (a damaged
+    manifest: the cache starts over, with a warning), else a fresh one (a cache of this
+    fingerprint left by a replaced run is removed first)."""
+    manifest_path = cache / "manifest.json"
+    fp = spec.fingerprint()
+    if continued and manifest_path.exists():
         try:
             return _read_manifest(manifest_path, fp)
         except ValueError as err:
             warnings.append(f"{manifest_path}: damaged chunk manifest ({err}); every chunk of "
                             "this sweep is recomputed")  # fmt: skip
-            _remove_cache(cache)
-    elif resume and holds_run(out) and not cache.exists():
-        raise ConfigError(
-            "--resume",
-            "",
-            f"{out} holds no chunks of this sweep (fingerprint {fp}) but {_describe_runs(out)}: "
-            "another sweep or edited input files; use --overwrite or another --out",
-        )
-    elif not resume and holds_run(out) and not overwrite:
-        raise ConfigError(
-            "--out",
-            "",
-            f"{out} already holds a run ({_describe_runs(out)}); continue it with --resume, "
-            "replace it with --overwrite, or choose another directory",
-        )
-    elif cache.exists():  # --overwrite (or a stray cache): this sweep starts over
+    if cache.exists():
         _remove_cache(cache)
     return {"fingerprint": fp, "chunk_size": spec.chunk_size, "source": spec.source,
             "chunks": {}}  # fmt: skip
@@ -631,7 +605,8 @@ def run_sweep(
     every process computes its share of the chunks into the shared `out`, process 0 holds the
     lock and assembles the outputs once all chunks exist.
     """
-    from coaxjax.rundir import check_out, lock
+    from coaxjax.rundir import check_out
+    from coaxjax.studies import open_run
 
     spec = load_sweep(sweep, realisations)
     if chunk_size is not None:
@@ -639,11 +614,15 @@ def run_sweep(
     if resume and overwrite:
         raise ConfigError("--overwrite", "", "cannot be combined with --resume (one continues "
                           "the run in --out, the other replaces it)")  # fmt: skip
+    out = check_out(out)
     if not group.is_main:
-        return _run_worker_process(spec, check_out(out), progress, max_chunks, group)
+        return _run_worker_process(spec, out, progress, max_chunks, group)
+    request = {"sweep": spec.source, "fingerprint": spec.fingerprint()}
     try:
-        with lock(check_out(out)) as out:
-            return _run_locked(spec, out, resume, overwrite, progress, max_chunks, group)
+        _check_chunk_folder(out)
+        with open_run(out, "sweep", request, resume=resume, overwrite=overwrite,
+                      unrecorded=(CHUNK_DIR,)) as run:  # fmt: skip
+            return _run_locked(spec, run, progress, max_chunks, group)
     except BaseException as err:  # the other processes wait for "ok" or this error
         from coaxjax import distributed
 
@@ -659,21 +638,18 @@ PREPARED_KEY = "coaxjax/sweep/prepared"
 
 def _run_locked(
     spec: SweepSpec,
-    out: Path,
-    resume: bool,
-    overwrite: bool,
+    run: Run,
     progress: bool,
     max_chunks: int | None,
     group: ProcessGroup = SINGLE,
 ) -> dict[str, Any]:
     from coaxjax import distributed, results
-    from coaxjax.rundir import file_digest, remove_stale_temporaries
+    from coaxjax.rundir import file_digest
 
-    warnings: list[str] = []
+    out, warnings = run.out, run.warnings
     cache = out / CHUNK_DIR / spec.fingerprint()
     manifest_path = cache / "manifest.json"
-    manifest = _prepare_cache(spec, out, cache, resume, overwrite, warnings)  # or refuse
-    remove_stale_temporaries(out)  # of a killed write; only once the run goes ahead
+    manifest = _prepare_cache(spec, cache, run.continued, warnings)
     spec = dataclasses.replace(spec, chunk_size=int(manifest["chunk_size"]))
     _merge_parts(cache, manifest, spec.fingerprint(), warnings)  # of an interrupted run
     _drop_damaged_chunks(spec, cache, manifest, warnings)
@@ -709,8 +685,6 @@ def _run_locked(
     done_reals = sum(min(s + C, N) - s for (_, _, _, s) in todo)
     steps_per_real = spec.scenario.n_steps
     ds = assemble(spec, cache)
-    # the old summary.json (complete: true) must not outlive the old results beside new ones
-    (out / "summary.json").unlink(missing_ok=True)
     summary = write_outputs(spec, ds, out)
     summary |= {
         "command": "sweep",
@@ -722,10 +696,9 @@ def _run_locked(
         "realisation_steps_per_s": done_reals * steps_per_real / wall if done_reals else None,
         "devices": n_dev,
         "processes": group.count,
-        "warnings": warnings,
         "message": f"coaxjax sweep: {spec.name} done in {wall:.1f} s; results in {out}",
     }
-    results.write_summary(out, summary)
+    summary = run.complete(summary)  # summary.json last, then the replaced run's files go
     for other in (out / CHUNK_DIR).iterdir():  # caches of the replaced run: now superseded
         # only a chunk cache of this tool (a folder with its manifest), never a user's file
         if other != cache and _is_chunk_cache(other):

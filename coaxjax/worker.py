@@ -5,8 +5,9 @@ code for as long as it takes; Python delivers SIGINT to the main thread only bet
 so a main thread inside that call would see Ctrl-C minutes later. `call_interruptibly` runs the
 call in a daemon worker thread and has the main thread wait on an Event, which a signal
 interrupts: KeyboardInterrupt is raised in the caller at once while the worker is abandoned.
-Nothing the worker computes reaches a file (the callers write results in their own thread,
-atomically), so an interrupted run keeps exactly the chunks or checkpoints finished before.
+Files are written atomically (coaxjax.results), so an interrupted run keeps exactly the chunks,
+checkpoints or controllers finished before; a worker runs in a copy of its caller's context
+(the run directory's recorder, `results.recording`).
 `in_background` starts such a worker without waiting (the sweep compiles the next controller
 ahead with it). `busy()` tells the CLI that an abandoned worker is still running, so that it
 ends the process with os._exit instead of waiting for the worker at interpreter shutdown.
@@ -14,6 +15,7 @@ ends the process with os._exit instead of waiting for the worker at interpreter 
 
 from __future__ import annotations
 
+import contextvars
 import threading
 from collections.abc import Callable
 from typing import Any, TypeVar
@@ -41,10 +43,11 @@ def call_interruptibly(fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
     """
     box: dict[str, Any] = {}
     done = threading.Event()
+    context = contextvars.copy_context()  # the caller's (results.recording: files it lists)
 
     def target() -> None:
         try:
-            box["value"] = fn(*args, **kwargs)
+            box["value"] = context.run(fn, *args, **kwargs)
         except BaseException as err:  # noqa: BLE001 - handed to the caller's thread
             box["error"] = err
         finally:
@@ -71,10 +74,11 @@ def in_background(fn: Callable[..., T], *args: Any) -> Callable[[], T]:
     counts for `busy()`, so an interrupted CLI does not wait for it at shutdown."""
     box: dict[str, Any] = {}
     done = threading.Event()
+    context = contextvars.copy_context()
 
     def target() -> None:
         try:
-            box["value"] = fn(*args)
+            box["value"] = context.run(fn, *args)
         except BaseException as err:  # noqa: BLE001 - handed to the waiting thread
             box["error"] = err
         finally:

@@ -22,6 +22,7 @@ from coaxjax import controllers as ctl
 from coaxjax import results
 from coaxjax.cli import main
 from coaxjax.rundir import LOCK_NAME
+from coaxjax.studies import MANIFEST
 from coaxjax.sweep import load_results, run_sweep
 from coaxjax.validation import ConfigError
 
@@ -195,7 +196,7 @@ def test_resume_refuses_edited_input_files(edited, tmp_path, capsys):
         veh.write_text("[vehicle]\nmass = 0.31\n")
     rc, err = _cli(capsys, "sweep", sweep, "--out", out, "--resume")
     assert rc == 2
-    _one_line(err, "--resume", str(out), "holds no chunks of this sweep")
+    _one_line(err, "--resume", str(out), "holds another run", "not this sweep run")
     assert _snapshot(out) == before
 
 
@@ -330,8 +331,12 @@ def test_overwrite_keeps_old_results_until_the_new_ones_are_complete(finished, t
         proc.send_signal(signal.SIGKILL)
         proc.wait()
     now = _snapshot(out)
-    assert {k: now.get(k) for k in old} == old  # nothing of the old run changed or went
+    kept = {k: v for k, v in old.items() if k != MANIFEST}  # the manifest is the new run's
+    assert {k: now.get(k) for k in kept} == kept  # nothing of the old run changed or went
     assert any(k.startswith("chunks/") and k not in old for k in now)  # the new run's start
+    # the new manifest lists the old run's files, deleted once the new run is complete
+    superseded = json.loads(now[MANIFEST])["superseded"]
+    assert {"results.nc", "summary.json", "summary.md"} <= set(superseded)
 
 
 def test_overwrite_replaces_a_finished_run(finished, sweep_file, tmp_path, capsys):
@@ -451,30 +456,27 @@ def test_a_refused_run_deletes_none_of_the_users_tmp_files(finished, sweep_file,
     assert not stale.exists() and all(p.read_text() == "mine" for p in mine)
 
 
-def test_rare_event_overwrite_deletes_only_its_own_files(tmp_path, capsys):
-    from coaxjax import rare_study
-
+@pytest.mark.parametrize("command", ["rare-event", "envelope", "worst-case", "paper", "bench"])
+def test_overwrite_of_a_directory_that_is_not_a_run_deletes_nothing(command, tmp_path, capsys):
+    """A thesis folder given as --out: no command continues, replaces or deletes anything in
+    it (not even the lock file stays), whatever the flag."""
     out = tmp_path / "thesis"
     out.mkdir()
     (out / "thesis.tex").write_text("mine")
-    argv = ["rare-event", "--controller", "pd", "--duration", "0.5", "--burn-in", "0",
-            "--intensity", "light", "--event", "failed", "--out", out, "--overwrite"]  # fmt: skip
-    rc, err = _cli(capsys, *argv)
+    argv = {
+        "rare-event": ["--controller", "pd", "--duration", "0.5", "--burn-in", "0",
+                       "--intensity", "light", "--event", "failed"],
+        "envelope": ["--controller", "pd", "--limit", "l2_error_roll <= 1", "--duration", "0.5"],
+        "worst-case": ["--controller", "pd", "--gust", "one_minus_cosine"],
+        "paper": ["--realisations", "1"],
+        "bench": ["--realisations", "4", "--duration", "0.01", "--controller", "pd",
+                  "--no-baselines"],
+    }[command]  # fmt: skip
+    rc, err = _cli(capsys, command, *argv, "--out", out, "--overwrite")
     assert rc == 2
-    _one_line(err, "--overwrite", "holds no coaxjax rare-event run", "nothing in it is deleted")
+    _one_line(err, "--out", "holds files but no coaxjax run", "nothing in it is replaced")
     assert sorted(p.name for p in out.iterdir()) == ["thesis.tex"]  # not even a lock file
     assert (out / "thesis.tex").read_text() == "mine"
-    # over a run of its own: its controller folders, run.json and summary go, the rest stays
-    results.write_json(out / "run.json", {"command": "rare-event"})
-    (out / "pd").mkdir()
-    (out / "pd" / "result.json").write_text("{}")
-    (out / "summary.json").write_text("{}")
-    (out / "notes").mkdir()
-    settings = {"command": "rare-event", "controllers": ["pd"]}
-    rare_study._open_run(out, settings, resume=False, overwrite=True)
-    assert not (out / "pd").exists() and not (out / "summary.json").exists()
-    assert (out / "thesis.tex").read_text() == "mine" and (out / "notes").is_dir()
-    assert json.loads((out / "run.json").read_text()) == settings
 
 
 # ----------------------------------------------------------------------------- 4. seed ranges
@@ -699,6 +701,9 @@ def test_damaged_tuning_checkpoint_is_named_and_recomputed(tuned_pd, tmp_path, c
 
 
 def test_checkpoint_with_wrong_arrays_exits_2_naming_it(tuned_pd, tmp_path, capsys):
+    """A checkpoint that was written but not yet recorded in the manifest (a kill between the
+    two) is read whole: one of the wrong shapes exits 2 naming it. (One the manifest lists
+    with other bytes is tuned again instead: test_damaged_tuning_checkpoint_...)"""
     ref, argv = tuned_pd
     out = tmp_path / "o"
     shutil.copytree(ref, out)
@@ -708,61 +713,14 @@ def test_checkpoint_with_wrong_arrays_exits_2_naming_it(tuned_pd, tmp_path, caps
     arrays = {k: (np.zeros(7, v.dtype) if k.startswith("theta/") else v) for k, v in arrays.items()}
     arrays["result"] = np.array("")  # unfinished, so that resume loads the arrays
     results.write_npz(ck, **arrays)
+    manifest = json.loads((out / MANIFEST).read_text())
+    del manifest["files"]["checkpoints/pd.npz"]
+    results.write_json(out / MANIFEST, manifest)
     before = _snapshot(out)
     rc, err = _cli(capsys, *argv, "--out", out, "--resume")
     assert rc == 2
     _one_line(err, str(ck), "damaged checkpoint")
     assert _snapshot(out) == before
-
-
-@pytest.mark.parametrize("damage", ["garbage", "truncate"])
-def test_damaged_worst_case_files_are_searched_again(damage, tmp_path):
-    """controllers/<name>.json or .npz that cannot be read: the controller is searched again
-    with a warning naming the file, not a traceback."""
-    from coaxjax.worst_case import _finished
-
-    record, arrays = tmp_path / "pd.json", tmp_path / "pd.npz"
-    results.write_json(record, {"request": {"a": 1}, "result": {"worst": 1.0}})
-    results.write_npz(arrays, x=np.arange(3.0))
-    warnings: list[str] = []
-    rec, arr = _finished(record, arrays, warnings)
-    assert rec["result"] == {"worst": 1.0} and list(arr["x"]) == [0.0, 1.0, 2.0] and not warnings
-    for victim in (record, arrays):
-        good = victim.read_bytes()
-        victim.write_bytes(b"{not json" if damage == "garbage" else good[: len(good) // 2])
-        assert _finished(record, arrays, warnings) is None
-        assert str(victim) in warnings[-1] and "searched again" in warnings[-1]
-        victim.write_bytes(good)
-
-
-def test_damaged_rare_event_files_are_computed_again(tmp_path):
-    from coaxjax import rare_study
-
-    out = tmp_path / "r"
-    settings = {"command": "rare-event", "controllers": ["pd", "smc"]}
-    (out / "pd").mkdir(parents=True)
-    (out / "pd" / "result.json").write_text("{truncat")
-    (out / "smc").mkdir()
-    (out / "smc" / "result.json").write_text('{"probability": 0.5}')
-    (out / "run.json").write_text("\x00garbage")
-    warnings = rare_study._open_run(out, settings, resume=True, overwrite=False)
-    assert "run.json" in warnings[0] and "computed again" in warnings[0]
-    assert not (out / "pd").exists() and not (out / "smc").exists()  # a run of unknown settings
-    assert json.loads((out / "run.json").read_text()) == settings
-    # a damaged result.json under a good run.json: that controller alone is computed again
-    for name, text in (("pd", "{truncat"), ("smc", '{"probability": 0.5}')):
-        (out / name).mkdir()
-        (out / name / "result.json").write_text(text)
-    computed = []
-
-    def compute(name, d):
-        computed.append(name)
-        return {"probability": 0.25}
-
-    per = rare_study._per_controller(out, ["pd", "smc"], compute, warnings)
-    assert computed == ["pd"] and per == {"pd": {"probability": 0.25}, "smc": {"probability": 0.5}}
-    assert "pd" in warnings[-1] and "result.json" in warnings[-1]
-    assert json.loads((out / "pd" / "result.json").read_text()) == {"probability": 0.25}
 
 
 # ------------------------------------------------------ 8. gains files without the controller

@@ -107,7 +107,7 @@ def test_no_import_cycles():
 LAYERS = (
     ("validation", "resources", "vehicle", "fastmath", "integrators", "metrics", "stats",
      "distributed",
-     "findings", "results", "rundir", "worker", "loop", "rare_event", "envelope",
+     "findings", "results", "rundir", "studies", "worker", "loop", "rare_event", "envelope",
      "report"),
     ("dynamics", "guidance"),
     ("laws", "controllers", "gusts", "wind", "actuators", "delay", "sensors", "estimators",

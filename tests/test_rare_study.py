@@ -82,6 +82,28 @@ def test_resume_keeps_a_finished_controller_and_refuses_other_settings(rare_run,
     assert "other settings" in capsys.readouterr().err
 
 
+def test_a_damaged_controller_file_is_computed_again_with_a_warning(rare_run, tmp_path):
+    """The unit of a rare-event run is a controller: its files are listed in DIR/run.json with
+    their sha256, and --resume computes again (the same numbers) one whose file changed."""
+    import shutil
+
+    ref, argv = rare_run
+    out = tmp_path / "copy"
+    shutil.copytree(ref, out)
+    unit = json.loads((out / "run.json").read_text())["units"]["pd"]
+    assert sorted(unit["files"]) == ["pd/events.npz", "pd/result.json"]
+    events = out / "pd" / "events.npz"
+    events.write_bytes(events.read_bytes()[:100])  # truncated
+    args = [a if a != str(ref) else str(out) for a in argv]
+    assert main([*args, "--resume"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    (warning,) = s["warnings"]
+    assert str(events) in warning and "pd computed again" in warning
+    before = json.loads((ref / "summary.json").read_text())["controllers"]["pd"]
+    assert s["controllers"]["pd"]["probability"] == before["probability"]
+    assert (out / "pd" / "events.npz").read_bytes() == (ref / "pd" / "events.npz").read_bytes()
+
+
 @pytest.mark.parametrize(
     "event,fragment",
     [("max_error_roll >= 3", "not 'METRIC > VALUE'"), ("speed > 3", "unknown metric"),

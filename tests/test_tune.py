@@ -205,7 +205,7 @@ def test_resume_with_another_budget_is_refused(tuned, tiny, capsys):
     rc = main(["tune", "--controller", "pd", "--config", str(tiny), "--iterations", "5",
                "--out", str(out), "--resume"])  # fmt: skip
     err = capsys.readouterr().err.strip()
-    assert rc == 2 and "\n" not in err and "checkpoints/pd.npz" in err
+    assert rc == 2 and "\n" not in err and "not this tune run" in err and "--overwrite" in err
 
 
 # ------------------------------------------------------------------------------ objective

@@ -203,6 +203,26 @@ def test_resume_keeps_finished_controllers_and_refuses_a_used_dir(run, capsys):
     )
 
 
+def test_a_damaged_controller_file_is_searched_again_with_a_warning(run, tmp_path, capsys):
+    """A finished controller's arrays (DIR/controllers/<name>.npz) whose bytes differ from the
+    sha256 in DIR/run.json: --resume searches it again (the same worst gust) and says so."""
+    import shutil
+
+    summary, ref, argv = run
+    out = tmp_path / "copy"
+    shutil.copytree(ref, out)
+    arrays = out / "controllers" / "pd.npz"
+    arrays.write_bytes(b"PK\x03\x04 garbage")
+    args = [a if a != str(ref) else str(out) for a in argv]
+    assert main([*args, "--resume"]) == 0
+    again = json.loads((out / "summary.json").read_text())
+    (warning,) = again["warnings"]
+    assert str(arrays) in warning and "pd computed again" in warning
+    worst = summary["controllers"]["pd"]["worst_metric"]
+    assert again["controllers"]["pd"]["worst_metric"] == worst
+    capsys.readouterr()
+
+
 def test_failure_margin_ranks_as_its_minimum():
     """The search maximises minus the margin (a failure, +inf, above everything); values are
     reported back as margins, a failure as None."""

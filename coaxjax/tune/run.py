@@ -321,59 +321,62 @@ def run_tune(
     summary.json, learning_curves.png, heldout_objective.png and the checkpoints
     DIR/checkpoints/<controller>.npz. Every input is validated before anything is written.
     max_iterations (API only) stops after that many iterations in this call (--resume goes on).
-    DIR is locked for the run; a DIR that holds another run is refused unless resume or
-    overwrite (coaxjax.rundir); with resume, a damaged checkpoint is deleted and that
-    controller is tuned from the start (listed in the summary's "warnings").
+    DIR is the run directory of coaxjax.studies (lock, resume and overwrite rules, the
+    manifest); with resume, a checkpoint whose bytes changed or that cannot be read is deleted
+    and that controller is tuned from the start (listed in the summary's "warnings").
     pareto (--pareto K) or a [pareto] table in the config: the Pareto study instead
     (coaxjax.tune.pareto.run_pareto: every controller at K effort weights).
     """
-    from coaxjax.rundir import check_out, holds_run, lock, remove_stale_temporaries
     from coaxjax.simulate import resolve_controllers
+    from coaxjax.studies import open_run
 
     cfg = load_tune_config(config, iterations, realisations, pareto)
     names = resolve_controllers(controller)
-    if resume and overwrite:
-        raise ConfigError("--overwrite", "", "cannot be combined with --resume")
     check_es_available(cfg, names)
     fps = {}
     for name in names:  # start gains are checked before anything is written
         start, fps[name] = _start(cfg, name)
         form = cfg.scenario.settings_for(name).get("form")
         make_parameterisation(name, start, cfg.max_log_ratio, cfg.gains or "defaults", form)
-    with lock(check_out(out)) as out:
-        if not resume and not overwrite and holds_run(out):
-            raise ConfigError("--out", "", f"{out} already holds a run; continue it with "
-                              "--resume, replace it with --overwrite, or choose another "
-                              "directory")  # fmt: skip
-        warnings = []
-        tagged = [(n, None, fps[n]) for n in names]
+    tagged = [(n, None, fps[n]) for n in names]
+    if cfg.pareto_weights:
+        tagged = [
+            (n, f"w{i}", _start(weight_config(cfg, w), n)[1])
+            for n in names
+            for i, w in enumerate(cfg.pareto_weights)
+        ]
+    # the run: each checkpoint's fingerprint (config, budget, start gains; coaxjax.studies)
+    request = {"checkpoints": {n if t is None else f"{n}@{t}": fp for n, t, fp in tagged}}
+    with open_run(out, "tune", request, resume=resume, overwrite=overwrite) as run:
+        for name in request["checkpoints"] if run.continued else ():  # before any work
+            _check_checkpoint(run, checkpoint_path(run.out, name), name.split("@")[0])
         if cfg.pareto_weights:
-            tagged = [
-                (n, f"w{i}", _start(weight_config(cfg, w), n)[1])
-                for n in names
-                for i, w in enumerate(cfg.pareto_weights)
-            ]
-        for name, tag, fp in tagged if resume else ():  # checked before any work
-            ck = checkpoint_path(out, name if tag is None else f"{name}@{tag}")
-            try:
-                old = checkpoint_fingerprint(ck)
-            except ValueError as err:
-                warnings.append(f"{ck}: {err}; {name} is tuned again from the start")
-                ck.unlink()
-                continue
-            if old is not None and old != fp:
-                raise ConfigError(
-                    ck,
-                    "",
-                    "checkpoint made with another tuning config, budget or "
-                    "start gains; rerun with the same options, or with --overwrite",
-                )
-        remove_stale_temporaries(out)  # of a killed write; only once the run goes ahead
-        if cfg.pareto_weights:
-            summary = run_pareto(cfg, names, out, resume, progress, max_iterations, tune_controller)
+            summary = run_pareto(
+                cfg, names, run.out, run.continued, progress, max_iterations, tune_controller
+            )
         else:
-            summary = _tune_all(cfg, names, out, resume, progress, max_iterations)
-        return summary | {"warnings": warnings}
+            summary = _tune_all(cfg, names, run.out, run.continued, progress, max_iterations)
+        return run.complete(summary)
+
+
+def _check_checkpoint(run: Any, ck: Path, name: str) -> None:
+    """A checkpoint a continued run will read: deleted, with a warning naming it, where its
+    bytes differ from those the run recorded or it cannot be read (then `name` is tuned again
+    from the start)."""
+    if not ck.is_file():
+        return
+    rel = ck.relative_to(run.out).as_posix()
+    why = None
+    if rel in run.manifest["files"] and not run.verified(rel):
+        why = "damaged checkpoint (not the bytes this run wrote)"
+    else:  # written but not yet recorded (a kill between the two): read every array
+        try:
+            checkpoint_fingerprint(ck)
+        except ValueError as err:
+            why = str(err)
+    if why is not None:
+        run.warnings.append(f"{ck}: {why}; {name} is tuned again from the start")
+        ck.unlink()
 
 
 def _tune_all(cfg, names, out, resume, progress, max_iterations) -> dict[str, Any]:

@@ -21,7 +21,6 @@ TOML whose `[gust] noise_file` names it, replayed the same way.
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -33,6 +32,7 @@ import numpy as np
 from coaxjax.config import Scenario
 from coaxjax.metrics import UNITS
 from coaxjax.rollout import realisation_keys
+from coaxjax.studies import Run, Study, run_study
 from coaxjax.validation import ConfigError
 from coaxjax.worst_case import turbulence
 from coaxjax.worst_case.discrete import (
@@ -289,9 +289,10 @@ def run_worst_case(
     `coaxjax simulate --config`; turbulence: with the worst noise
     DIR/worst_<controller>_xi.npy as its `[gust] noise_file`), DIR/worst_case.npz (replayed
     trajectories and search histories, for the notebooks), DIR/worst_case.png and, per
-    finished controller, DIR/controllers/<name>.json and .npz, which a `--resume` run keeps
-    instead of recomputing. exceedance: the target probability p of the turbulence's design
-    point (inverse FORM, beta = Phi^-1(1 - p)).
+    finished controller, DIR/controllers/<name>.npz; a `--resume` run keeps the finished
+    controllers whose files are unchanged (coaxjax.studies: the record is in DIR/run.json).
+    exceedance: the target probability p of the turbulence's design point
+    (inverse FORM, beta = Phi^-1(1 - p)).
     gains (--gains): a gains TOML (e.g. a tuning's gains.toml or gains_w<i>.toml) replacing
     the scenario's `gains`; the replay TOML names it.
     """
@@ -300,12 +301,9 @@ def run_worst_case(
     from coaxjax import controllers as ctl
     from coaxjax import results
     from coaxjax.config import load_scenario
-    from coaxjax.rundir import holds_run, lock, remove_stale_temporaries
     from coaxjax.simulate import resolve_controllers, resolve_gains, write_trajectories
     from coaxjax.worker import call_interruptibly
 
-    if resume and overwrite:
-        raise ConfigError("--overwrite", "", "cannot be combined with --resume")
     metric = check_metric(metric)
     if budget < 4:
         raise ConfigError("--budget", "", f"must be >= 4 simulations, got {budget}")
@@ -322,52 +320,31 @@ def run_worst_case(
         scenario = scenario.replace(gains=str(gains))
     gains = resolve_gains(names, scenario.gains, scenario)
     request = _request(scenario, gust, metric, budget, seed, exceedance)
-    out = Path(out)
-    with lock(out):
-        if holds_run(out) and not (resume or overwrite):
-            raise ConfigError("--out", "", f"{out} already holds a run; continue it with "
-                              "--resume or replace it with --overwrite")  # fmt: skip
-        remove_stale_temporaries(out)  # of a killed write; only once the run goes ahead
-        # --overwrite recomputes every controller and replaces its files one by one (as tune
-        # does): the old results stay until the new ones are written
-        done_dir = out / "controllers"
-        per: dict[str, dict] = {}
-        arrays: dict[str, dict] = {}
-        bar = tqdm(
-            total=len(names) * budget, unit="sim", desc="worst-case search", disable=not progress
-        )
-        warnings: list[str] = []
-        for name in names:
-            done = done_dir / f"{name}.json"
-            kept = _finished(done, done_dir / f"{name}.npz", warnings) if resume else None
-            if kept is not None:
-                rec, arrays[name] = kept
-                if rec.get("request") != request:
-                    raise ConfigError("--resume", "", f"{out} holds a run of another request "
-                                      f"({rec.get('request')}); use --overwrite")  # fmt: skip
-                per[name] = rec["result"]
-                bar.update(budget)
-                continue
-            bar.set_postfix_str(name)
-            if gust == "dryden":
-                rec = call_interruptibly(
-                    turbulence_controller, scenario, name, gains[name], metric, budget, seed,
-                    out, bar.update, exceedance,
-                )  # fmt: skip
-            else:
-                rec = call_interruptibly(
-                    discrete_controller, scenario, name, gains[name], metric, budget, seed,
-                    out, bar.update,
-                )  # fmt: skip
-            arrays[name] = rec.pop("_arrays")
-            results.write_npz(out / "controllers" / f"{name}.npz", **arrays[name])
-            results.write_json(done, {"request": request, "result": rec})
-            per[name] = rec
-        bar.close()
-        write_trajectories(out / "worst_case.npz", arrays)
+    bars: list = []  # made by the first search: a refused run prints no bar
+
+    def bar() -> Any:
+        if not bars:
+            bars.append(tqdm(total=len(names) * budget, unit="sim", desc="worst-case search",
+                             disable=not progress))  # fmt: skip
+        return bars[0]
+
+    def compute(name: str, run: Run) -> dict[str, Any]:
+        bar().set_postfix_str(name)
+        search = turbulence_controller if gust == "dryden" else discrete_controller
+        extra = (exceedance,) if gust == "dryden" else ()
+        rec = call_interruptibly(search, scenario, name, gains[name], metric, budget, seed,
+                                 run.out, bar().update, *extra)  # fmt: skip
+        results.write_npz(run.out / "controllers" / f"{name}.npz", **rec.pop("_arrays"))
+        return rec
+
+    def finish(per: dict[str, dict], run: Run) -> dict[str, Any]:
+        for b in bars:
+            b.close()
+        arrays = {n: _arrays(run.out / "controllers" / f"{n}.npz") for n in names}
+        write_trajectories(run.out / "worst_case.npz", arrays)
         from coaxjax.plots.worst_case import worst_case_figure
 
-        fig = worst_case_figure(arrays, per, out / "worst_case.png")
+        fig = worst_case_figure(arrays, per, run.out / "worst_case.png")
         summary = {
             "command": "worst-case",
             "request": request,
@@ -389,37 +366,26 @@ def run_worst_case(
                 fig.name,
                 *[per[n]["replay"]["config"] for n in names],
                 *[per[n]["replay"]["noise"] for n in names if "noise" in per[n]["replay"]],
+                "summary.md",
             ],  # fmt: skip
             "replay": (
                 f"coaxjax simulate --config DIR/worst_<controller>.toml --controller "
                 f"<controller> --seed {seed}"
             ),
         }
-        results.write_text(out / "summary.md", summary_table(summary))
-        summary["files"].append("summary.md")
-        summary["warnings"] = warnings
-        results.write_summary(out, summary)
-    return summary
+        results.write_text(run.out / "summary.md", summary_table(summary))
+        return summary
 
-
-def _finished(record: Path, arrays: Path, warnings: list[str]) -> tuple[dict, dict] | None:
-    """A finished controller's record and arrays (DIR/controllers/<name>.json and .npz), or
-    None where there is none or either cannot be read: then the controller is searched again,
-    with a line in `warnings` naming the file."""
-    import zipfile
-
-    if not record.exists():
-        return None
+    study = Study("worst-case", request, tuple(names), compute, finish)
     try:
-        rec = json.loads(record.read_text())
-        if not isinstance(rec, dict) or "result" not in rec:
-            raise ValueError("not a worst-case record")
-    except (OSError, ValueError) as err:
-        warnings.append(f"{record}: damaged ({type(err).__name__}); searched again")
-        return None
-    try:
-        with np.load(arrays) as data:
-            return rec, {k: data[k] for k in data.files}
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
-        warnings.append(f"{arrays}: damaged or missing ({type(err).__name__}); searched again")
-        return None
+        return run_study(study, out, resume=resume, overwrite=overwrite)
+    finally:
+        for b in bars:
+            b.close()
+
+
+def _arrays(path: Path) -> dict[str, np.ndarray]:
+    """The replayed trajectories and search history of one controller (its .npz; the driver
+    has checked its sha256 when the controller was kept from an earlier run)."""
+    with np.load(path) as data:
+        return {k: data[k] for k in data.files}
