@@ -456,7 +456,9 @@ def run_bench(
         check_baselines()
     request = {"controllers": names, "realisations": ns, "duration": d, "repeats": repeats,
                "baselines": baselines, "realistic": realistic}  # fmt: skip
-    with open_run(out, "bench", request, overwrite=overwrite) as run:  # before the timings
+    with open_run(
+        out, "bench", request, overwrite=overwrite, resumable=False
+    ) as run:  # before the timings
         summary = run.complete(_bench(names, ns, d, duration, baselines, repeats, realistic,
                                       run.out))  # fmt: skip
     summary["message"] = (

@@ -508,7 +508,7 @@ COMMANDS: tuple[Command, ...] = (
         "tune controller gains with optax against the L2 cost",
         "coaxjax.tune:run_tune",
         (OUT, TUNE, RUN_DIR),
-        kept="the last checkpoints are",
+        kept="last checkpoints are",
     ),
     Command(
         "worst-case",
@@ -646,7 +646,8 @@ def handle_ctrl_c() -> None:
     continues them (docs/run_directories.md), so the CLI sets the handler itself. The handler
     also records the interrupt (`worker.INTERRUPTED`): a KeyboardInterrupt raised while the
     main thread runs a garbage-collector callback (JAX's) is printed as "Exception ignored"
-    and lost, and the record lets the waits and `main` stop all the same.
+    and lost, and the record lets the waits and `main` stop all the same; that lost exception
+    is not printed either (`sys.unraisablehook`), so Ctrl-C still ends with one line.
     """
     import signal
 
@@ -657,6 +658,15 @@ def handle_ctrl_c() -> None:
         raise KeyboardInterrupt
 
     signal.signal(signal.SIGINT, on_sigint)
+    default_hook = sys.unraisablehook
+
+    def unraisable(info: Any) -> None:  # the lost KeyboardInterrupt: recorded, not printed
+        if isinstance(info.exc_value, KeyboardInterrupt):
+            worker.INTERRUPTED.set()
+            return
+        default_hook(info)
+
+    sys.unraisablehook = unraisable
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -701,8 +711,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ConfigError, UsageError) as err:
         print(f"coaxjax {args.command}: {err}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"coaxjax {args.command}: {_interrupted_message(args, argv)}", file=sys.stderr)
+    except KeyboardInterrupt as err:
+        from coaxjax.studies import InterruptedBeforeWriting
+
+        message = (
+            f"interrupted before anything was written into {args.out} (it is as it was); run "
+            "the same command again"
+            if isinstance(err, InterruptedBeforeWriting)
+            else _interrupted_message(args, argv)
+        )
+        print(f"coaxjax {args.command}: {message}", file=sys.stderr)
         if worker.busy():  # an abandoned XLA computation: do not wait for it at shutdown
             import os
 

@@ -95,7 +95,9 @@ def run_paper(
     gains_file = gains or scenario.gains
     request = {"scenario": scenario.to_dict(), "realisations": realisations,
                "gains_sha256": file_digest(gains_file) if gains_file else None}  # fmt: skip
-    with open_run(out, "paper", request, overwrite=overwrite) as run:  # before the flights
+    with open_run(
+        out, "paper", request, overwrite=overwrite, resumable=False
+    ) as run:  # before the flights
         return run.complete(_paper(scenario, names, gain_sets, realisations, run.out))
 
 

@@ -22,17 +22,19 @@ from typing import Any
 import numpy as np
 import tomli_w
 
-# called with the path of every file atomic_path has just put in place (studies.open_run)
-_RECORDER: contextvars.ContextVar[Callable[[Path], None] | None] = contextvars.ContextVar(
-    "coaxjax_results_recorder", default=None
-)
+TMP_TAG = "coaxjax-"  # in every temporary's name (rundir.is_temporary)
+# (check, record): called with the path of every file atomic_path is about to write, and has
+# just put in place (studies.open_run)
+_RECORDER: contextvars.ContextVar[tuple[Callable[[Path], None], Callable[[Path], None]] | None]
+_RECORDER = contextvars.ContextVar("coaxjax_results_recorder", default=None)
 
 
 @contextlib.contextmanager
-def recording(record: Callable[[Path], None]) -> Iterator[None]:
+def recording(check: Callable[[Path], None], record: Callable[[Path], None]) -> Iterator[None]:
     """While the block runs (in this context and the worker threads it starts through
-    coaxjax.worker), `record(path)` is called after each file written here is in place."""
-    token = _RECORDER.set(record)
+    coaxjax.worker), `check(path)` is called before each file is written here (it may refuse
+    the write by raising) and `record(path)` after it is in place."""
+    token = _RECORDER.set((check, record))
     try:
         yield
     finally:
@@ -44,8 +46,12 @@ def atomic_path(path: str | Path):
     """Yield a temporary path next to `path`; on success it replaces `path` atomically (and
     reports it to the active recorder, `recording`)."""
     path = Path(path)
+    hooks = _RECORDER.get()
+    if hooks is not None:
+        hooks[0](path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    # ".<name>.coaxjax-<8 random>.tmp": a name no user file has (rundir.is_temporary)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.{TMP_TAG}", suffix=".tmp")
     os.close(fd)
     umask = os.umask(0)
     os.umask(umask)
@@ -53,9 +59,8 @@ def atomic_path(path: str | Path):
     try:
         yield Path(tmp)
         os.replace(tmp, path)
-        record = _RECORDER.get()
-        if record is not None:
-            record(path)
+        if hooks is not None:
+            hooks[1](path)
     finally:
         if os.path.exists(tmp):
             os.unlink(tmp)

@@ -38,10 +38,10 @@ from pathlib import Path
 from coaxjax.validation import ConfigError
 
 LOCK_NAME = ".coaxjax.lock"
-TMP_PATTERN = ".*.tmp"  # results.atomic_path: mkstemp(prefix=f".{name}.", suffix=".tmp")
-# the names mkstemp gives (tempfile's 8 characters from [a-z0-9_]): a user's own ".draft.tmp"
-# or "x.tmp" is not one of them
-_TMP_NAME = re.compile(r"\..+\.[a-z0-9_]{8}\.tmp")
+TMP_PATTERN = ".*.coaxjax-*.tmp"  # results.atomic_path: ".<name>.coaxjax-<8 random>.tmp"
+# the names mkstemp gives there (tempfile's 8 characters from [a-z0-9_]) after the tag: a
+# user's own ".draft.tmp", "x.tmp" or ".notes.20240101.tmp" is not one of them
+_TMP_NAME = re.compile(r"\..+\.coaxjax-[a-z0-9_]{8}\.tmp")
 
 
 def is_temporary(path: Path) -> bool:
@@ -157,17 +157,20 @@ def _open_lock(path: Path, flag: str) -> tuple[int | None, bool]:
     why = None
     created = True
     try:
+        fd = os.open(path, flags | os.O_CREAT | os.O_EXCL, 0o644)
+    except FileExistsError:
+        created = False
         try:
-            fd = os.open(path, flags | os.O_CREAT | os.O_EXCL, 0o644)
-        except FileExistsError:
-            created = False
             fd = os.open(path, flags)
-    except FileNotFoundError:
-        return None, False
-    except OSError as err:
-        loop = err.errno == errno.ELOOP
-        why = "is a symbolic link" if loop else f"cannot be opened: {err.strerror}"
-    else:
+        except FileNotFoundError:  # removed by a refused run since the create: again
+            return None, False
+        except OSError as err:
+            loop = err.errno == errno.ELOOP
+            why = "is a symbolic link" if loop else f"cannot be opened: {err.strerror}"
+    except OSError as err:  # not even created: DIR is not writable (read-only, /proc, ...)
+        raise ConfigError(flag, "", f"cannot create the lock file {path}: {err.strerror}; "
+                          "--out must be a directory coaxjax can write to") from None  # fmt: skip
+    if why is None:
         st = os.fstat(fd)
         if not stat.S_ISREG(st.st_mode) or st.st_nlink != 1:
             os.close(fd)

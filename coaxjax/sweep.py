@@ -508,25 +508,45 @@ _CHUNK_NAME = re.compile(r".+_\d{8}\.npz")  # _chunk_path's file names
 _PART_NAME = re.compile(r"p\d+\.json")  # a part manifest's (PARTS_DIR)
 
 
-def _remove_cache(cache: Path) -> None:
-    """Delete what run_sweep writes into the chunk cache `cache` (its manifest, part manifests,
-    chunk files and their temporaries), then the folders that leaves empty. Any other file (a
-    user's), the folders holding it and symbolic links stay: --overwrite and a damaged
-    manifest remove the tool's files only (docs/run_directories.md)."""
-    from coaxjax.rundir import is_temporary
+def _remove_cache(cache: Path, warnings: list[str]) -> None:
+    """Delete the files run_sweep wrote into the chunk cache `cache`: the chunks its manifest
+    (and its part manifests) list that still hold their recorded bytes, those manifests,
+    temporaries; then the folders that leaves empty. Nothing else: a file of another name or
+    of other bytes (a user's, or a chunk edited since: a line in `warnings`), the folders
+    holding it and symbolic links stay (docs/run_directories.md). A cache whose manifest
+    cannot be read is left as it is (its chunks are overwritten by name when recomputed)."""
+    from coaxjax.rundir import file_digest, is_temporary
 
+    try:
+        manifest = _read_manifest(cache / "manifest.json", cache.name)
+    except ValueError:
+        return
+    listed = dict(manifest["chunks"])
+    parts = []  # the part manifests of this sweep (coaxjax.distributed), not a user's p1.json
+    for part in sorted((cache / PARTS_DIR).glob("p*.json")):
+        if not _PART_NAME.fullmatch(part.name):
+            continue
+        try:
+            listed |= _read_part(part, cache.name)
+        except ValueError:
+            continue
+        parts.append(part)
+    for rel, digest in listed.items():
+        path = cache / rel
+        if path.is_symlink() or not path.is_file() or not path.resolve().is_relative_to(cache):
+            continue
+        if file_digest(path) == digest:
+            path.unlink()
+        else:
+            warnings.append(f"{path}: a chunk of the replaced run, edited since (its sha256 "
+                            "differs): left in place")  # fmt: skip
+    for path in [*parts, cache / "manifest.json"]:
+        path.unlink(missing_ok=True)
     for root, dirs, files in os.walk(cache, topdown=False):  # never follows a symlink
         here = Path(root)
         for name in files:
-            p = here / name
-            own = (
-                (here == cache and name == "manifest.json")
-                or (here.name == PARTS_DIR and _PART_NAME.fullmatch(name) is not None)
-                or _CHUNK_NAME.fullmatch(name) is not None
-                or is_temporary(p)
-            )
-            if own and not p.is_symlink():
-                p.unlink()
+            if is_temporary(here / name) and not (here / name).is_symlink():
+                (here / name).unlink()
         for name in dirs:
             d = here / name
             if not d.is_symlink() and not any(d.iterdir()):
@@ -578,7 +598,7 @@ def _prepare_cache(spec: SweepSpec, cache: Path, continued: bool,
             warnings.append(f"{manifest_path}: damaged chunk manifest ({err}); every chunk of "
                             "this sweep is recomputed")  # fmt: skip
     if cache.exists():
-        _remove_cache(cache)
+        _remove_cache(cache, warnings)
     return {"fingerprint": fp, "chunk_size": spec.chunk_size, "source": spec.source,
             "chunks": {}}  # fmt: skip
 
@@ -698,18 +718,24 @@ def _run_locked(
         "processes": group.count,
         "message": f"coaxjax sweep: {spec.name} done in {wall:.1f} s; results in {out}",
     }
-    summary = run.complete(summary)  # summary.json last, then the replaced run's files go
-    for other in (out / CHUNK_DIR).iterdir():  # caches of the replaced run: now superseded
-        # only a chunk cache of this tool (a folder with its manifest), never a user's file
+    for other in sorted((out / CHUNK_DIR).iterdir()):  # of the replaced run: superseded now
+        # only a chunk cache of this tool (a folder named by its manifest's fingerprint)
         if other != cache and _is_chunk_cache(other):
-            _remove_cache(other)
-    return summary
+            _remove_cache(other, warnings)
+    return run.complete(summary)  # summary.json last, then the replaced run's files go
 
 
 def _is_chunk_cache(path: Path) -> bool:
     """Whether `path` is a chunk cache this tool wrote: a real folder (not a symbolic link)
-    named by a fingerprint, holding a manifest.json."""
-    return path.is_dir() and not path.is_symlink() and (path / "manifest.json").is_file()
+    holding a chunk manifest of the fingerprint it is named by (a user's copy of one under
+    another name is not)."""
+    if not path.is_dir() or path.is_symlink():
+        return False
+    try:
+        _read_manifest(path / "manifest.json", path.name)
+    except ValueError:
+        return False
+    return True
 
 
 def _run_worker_process(
@@ -767,15 +793,23 @@ def _merge_parts(cache: Path, manifest: dict[str, Any], fp: str, warnings: list[
     parts = cache / PARTS_DIR
     for path in sorted(parts.glob("p*.json")) if parts.is_dir() else []:
         try:
-            part = json.loads(path.read_text())
-            if part.get("fingerprint") != fp or not isinstance(part.get("chunks"), dict):
-                raise ValueError("not a part manifest of this sweep")
-            manifest["chunks"].update({str(k): str(v) for k, v in part["chunks"].items()})
-        except (OSError, UnicodeDecodeError, ValueError, AttributeError) as err:
+            manifest["chunks"].update(_read_part(path, fp))
+        except ValueError as err:
             warnings.append(f"{path}: damaged part manifest ({err}); its chunks are recomputed")
         path.unlink(missing_ok=True)
     if parts.is_dir() and not any(parts.iterdir()):
         parts.rmdir()
+
+
+def _read_part(path: Path, fp: str) -> dict[str, str]:
+    """The chunk digests of a part manifest of the sweep `fp`; ValueError if it is not one."""
+    try:
+        part = json.loads(path.read_text())
+        if part.get("fingerprint") != fp or not isinstance(part.get("chunks"), dict):
+            raise ValueError("not a part manifest of this sweep")
+        return {str(k): str(v) for k, v in part["chunks"].items()}
+    except (OSError, UnicodeDecodeError, ValueError, AttributeError) as err:
+        raise ValueError(str(err) or type(err).__name__) from None
 
 
 def _drop_damaged_chunks(

@@ -23,6 +23,7 @@ from coaxjax import results
 from coaxjax.cli import main
 from coaxjax.rundir import LOCK_NAME
 from coaxjax.studies import MANIFEST
+from coaxjax.studies.driver import _digest
 from coaxjax.sweep import load_results, run_sweep
 from coaxjax.validation import ConfigError
 
@@ -237,7 +238,22 @@ def test_ctrl_c_stops_tuning_at_once(tmp_path):
         _wait_for(lambda: (out / LOCK_NAME).is_file() and (out / LOCK_NAME).read_text(), proc)
         time.sleep(2.0)  # inside the first (compiling, then minutes-long) evaluation
         err = _interrupt(proc)
-    _one_line(err, "interrupted", "--resume", str(out))
+    # before the first checkpoint: nothing to continue, DIR as it was
+    _one_line(err, "interrupted before anything was written", str(out), "the same command")
+    assert not (out / MANIFEST).exists()
+
+
+def test_a_ctrl_c_lost_in_a_finalizer_is_recorded_and_not_printed():
+    """A KeyboardInterrupt raised where Python cannot propagate it (a gc callback, a __del__):
+    the console script's unraisable hook records it (worker.INTERRUPTED) and prints nothing,
+    so the command still ends with its one line; other unraisable errors are printed."""
+    code = ("import sys\nfrom coaxjax import cli, worker\ncli.handle_ctrl_c()\n"
+            "class A:\n    def __del__(self):\n        raise KeyboardInterrupt\n"
+            "class B:\n    def __del__(self):\n        raise ValueError('shown')\n"
+            "A()\nprint(worker.INTERRUPTED.is_set())\nB()\n")  # fmt: skip
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0 and proc.stdout.strip() == "True", proc
+    assert "KeyboardInterrupt" not in proc.stderr and "ValueError: shown" in proc.stderr
 
 
 def test_the_console_script_handles_ctrl_c_before_any_heavy_import():
@@ -345,7 +361,14 @@ def test_overwrite_replaces_a_finished_run(finished, sweep_file, tmp_path, capsy
     (out / "chunks" / "mine.txt").write_text("mine")  # a user's file: not the tool's to delete
     (old,) = [p for p in (out / "chunks").iterdir() if p.is_dir()]
     (old / "notes.txt").write_text("mine")  # and inside the tool's own folders
-    (next(old.glob("*/*/*.npz")).parent / "mine.npz").write_text("mine")
+    chunk, edited = sorted(old.glob("*/*/*_*.npz"))[:2]
+    (chunk.parent / "mine.npz").write_text("mine")
+    (chunk.parent / "mydata_20240101.npz").write_text("mine")  # a chunk's name, not listed
+    edited.write_bytes(edited.read_bytes() + b"mine")  # a chunk the user changed since
+    backup = out / "chunks" / "backup"  # a user's copy of a cache, under another name
+    backup.mkdir()
+    shutil.copy(old / "manifest.json", backup / "manifest.json")
+    (backup / "run_00000001.npz").write_text("mine")
     other = tmp_path / "other.toml"
     other.write_text(SWEEP.replace("seed = 3", "seed = 4"))
     rc, err = _cli(capsys, "sweep", other, "--out", out, "--overwrite")
@@ -353,11 +376,15 @@ def test_overwrite_replaces_a_finished_run(finished, sweep_file, tmp_path, capsy
     s = json.loads((out / "summary.json").read_text())
     assert s["complete"] and s["sweep"]["seed"] == 4
     names = sorted(p.name for p in (out / "chunks").iterdir())
-    assert names == sorted([s["fingerprint"], old.name, "mine.txt"])
+    assert names == sorted([s["fingerprint"], old.name, "mine.txt", "backup"])
+    assert sorted(p.name for p in backup.iterdir()) == ["manifest.json", "run_00000001.npz"]
     # of the old cache, the user's files alone are left (with the folders that hold them)
-    mine = next(old.glob("*/*/mine.npz")).relative_to(old).as_posix()
+    mine = [p.relative_to(old).as_posix() for p in (chunk.parent / "mine.npz",
+            chunk.parent / "mydata_20240101.npz", edited)]  # fmt: skip
     left = sorted(p.relative_to(old).as_posix() for p in old.rglob("*") if p.is_file())
-    assert left == sorted([mine, "notes.txt"])
+    assert left == sorted([*mine, "notes.txt"])
+    (warning,) = [w for w in s["warnings"] if str(edited) in w]
+    assert "edited since" in warning
     assert load_results(out).attrs["seed"] == 4
 
 
@@ -440,7 +467,7 @@ def test_a_refused_run_deletes_none_of_the_users_tmp_files(finished, sweep_file,
                                                            capsys):  # fmt: skip
     out = tmp_path / "o"
     shutil.copytree(finished, out)
-    mine = [out / ".draft.tmp", out / "sub" / "x.tmp"]
+    mine = [out / ".draft.tmp", out / "sub" / "x.tmp", out / ".notes.20240101.tmp"]
     mine[1].parent.mkdir()
     for p in mine:
         p.write_text("mine")
@@ -449,7 +476,7 @@ def test_a_refused_run_deletes_none_of_the_users_tmp_files(finished, sweep_file,
     _one_line(err, "already holds a run")
     assert all(p.read_text() == "mine" for p in mine)
     # a run that goes ahead removes only the temporaries of an atomic write (8 random chars)
-    stale = out / ".summary.json.ab12cd_9.tmp"
+    stale = out / ".summary.json.coaxjax-ab12cd_9.tmp"
     stale.write_text("half")
     rc, err = _cli(capsys, "sweep", sweep_file, "--out", out, "--resume")
     assert rc == 0, err
@@ -715,6 +742,7 @@ def test_checkpoint_with_wrong_arrays_exits_2_naming_it(tuned_pd, tmp_path, caps
     results.write_npz(ck, **arrays)
     manifest = json.loads((out / MANIFEST).read_text())
     del manifest["files"]["checkpoints/pd.npz"]
+    manifest["sha256"] = _digest(manifest)  # as if the kill came before the record
     results.write_json(out / MANIFEST, manifest)
     before = _snapshot(out)
     rc, err = _cli(capsys, *argv, "--out", out, "--resume")

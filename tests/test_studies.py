@@ -16,6 +16,7 @@ import pytest
 
 from coaxjax import results
 from coaxjax.studies import MANIFEST, Study, open_run, read_manifest, run_study
+from coaxjax.studies.driver import _digest
 from coaxjax.validation import ConfigError
 
 
@@ -140,27 +141,49 @@ def test_a_damaged_manifest_starts_the_run_over_with_a_warning(tmp_path):
 
 
 def test_nothing_outside_dir_is_deleted_or_listed(tmp_path):
-    """A manifest naming paths outside DIR (edited by hand, or DIR/sub a symbolic link out of
-    DIR): the replacing run deletes none of them, and a file written outside DIR during a run
-    is not listed."""
+    """A manifest naming paths outside DIR: the replacing run deletes none of them, and a
+    file written outside DIR during a run is not listed."""
     out = tmp_path / "d"
-    outside = tmp_path / "elsewhere"
-    outside.mkdir()
-    (outside / "victim.txt").write_text("keep")
     (tmp_path / "victim.txt").write_text("keep")
     run_study(toy(), out)
-    (out / "sub").symlink_to(outside, target_is_directory=True)
     manifest = read_manifest(out)[0]
-    manifest["files"] |= {"../victim.txt": "0", "sub/victim.txt": "0", "sub": "0"}
+    manifest["files"] |= {"../victim.txt": "0", str(tmp_path / "victim.txt"): "0"}
+    manifest["sha256"] = _digest(manifest)  # as if the tool had listed them
     results.write_json(out / MANIFEST, manifest)
     with open_run(out, "toy", {"n": 3}, overwrite=True) as run:
         results.write_text(tmp_path / "beside.txt", "x")  # outside DIR: not this run's
         run.complete({"command": "toy"})
     assert (tmp_path / "victim.txt").read_text() == "keep"
-    assert (outside / "victim.txt").read_text() == "keep"
-    assert (out / "sub").is_symlink()
     assert "../beside.txt" not in read_manifest(out)[0]["files"]
     assert not (out / "a").exists()  # the replaced run's own files did go
+
+
+def test_a_symbolic_link_to_a_folder_in_dir_is_refused_and_never_written_through(tmp_path):
+    """DIR/a swapped for a link out of DIR: refused before anything changes (every flag); a
+    link made while the run goes on stops the write that would pass through it."""
+    out = tmp_path / "d"
+    outside = tmp_path / "elsewhere"
+    run_study(toy(), out)
+    (out / "a").rename(outside)
+    (out / "a").symlink_to(outside, target_is_directory=True)
+    before = (outside / "value.json").read_bytes()
+    for flags in ({}, {"resume": True}, {"overwrite": True}):
+        with pytest.raises(ConfigError, match="symbolic link to a folder"):
+            run_study(toy(request={"n": 2}), out, **flags)
+    assert (outside / "value.json").read_bytes() == before
+    (out / "a").unlink()
+
+    def compute(unit, run):
+        if unit == "b":
+            (run.out / "b").mkdir(exist_ok=True)
+            (run.out / "b" / "deep").symlink_to(outside, target_is_directory=True)
+            results.write_text(run.out / "b" / "deep" / "value.json", "through the link")
+        return {}
+
+    with pytest.raises(ConfigError, match="symbolic link"):
+        run_study(Study("toy", {"n": 4}, ("a", "b"), compute, lambda r, run: {}), out,
+                  overwrite=True)  # fmt: skip
+    assert (outside / "value.json").read_bytes() == before
 
 
 def test_files_written_by_a_worker_thread_are_listed(tmp_path):
@@ -214,3 +237,59 @@ def test_a_file_of_the_replaced_run_edited_since_is_left_in_place(tmp_path):
     assert str(out / "b" / "value.json") in summary["warnings"][0]
     assert "edited since" in summary["warnings"][0]
     assert json.loads((out / "summary.json").read_text())["warnings"] == summary["warnings"]
+
+
+@pytest.mark.parametrize(
+    "edit",
+    [
+        lambda m: m["units"]["a"].update(record={}),  # a record the study never made
+        lambda m: m["units"]["a"].update(files=[1]),
+        lambda m: m["files"].update({"../victim.txt": "0"}),
+    ],
+)
+def test_a_manifest_edited_by_hand_is_damaged(edit, tmp_path):
+    """The manifest carries its own sha256: an edited one is not trusted (a warning, and the
+    run starts over), whatever the edit, so no unit is kept from a forged record."""
+    out = tmp_path / "d"
+    run_study(toy(), out)
+    manifest = json.loads((out / MANIFEST).read_text())
+    edit(manifest)
+    (out / MANIFEST).write_text(json.dumps(manifest))
+    assert read_manifest(out)[0] is None
+    computed = []
+    summary = run_study(toy(computed=computed), out, resume=True)
+    assert computed == ["a", "b"] and "run.json" in summary["warnings"][0]
+
+
+def test_ctrl_c_before_the_first_file_says_dir_is_as_it_was(tmp_path, capsys):
+    """An --overwrite stopped before it wrote anything leaves the old run, and its --resume
+    line would continue that one: the CLI tells to run the same command again instead."""
+    from coaxjax.studies import InterruptedBeforeWriting, fingerprint
+
+    out = tmp_path / "d"
+    run_study(toy(), out)
+    with pytest.raises(InterruptedBeforeWriting):
+        run_study(toy(units=("x",), request={"n": 2}, stop_at="x"), out, overwrite=True)
+    assert read_manifest(out)[0]["fingerprint"] == fingerprint("toy", {"n": 1})  # the old run
+    with pytest.raises(KeyboardInterrupt) as caught:  # after its first file: the resume line
+        run_study(toy(units=("a", "x"), request={"n": 2}, stop_at="x"), out, overwrite=True)
+    assert not isinstance(caught.value, InterruptedBeforeWriting)
+
+
+def test_messages_offer_only_the_flags_the_command_has(tmp_path):
+    out = tmp_path / "d"
+    with open_run(out, "bench", {"n": 1}, resumable=False) as run:
+        run.complete({"command": "bench"})
+    with pytest.raises(ConfigError) as err:
+        with open_run(out, "bench", {"n": 1}, resumable=False):
+            pass
+    assert "--overwrite" in str(err.value) and "--resume" not in str(err.value)
+
+
+@pytest.mark.skipif(not Path("/proc/1").is_dir(), reason="Linux /proc")
+def test_a_directory_where_no_lock_file_can_be_made_is_named_as_such():
+    from coaxjax import rundir
+
+    with pytest.raises(ConfigError, match="cannot create the lock file.*can write to"):
+        with rundir.lock(Path("/proc/1")):
+            pass

@@ -3,6 +3,7 @@ and the one driver that owns its run directory (`coaxjax.studies.driver`)."""
 
 from coaxjax.studies.driver import (
     MANIFEST,
+    InterruptedBeforeWriting,
     Run,
     Study,
     describe,
@@ -14,6 +15,7 @@ from coaxjax.studies.driver import (
 
 __all__ = [
     "MANIFEST",
+    "InterruptedBeforeWriting",
     "Run",
     "Study",
     "describe",

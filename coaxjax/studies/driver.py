@@ -34,6 +34,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import os
 import threading
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -44,6 +45,11 @@ from coaxjax.validation import ConfigError
 
 MANIFEST = "run.json"
 FORMAT = 1  # the manifest's layout
+
+
+class InterruptedBeforeWriting(KeyboardInterrupt):
+    """Ctrl-C before the run wrote its first file: DIR is as it was (the CLI says so instead
+    of the --resume line, which would continue the run DIR already held, not this one)."""
 
 
 def fingerprint(command: str, request: Mapping[str, Any]) -> str:
@@ -95,6 +101,25 @@ class Run:
     _unit_files: list[str] | None = None
     _saved: bool = False  # the manifest is on disk
 
+    def check(self, path: Path) -> None:
+        """Before `path` is written (coaxjax.results): ConfigError where a folder on its way
+        below DIR is a symbolic link (the file would land outside DIR); a warning where it
+        replaces a file of the superseded run that was edited since it was written."""
+        from coaxjax.rundir import file_digest
+
+        try:
+            rel = Path(os.path.abspath(path)).relative_to(os.path.abspath(self.out))
+        except ValueError:  # outside DIR: not this run's
+            return
+        if Path(path).parent.resolve() != self.out.resolve() / rel.parent:
+            raise ConfigError("--out", "", f"{self.out / rel.parent} is or holds a symbolic link: "
+                              "coaxjax writes only inside DIR; remove the link")  # fmt: skip
+        digest = self.manifest["superseded"].get(rel.as_posix())
+        target = self.out / rel
+        if digest is not None and target.is_file() and file_digest(target) != digest:
+            self.warnings.append(f"{target}: a file of the replaced run, edited since (its "
+                                 "sha256 differs), replaced by this run's")  # fmt: skip
+
     def record(self, path: Path) -> None:
         """List `path` (just written) with its sha256; called by coaxjax.results."""
         from coaxjax.rundir import file_digest
@@ -121,9 +146,10 @@ class Run:
             self._save()
 
     def _save(self) -> None:
-        """Write the manifest (atomically; the caller holds the lock)."""
+        """Write the manifest with its own sha256 (atomically; the caller holds the lock)."""
         from coaxjax import results
 
+        self.manifest["sha256"] = _digest(self.manifest)
         results.write_json(self.out / MANIFEST, self.manifest)
         self._saved = True
 
@@ -211,6 +237,13 @@ def _remove_listed(out: Path, rel: str, digest: str) -> bool:
     return True
 
 
+def _digest(manifest: Mapping[str, Any]) -> str:
+    """sha256 of the manifest's content (canonical JSON, without its own `sha256`): an edited
+    or half-written manifest does not match it."""
+    body = {k: v for k, v in manifest.items() if k != "sha256"}
+    return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+
+
 def read_manifest(out: Path) -> tuple[dict[str, Any] | None, str | None]:
     """(manifest, None) from DIR/run.json; (None, None) where there is none; (None, why)
     where it cannot be read or is not a manifest of this format."""
@@ -231,11 +264,16 @@ def read_manifest(out: Path) -> tuple[dict[str, Any] | None, str | None]:
         or data["format"] != FORMAT
         or not all(isinstance(data[k], dict) for k in ("files", "units", "superseded"))
         or not all(
-            isinstance(u, dict) and isinstance(u.get("files"), list) and "record" in u
+            isinstance(u, dict)
+            and isinstance(u.get("files"), list)
+            and all(isinstance(f, str) for f in u["files"])
+            and isinstance(u.get("record"), dict)
             for u in data["units"].values()
-        )  # fmt: skip
+        )
     ):
         return None, "is not a coaxjax run manifest of this version"
+    if data.get("sha256") != _digest(data):
+        return None, "does not match its own sha256 (edited or damaged)"
     return data, None
 
 
@@ -254,12 +292,14 @@ def open_run(
     resume: bool = False,
     overwrite: bool = False,
     unrecorded: tuple[str, ...] = (),
+    resumable: bool = True,
 ) -> Iterator[Run]:
     """Lock `out`, decide (or refuse, ConfigError, before anything is deleted) what happens to
     what it holds, and yield the `Run` that records this run's files (module docstring).
 
     `unrecorded`: folders of DIR whose files the study keeps its own manifest of (the sweep's
-    chunk caches); their files are not listed in run.json.
+    chunk caches); their files are not listed in run.json. `resumable`: whether the command
+    offers --resume (paper and bench do not; their messages do not suggest it).
     """
     from coaxjax import results, rundir
 
@@ -270,7 +310,8 @@ def open_run(
     with rundir.lock(rundir.check_out(out)) as out:
         previous, damaged = read_manifest(out)
         warnings: list[str] = []
-        continued = _decide(out, command, fp, previous, damaged, resume, overwrite, warnings)
+        continued = _decide(out, command, fp, previous, damaged, resume, overwrite, warnings,
+                            resumable)  # fmt: skip
         rundir.remove_stale_temporaries(out)  # of a killed write; only once the run goes ahead
         manifest: dict[str, Any] = {
             "format": FORMAT,
@@ -289,15 +330,34 @@ def open_run(
         # written with the run's first file (Run.record): a run refused or stopped before it
         # writes anything leaves DIR as it was
         run = Run(out, command, fp, continued, manifest, warnings, unrecorded)
-        with results.recording(run.record):
-            yield run
+        with results.recording(run.check, run.record):
+            try:
+                yield run
+            except KeyboardInterrupt:
+                if run._saved:
+                    raise
+                raise InterruptedBeforeWriting from None  # DIR as it was: nothing to resume
+
+
+def _linked_folder(out: Path) -> Path | None:
+    """The first symbolic link to a folder below DIR, or None: a run would write through it."""
+    for root, dirs, _ in os.walk(out):  # never follows a symbolic link
+        for d in dirs:
+            if (Path(root) / d).is_symlink():
+                return Path(root) / d
+    return None
 
 
 def _decide(out: Path, command: str, fp: str, previous: dict | None, damaged: str | None,
-            resume: bool, overwrite: bool, warnings: list[str]) -> bool:  # fmt: skip
+            resume: bool, overwrite: bool, warnings: list[str],
+            resumable: bool = True) -> bool:  # fmt: skip
     """Whether this run continues the one in `out`; ConfigError where it may not run."""
     from coaxjax import rundir
 
+    linked = _linked_folder(out)
+    if linked is not None:
+        raise ConfigError("--out", "", f"{linked} is a symbolic link to a folder: coaxjax writes "
+                          "and deletes only inside DIR; remove the link")  # fmt: skip
     if not rundir.holds_run(out):
         return False
     path = out / MANIFEST
@@ -307,9 +367,9 @@ def _decide(out: Path, command: str, fp: str, previous: dict | None, damaged: st
                           f"missing): nothing in it is {verb}; choose another --out")  # fmt: skip
     if not (resume or overwrite):
         what = describe(previous) if previous is not None else f"{path} {damaged}"
-        raise ConfigError("--out", "", f"{out} already holds a run ({what}); continue it with "
-                          "--resume, replace it with --overwrite, or choose another "
-                          "directory")  # fmt: skip
+        how = "continue it with --resume, replace it" if resumable else "replace it"
+        raise ConfigError("--out", "", f"{out} already holds a run ({what}); {how} with "
+                          "--overwrite, or choose another directory")  # fmt: skip
     if damaged is not None:
         warnings.append(f"{path} {damaged}: the run starts over (the files it listed stay "
                         "in DIR, unknown to this run)")  # fmt: skip
