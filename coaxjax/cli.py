@@ -606,9 +606,14 @@ def _interrupted_message(args: argparse.Namespace, argv: Sequence[str] | None) -
     the same words without --overwrite, with --resume."""
     import shlex
 
+    from coaxjax import results
+
     kept = BY_NAME[args.command].kept
     if kept is None:
         return NOT_RESUMABLE
+    if not results.wrote_any():  # stopped before the run's first file: nothing to continue
+        return (f"interrupted before anything was written into {args.out} (it is as it was); "
+                "run the same command again")  # fmt: skip
     words = [w for w in (sys.argv[1:] if argv is None else argv) if w != "--overwrite"]
     if "--resume" not in words:
         words.append("--resume")
@@ -711,16 +716,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ConfigError, UsageError) as err:
         print(f"coaxjax {args.command}: {err}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt as err:
-        from coaxjax.studies import InterruptedBeforeWriting
-
-        message = (
-            f"interrupted before anything was written into {args.out} (it is as it was); run "
-            "the same command again"
-            if isinstance(err, InterruptedBeforeWriting)
-            else _interrupted_message(args, argv)
-        )
-        print(f"coaxjax {args.command}: {message}", file=sys.stderr)
+    except KeyboardInterrupt:
+        print(f"coaxjax {args.command}: {_interrupted_message(args, argv)}", file=sys.stderr)
         if worker.busy():  # an abandoned XLA computation: do not wait for it at shutdown
             import os
 

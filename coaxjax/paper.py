@@ -111,6 +111,7 @@ def _paper(scenario: Any, names: list[str], gain_sets: dict[str, Any], realisati
     from coaxjax.plots.closed_loop import closed_loop_figures
     from coaxjax.rollout import make_batch_rollout, realisation_keys
     from coaxjax.simulate import simulate_one, write_trajectories
+    from coaxjax.worker import call_interruptibly
 
     nominal, trajs, mc = {}, {}, {}
     # rows: the seven laws in the scenario's forms (the paper's printed laws in paper.toml),
@@ -121,7 +122,8 @@ def _paper(scenario: Any, names: list[str], gain_sets: dict[str, Any], realisati
     for row, (name, form) in rows_spec.items():
         if row in names:
             sc, g = scenario, gain_sets[name]
-            nominal[row], trajs[name] = simulate_one(sc, name, g, seed=0)
+            # in a worker thread, as every flight below: Ctrl-C stops the run at once
+            nominal[row], trajs[name] = call_interruptibly(simulate_one, sc, name, g, seed=0)
         else:  # nominal = Monte Carlo realisation 0 (the same key as simulate_one's): no
             # second compile for the extra rows
             settings = dict(scenario.controller_settings) | {
@@ -130,7 +132,7 @@ def _paper(scenario: Any, names: list[str], gain_sets: dict[str, Any], realisati
             sc = scenario.replace(controller_settings=tuple(settings.items()))
             g = ctl.default_gains(name, form)
         batch = jax.jit(make_batch_rollout(sc, name))
-        m = batch(g, keys, sc.intensity)
+        m = call_interruptibly(lambda b=batch, g=g, sc=sc: jax.device_get(b(g, keys, sc.intensity)))
         mc[row] = {k: np.asarray(v) for k, v in m._asdict().items()}
         if row not in names:
             nominal[row] = {k: v[0].item() for k, v in mc[row].items()}

@@ -15,6 +15,7 @@ import json
 import math
 import os
 import tempfile
+import threading
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -23,6 +24,15 @@ import numpy as np
 import tomli_w
 
 TMP_TAG = "coaxjax-"  # in every temporary's name (rundir.is_temporary)
+_WROTE = threading.Event()  # set by the first file this process puts in place
+
+
+def wrote_any() -> bool:
+    """Whether this process has written a file through atomic_path (the CLI's Ctrl-C line:
+    a run stopped before its first file has nothing to resume)."""
+    return _WROTE.is_set()
+
+
 # (check, record): called with the path of every file atomic_path is about to write, and has
 # just put in place (studies.open_run)
 _RECORDER: contextvars.ContextVar[tuple[Callable[[Path], None], Callable[[Path], None]] | None]
@@ -59,6 +69,7 @@ def atomic_path(path: str | Path):
     try:
         yield Path(tmp)
         os.replace(tmp, path)
+        _WROTE.set()
         if hooks is not None:
             hooks[1](path)
     finally:

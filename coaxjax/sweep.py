@@ -508,7 +508,7 @@ _CHUNK_NAME = re.compile(r".+_\d{8}\.npz")  # _chunk_path's file names
 _PART_NAME = re.compile(r"p\d+\.json")  # a part manifest's (PARTS_DIR)
 
 
-def _remove_cache(cache: Path, warnings: list[str]) -> None:
+def _remove_cache(cache: Path, warnings: list[str], edited: str = "left in place") -> None:
     """Delete the files run_sweep wrote into the chunk cache `cache`: the chunks its manifest
     (and its part manifests) list that still hold their recorded bytes, those manifests,
     temporaries; then the folders that leaves empty. Nothing else: a file of another name or
@@ -539,7 +539,7 @@ def _remove_cache(cache: Path, warnings: list[str]) -> None:
             path.unlink()
         else:
             warnings.append(f"{path}: a chunk of the replaced run, edited since (its sha256 "
-                            "differs): left in place")  # fmt: skip
+                            f"differs): {edited}")  # fmt: skip
     for path in [*parts, cache / "manifest.json"]:
         path.unlink(missing_ok=True)
     for root, dirs, files in os.walk(cache, topdown=False):  # never follows a symlink
@@ -597,8 +597,8 @@ def _prepare_cache(spec: SweepSpec, cache: Path, continued: bool,
         except ValueError as err:
             warnings.append(f"{manifest_path}: damaged chunk manifest ({err}); every chunk of "
                             "this sweep is recomputed")  # fmt: skip
-    if cache.exists():
-        _remove_cache(cache, warnings)
+    if cache.exists():  # this sweep's own cache, started over: its chunks are computed again
+        _remove_cache(cache, warnings, "computed again over it")
     return {"fingerprint": fp, "chunk_size": spec.chunk_size, "source": spec.source,
             "chunks": {}}  # fmt: skip
 

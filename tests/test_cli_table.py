@@ -101,8 +101,19 @@ def test_resume_is_offered_exactly_by_resumable_commands(command):
 
 
 @pytest.mark.parametrize("command", cli.COMMANDS, ids=lambda c: c.name)
-def test_interrupted_message(command):
+def test_interrupted_message(command, monkeypatch):
+    import threading
+
+    from coaxjax import results
+
+    wrote = threading.Event()
+    monkeypatch.setattr(results, "_WROTE", wrote)
     argv = [command.name, "--out", "out/x", "--overwrite"]
+    namespace = argparse.Namespace(command=command.name, out="out/x")
+    if command.kept is not None:  # stopped before the run's first file: nothing to resume
+        message = cli._interrupted_message(namespace, argv)
+        assert "before anything was written into out/x" in message and "--resume" not in message
+    wrote.set()
     message = cli._interrupted_message(argparse.Namespace(command=command.name, out="out/x"), argv)
     if command.kept is None:
         assert message == cli.NOT_RESUMABLE

@@ -261,21 +261,6 @@ def test_a_manifest_edited_by_hand_is_damaged(edit, tmp_path):
     assert computed == ["a", "b"] and "run.json" in summary["warnings"][0]
 
 
-def test_ctrl_c_before_the_first_file_says_dir_is_as_it_was(tmp_path, capsys):
-    """An --overwrite stopped before it wrote anything leaves the old run, and its --resume
-    line would continue that one: the CLI tells to run the same command again instead."""
-    from coaxjax.studies import InterruptedBeforeWriting, fingerprint
-
-    out = tmp_path / "d"
-    run_study(toy(), out)
-    with pytest.raises(InterruptedBeforeWriting):
-        run_study(toy(units=("x",), request={"n": 2}, stop_at="x"), out, overwrite=True)
-    assert read_manifest(out)[0]["fingerprint"] == fingerprint("toy", {"n": 1})  # the old run
-    with pytest.raises(KeyboardInterrupt) as caught:  # after its first file: the resume line
-        run_study(toy(units=("a", "x"), request={"n": 2}, stop_at="x"), out, overwrite=True)
-    assert not isinstance(caught.value, InterruptedBeforeWriting)
-
-
 def test_messages_offer_only_the_flags_the_command_has(tmp_path):
     out = tmp_path / "d"
     with open_run(out, "bench", {"n": 1}, resumable=False) as run:
@@ -293,3 +278,35 @@ def test_a_directory_where_no_lock_file_can_be_made_is_named_as_such():
     with pytest.raises(ConfigError, match="cannot create the lock file.*can write to"):
         with rundir.lock(Path("/proc/1")):
             pass
+
+
+def test_a_dangling_link_or_a_folder_where_a_file_was_is_refused_up_front(tmp_path):
+    out = tmp_path / "d"
+    run_study(toy(), out)
+    (out / "a").rename(tmp_path / "moved")
+    (out / "a").symlink_to(tmp_path / "nowhere")  # dangling: a run could mkdir through it
+    with pytest.raises(ConfigError, match="symbolic link to a folder .or to nothing"):
+        run_study(toy(request={"n": 2}), out, overwrite=True)
+    (out / "a").unlink()
+    (out / "table.txt").unlink()
+    (out / "table.txt").mkdir()  # a folder where the run wrote a file
+    before = _snapshot(out)
+    for flags in ({"resume": True}, {"overwrite": True}):
+        with pytest.raises(ConfigError, match="is a folder where the run in DIR wrote a file"):
+            run_study(toy(), out, **flags)
+    assert _snapshot(out) == before
+
+
+def test_a_file_the_run_rewrites_is_not_taken_for_a_users_edit(tmp_path):
+    """A checkpoint-like file written many times by the replacing run: no 'edited since'."""
+    out = tmp_path / "d"
+    run_study(toy(), out)
+
+    def compute(unit, run):
+        for k in range(3):
+            results.write_json(run.out / unit / "value.json", {"k": k})
+        return {}
+
+    summary = run_study(Study("toy", {"n": 2}, ("a", "b"), compute, lambda r, run: {}), out,
+                        overwrite=True)  # fmt: skip
+    assert summary["warnings"] == []

@@ -3,7 +3,6 @@ and the one driver that owns its run directory (`coaxjax.studies.driver`)."""
 
 from coaxjax.studies.driver import (
     MANIFEST,
-    InterruptedBeforeWriting,
     Run,
     Study,
     describe,
@@ -15,7 +14,6 @@ from coaxjax.studies.driver import (
 
 __all__ = [
     "MANIFEST",
-    "InterruptedBeforeWriting",
     "Run",
     "Study",
     "describe",

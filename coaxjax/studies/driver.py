@@ -47,11 +47,6 @@ MANIFEST = "run.json"
 FORMAT = 1  # the manifest's layout
 
 
-class InterruptedBeforeWriting(KeyboardInterrupt):
-    """Ctrl-C before the run wrote its first file: DIR is as it was (the CLI says so instead
-    of the --resume line, which would continue the run DIR already held, not this one)."""
-
-
 def fingerprint(command: str, request: Mapping[str, Any]) -> str:
     """16 hex digits of the sha256 of the command and its request (canonical JSON)."""
     text = json.dumps({"command": command, "request": request}, sort_keys=True, default=str)
@@ -116,7 +111,15 @@ class Run:
                               "coaxjax writes only inside DIR; remove the link")  # fmt: skip
         digest = self.manifest["superseded"].get(rel.as_posix())
         target = self.out / rel
-        if digest is not None and target.is_file() and file_digest(target) != digest:
+        if target.is_dir() and not target.is_symlink():
+            raise ConfigError("--out", "", f"{target} is a folder where coaxjax writes a file: "
+                              "move it away, or choose another --out")  # fmt: skip
+        if (
+            digest is not None
+            and rel.as_posix() not in self.manifest["files"]  # not yet rewritten by this run
+            and target.is_file()
+            and file_digest(target) != digest
+        ):
             self.warnings.append(f"{target}: a file of the replaced run, edited since (its "
                                  "sha256 differs), replaced by this run's")  # fmt: skip
 
@@ -331,20 +334,17 @@ def open_run(
         # writes anything leaves DIR as it was
         run = Run(out, command, fp, continued, manifest, warnings, unrecorded)
         with results.recording(run.check, run.record):
-            try:
-                yield run
-            except KeyboardInterrupt:
-                if run._saved:
-                    raise
-                raise InterruptedBeforeWriting from None  # DIR as it was: nothing to resume
+            yield run
 
 
 def _linked_folder(out: Path) -> Path | None:
-    """The first symbolic link to a folder below DIR, or None: a run would write through it."""
-    for root, dirs, _ in os.walk(out):  # never follows a symbolic link
-        for d in dirs:
-            if (Path(root) / d).is_symlink():
-                return Path(root) / d
+    """The first symbolic link below DIR that is not a link to a regular file (a link to a
+    folder, or a dangling one, which a run could make a folder through), or None."""
+    for root, dirs, files in os.walk(out):  # never follows a symbolic link
+        for name in [*dirs, *files]:
+            path = Path(root) / name
+            if path.is_symlink() and not path.is_file():
+                return path
     return None
 
 
@@ -356,8 +356,9 @@ def _decide(out: Path, command: str, fp: str, previous: dict | None, damaged: st
 
     linked = _linked_folder(out)
     if linked is not None:
-        raise ConfigError("--out", "", f"{linked} is a symbolic link to a folder: coaxjax writes "
-                          "and deletes only inside DIR; remove the link")  # fmt: skip
+        why = "is a symbolic link to a folder (or to nothing)"
+        raise ConfigError("--out", "", f"{linked} {why}: coaxjax writes and deletes only "
+                          "inside DIR; remove the link")  # fmt: skip
     if not rundir.holds_run(out):
         return False
     path = out / MANIFEST
@@ -370,6 +371,12 @@ def _decide(out: Path, command: str, fp: str, previous: dict | None, damaged: st
         how = "continue it with --resume, replace it" if resumable else "replace it"
         raise ConfigError("--out", "", f"{out} already holds a run ({what}); {how} with "
                           "--overwrite, or choose another directory")  # fmt: skip
+    if previous is not None:  # a folder now where the run listed a file: a write would fail
+        for rel in sorted({**previous["files"], **previous["superseded"]}):
+            if (out / rel).is_dir() and not (out / rel).is_symlink():
+                raise ConfigError("--out", "", f"{out / rel} is a folder where the run in "
+                                  "DIR wrote a file: move it away, or choose another "
+                                  "--out")  # fmt: skip
     if damaged is not None:
         warnings.append(f"{path} {damaged}: the run starts over (the files it listed stay "
                         "in DIR, unknown to this run)")  # fmt: skip
