@@ -96,15 +96,21 @@ class Run:
     _unit_files: list[str] | None = None
     _saved: bool = False  # the manifest is on disk
 
+    def _relative(self, path: Path) -> Path | None:
+        """`path` relative to DIR (as written, links not followed), or None outside DIR."""
+        try:
+            return Path(os.path.abspath(path)).relative_to(os.path.abspath(self.out))
+        except ValueError:
+            return None
+
     def check(self, path: Path) -> None:
         """Before `path` is written (coaxjax.results): ConfigError where a folder on its way
         below DIR is a symbolic link (the file would land outside DIR); a warning where it
         replaces a file of the superseded run that was edited since it was written."""
         from coaxjax.rundir import file_digest
 
-        try:
-            rel = Path(os.path.abspath(path)).relative_to(os.path.abspath(self.out))
-        except ValueError:  # outside DIR: not this run's
+        rel = self._relative(path)
+        if rel is None:  # outside DIR: not this run's
             return
         if Path(path).parent.resolve() != self.out.resolve() / rel.parent:
             raise ConfigError("--out", "", f"{self.out / rel.parent} is or holds a symbolic link: "
@@ -127,10 +133,10 @@ class Run:
         """List `path` (just written) with its sha256; called by coaxjax.results."""
         from coaxjax.rundir import file_digest
 
-        try:
-            rel = Path(path).resolve().relative_to(self.out.resolve()).as_posix()
-        except ValueError:  # outside DIR: not this run's
+        relative = self._relative(path)
+        if relative is None:  # outside DIR: not this run's
             return
+        rel = relative.as_posix()
         if rel == MANIFEST:
             return
         if any(rel.startswith(f"{d}/") for d in self.unrecorded):
