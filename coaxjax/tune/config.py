@@ -169,6 +169,13 @@ class TuneConfig:
         n_es = self.es_realisations or self.realisations // sets
         return Budget(self.iterations * self.realisations // (sets * n_es), n_es, sets, nj, steps)
 
+    def cvar_is_mean(self, controller: str) -> bool:
+        """Whether CVaR_alpha of the n gusts per intensity that one gain set of `controller`
+        trains on is their mean: its worst k = ceil((1 - alpha) n) are all n (the ES with one
+        gust per gain set). A CVaR objective is then the mean objective in all but its name."""
+        n = self.budget_for(controller).realisations
+        return math.ceil((1.0 - self.objective.cvar_level) * n - 1e-9) >= n
+
     def eps_for(self, controller: str) -> tuple[float, ...]:
         """Boundary-layer stages of `controller` (in the units of its sign arguments)."""
         return dict(self.eps_by_controller).get(controller, self.eps)

@@ -37,15 +37,17 @@ def realisation_cost(
     """Cost c_i of one realisation [deg^2] (module docstring); leaves of `m` any shape.
 
     u_limit: (2,) torque limits (roll, pitch) [N m]. A failed realisation costs
-    P (1 + lost fraction of [t0, T]); its partial metrics are not used (no gradient from it).
-    lambda_effort (traced, e.g. the weights of a Pareto study) replaces spec.lambda_effort.
+    P (1 + lost), lost = (T - t_fail) / (T - t0) the time after the failure in window lengths:
+    1 at t0, above 1 for a failure in the burn-in (t_fail < t0), so the penalty keeps falling
+    with the failure time over the whole flight; its partial metrics are not used (no gradient
+    from it). lambda_effort (traced, e.g. a Pareto study's weights) replaces spec.lambda_effort.
     """
     lam = spec.lambda_effort if lambda_effort is None else lambda_effort
     e2 = m.l2_error_roll**2 + m.l2_error_pitch**2  # eq. (54) squared, deg^2
     u2 = (m.l2_effort_roll / u_limit[0]) ** 2 + (m.l2_effort_pitch / u_limit[1]) ** 2  # (55)
     c = e2 + lam * u2 + spec.position_weight * m.rms_position_error**2
     t_fail = jnp.nan_to_num(m.failure_time, nan=duration)
-    lost = jnp.clip((duration - t_fail) / (duration - t0), 0.0, 1.0)
+    lost = jnp.maximum((duration - t_fail) / (duration - t0), 0.0)  # graded, burn-in too
     return jnp.where(m.failed, spec.failure_penalty * (1.0 + lost), c)
 
 

@@ -178,7 +178,7 @@ def run_pareto(
         w = cfg.pareto_weights[i_mid]
         c = weight_config(cfg, w)
         c = dataclasses.replace(c, objective=dataclasses.replace(c.objective, risk="cvar"))
-        runs += [(n, w, c, f"w{i_mid}-cvar") for n in names]
+        runs += [(n, w, c, f"w{i_mid}-cvar") for n in names if not c.cvar_is_mean(n)]
     per: dict[str, list[dict]] = {n: [] for n in names}
     cvar_runs: dict[str, dict] = {}
     # per law and risk measure, the runs differ in lambda_effort alone (a traced argument):
@@ -201,6 +201,13 @@ def run_pareto(
         else:
             per[name].append(r)
     risk = {n: risk_comparison(per[n][i_mid], r) for n, r in cvar_runs.items()}
+    # a law whose gain sets train on one gust per intensity (the ES): its CVaR is its mean
+    risk_skipped = {
+        n: f"not run: each gain set trains on {cfg.budget_for(n).realisations} gust(s) per "
+        f"intensity, whose CVaR at cvar_level = {cfg.objective.cvar_level:g} is their mean"
+        for n in names
+        if cfg.pareto_compare_cvar and n not in cvar_runs
+    }
     fronts = {n: mark_front([front_point(r) for r in rs]) for n, rs in per.items()}
     hand = {n: rs[0]["heldout_point_start"] for n, rs in per.items()}
     levels = equal_effort_levels(fronts)
@@ -234,6 +241,7 @@ def run_pareto(
         "hand": hand,
         "equal_effort": table,
         "risk_comparison": risk,
+        "risk_comparison_skipped": risk_skipped,
         "budget_realisation_steps": {
             n: sorted({r["budget_realisation_steps"] for r in rs}) for n, rs in per.items()
         },

@@ -274,7 +274,8 @@ def tune_controller(
         "heldout_ratio": hb / ha if ha > 0 else None,
         "heldout_point_start": point["start"],
         "heldout_point": point[selected],
-        "heldout_l2_error_ratio": eb / ea if ea and ea > 0 else None,
+        # hand / tuned; None where either gain set failed on every held-out gust
+        "heldout_l2_error_ratio": eb / ea if eb is not None and ea else None,
         "wall_time_s": wall,
         "history_columns": columns,
         "history": history,
@@ -301,6 +302,23 @@ def check_es_available(cfg, names) -> None:
                           "evosax, the optional `tune` extra: pip install 'coaxjax[tune]' (make "
                           "test and make tune install it), or tune these with method = "
                           '"gradient"')  # fmt: skip
+
+
+def check_risk(cfg, names) -> None:
+    """ConfigError when the objective is CVaR and a controller to tune trains each gain set on
+    so few gusts per intensity that their CVaR is their mean (TuneConfig.cvar_is_mean: the ES
+    with one gust per gain set), before anything is written. The Pareto study's CVaR
+    comparison leaves such a law out instead (coaxjax.tune.pareto)."""
+    flat = [n for n in names if cfg.objective.risk == "cvar" and cfg.cvar_is_mean(n)]
+    if flat:
+        n = cfg.budget_for(flat[0]).realisations
+        alpha = cfg.objective.cvar_level
+        raise ConfigError(cfg.source, "objective.risk", f"CVaR at cvar_level = {alpha:g} of the "
+                          f"{n} gust(s) per intensity that each gain set of {', '.join(flat)} "
+                          "trains on is their mean, so the objective would not be CVaR: give "
+                          "more gusts per gain set (es.realisations, within the budget; the "
+                          "tail needs ceil((1 - alpha) n) < n), tune these with method = "
+                          '"gradient", or use risk = "mean"')  # fmt: skip
 
 
 def run_tune(
@@ -333,6 +351,7 @@ def run_tune(
     cfg = load_tune_config(config, iterations, realisations, pareto)
     names = resolve_controllers(controller)
     check_es_available(cfg, names)
+    check_risk(cfg, names)
     fps = {}
     for name in names:  # start gains are checked before anything is written
         start, fps[name] = _start(cfg, name)
