@@ -1,13 +1,15 @@
 """The paired tests and the worst-case risk comparison quoted in docs/results.md ("Fair comparison")
 and docs/tuning.md sections 11-12.
 
-  python benchmarks/fair_comparison_study.py paired SWEEP_DIR OUT.json
+  python benchmarks/fair_comparison_study.py paired SWEEP_DIR OUT.json [CVAR_DIR]
       SWEEP_DIR: `coaxjax sweep sweeps/pareto_paired.toml` (hand and gains_w<i>.toml sets on
       common gusts). Per gain set: Friedman over the smooth laws and over all laws flown, then
       the Holm-corrected one-sided Wilcoxon of the law with the smallest mean error against
       each other (coaxjax.findings.decide_finding), the paired effort differences beside; the
-      paper's Table 1 roll-error order tested pair by pair; the mean- against the
-      CVaR-trained gains at the middle weight on the same gusts (error, cost, CVaR of cost).
+      paper's Table 1 roll-error order tested pair by pair. CVAR_DIR: `coaxjax sweep
+      sweeps/pareto_cvar_paired.toml` (the w2 and w2_cvar sets of the laws with a CVaR run, on
+      the same gusts): the mean- against the CVaR-trained gains at the middle weight (error,
+      cost, CVaR of cost).
   python benchmarks/fair_comparison_study.py worst-case OUT.json hand=DIR mean=DIR cvar=DIR
       DIRs: `coaxjax worst-case --controller all --gust one_minus_cosine` runs with the hand
       gains, `--gains out/pareto/gains_w2.toml` and `--gains out/pareto/gains_w2-cvar.toml`.
@@ -212,13 +214,20 @@ def mean_vs_cvar(ds, laws, mean_set="w2", cvar_set="w2_cvar") -> dict:
     return out
 
 
-def paired(sweep_dir: str, out: str) -> None:
+def paired(sweep_dir: str, out: str, cvar_dir: str | None = None) -> None:
     from coaxjax.sweep import load_results
 
     ds = load_results(sweep_dir)
     laws = [str(c) for c in ds.controller.values]
-    sets = [str(g) for g in ds.gain_set.values]
-    tuned = [g for g in sets if g != "w2_cvar"]
+    tuned = [str(g) for g in ds.gain_set.values]
+    cv = load_results(cvar_dir) if cvar_dir else None
+    if cv is not None:  # common gusts: the w2 cells of both sweeps are the same flights
+        for n in (str(c) for c in cv.controller.values):
+            a = per_realisation(ds, n, "w2")["error"]
+            b = per_realisation(cv, n, "w2")["error"]
+            if not np.array_equal(a, b, equal_nan=True):
+                why = "not the same gusts (seed, intensities, realisations, horizon)"
+                raise SystemExit(f"{cvar_dir}: {n}'s w2 flights differ from {sweep_dir}'s: {why}")
     result = {
         "sweep": str(sweep_dir),
         "realisations_per_law": int(ds.sizes["intensity"] * ds.sizes["realisation"]),
@@ -227,7 +236,10 @@ def paired(sweep_dir: str, out: str) -> None:
         "smooth_laws": {g: smallest_error(ds, [n for n in SMOOTH if n in laws], g) for g in tuned},
         "all_laws": {g: smallest_error(ds, laws, g) for g in tuned},
         "paper_roll_order": {g: paper_order(ds, g) for g in tuned},
-        "mean_vs_cvar": mean_vs_cvar(ds, laws) if "w2_cvar" in sets else None,
+        "cvar_sweep": str(cvar_dir) if cvar_dir else None,
+        "mean_vs_cvar": mean_vs_cvar(cv, [str(c) for c in cv.controller.values])
+        if cv is not None
+        else None,
     }
     write_json(out, result)
 
@@ -239,6 +251,8 @@ def worst_case(out: str, runs: dict[str, str]) -> None:
     for n in laws:
         row = {}
         for k, s in per.items():
+            if n not in s["controllers"]:  # a run of fewer laws (the CVaR gains: no ES laws)
+                continue
             r = s["controllers"][n]
             row[k] = {
                 f: r[f]
@@ -286,7 +300,7 @@ def worst_case(out: str, runs: dict[str, str]) -> None:
 if __name__ == "__main__":
     what = sys.argv[1]
     if what == "paired":
-        paired(sys.argv[2], sys.argv[3])
+        paired(*sys.argv[2:5])
     elif what == "worst-case":
         worst_case(sys.argv[2], dict(a.split("=", 1) for a in sys.argv[3:]))
     else:

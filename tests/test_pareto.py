@@ -209,6 +209,37 @@ def test_front_on_a_small_case_is_monotone_within_its_cis(front):
     assert (out / "gains_w1-cvar.toml").is_file()
 
 
+def test_cvar_comparison_leaves_out_a_law_whose_gain_sets_see_one_gust(front, tmp_path):
+    """With 4 ES pairs on the small budget, each of smc's 8 gain sets trains on 1 gust per
+    intensity, where CVaR is the mean: the study runs no CVaR tuning for smc and says why in
+    risk_comparison_skipped; pd (8 gusts) keeps its comparison. run_pareto is driven by a
+    stand-in tuner that returns pd's stored results (nothing is simulated)."""
+    from coaxjax.tune.pareto import run_pareto
+
+    out, summary = front
+    stored = {r["lambda_effort"]: r for r in summary["controllers"]["pd"]}
+    text = SMALL.replace("pairs = 2", "pairs = 4")
+    text += "[pareto]\nweights = [0.001, 1000.0]\ncompare_cvar = true\n"
+    path = tmp_path / "one_gust.toml"
+    path.write_text(text)
+    cfg = load_tune_config(path)
+    assert cfg.budget_for("smc").realisations == 1 and cfg.cvar_is_mean("smc")
+    asked = []
+
+    def stand_in(c, name, out, *, tag, **kw):
+        asked.append((name, tag, c.objective.risk))
+        return stored[c.objective.lambda_effort] | {"lambda_effort": c.objective.lambda_effort}
+
+    (tmp_path / "study").mkdir()
+    result = run_pareto(cfg, ["pd", "smc"], tmp_path / "study", False, False, None, stand_in)
+    assert ("pd", "w1-cvar", "cvar") in asked
+    assert not [a for a in asked if a[0] == "smc" and a[2] == "cvar"]
+    assert set(result["risk_comparison"]) == {"pd"}
+    reason = result["risk_comparison_skipped"]["smc"]
+    assert "1 gust(s)" in reason and "mean" in reason
+    assert summary["risk_comparison_skipped"] == {}  # pd alone: nothing left out
+
+
 def _pt(u, e):
     return {
         "heldout_l2_effort": u,

@@ -6,6 +6,7 @@ training and held-out gusts, and bad input (exit 2, one line, nothing written)."
 
 import json
 import math
+from pathlib import Path
 
 import jax
 import jax.flatten_util
@@ -232,6 +233,20 @@ def test_cost_units_and_failure_penalty():
     assert float(risk_measure(jnp.asarray(c), spec)) == pytest.approx(np.mean(c))
 
 
+def test_failure_penalty_keeps_falling_with_the_failure_time_through_the_burn_in():
+    """A failure in the burn-in (t < t0) costs P (1 + (T - t) / (T - t0)): more than one at
+    the window's start, the earlier the more, continuous at t0, so gain sets that all fail in
+    the burn-in still rank by how long they flew (what the ES compares)."""
+    spec = ObjectiveSpec(failure_penalty=1000.0)
+    times = [-5.0, -2.5, -0.001, 0.0, 0.001, 2.5, 5.0]  # window [0, 5] s after a 5 s burn-in
+    n = len(times)
+    m = _metrics([1.0] * n, [1.0] * n, [0.0] * n, [0.0] * n, [True] * n, times)
+    c = np.asarray(realisation_cost(m, jnp.asarray([0.1, 0.2]), spec, duration=5.0, t0=0.0))
+    np.testing.assert_allclose(c, [1000.0 * (1 + (5.0 - t) / 5.0) for t in times], rtol=1e-6)
+    assert np.all(np.diff(c) < 0)  # strictly falling: no plateau anywhere in the flight
+    assert c[0] == pytest.approx(3000.0)  # failed at the burn-in's first step: P (2 + B / W)
+
+
 @pytest.mark.parametrize("alpha", [0.5, 0.75, 0.9])
 def test_cvar_is_the_mean_of_the_worst_tail(alpha):
     rng = np.random.default_rng(0)
@@ -370,3 +385,33 @@ def test_es_without_evosax_is_refused_in_one_line(tmp_path, capsys, monkeypatch)
     cfg = load_tune_config("default")
     assert cfg.method_for("smc") == "es" and cfg.method_for("pd") == "gradient"
     tune_run.check_es_available(cfg, ["pd", "pid"])  # no ES: nothing to refuse
+
+
+def test_cvar_of_one_gust_per_gain_set_is_refused_in_one_line(tmp_path, capsys):
+    """The ES of the default budget trains each of its 8 gain sets on 1 gust per intensity:
+    CVaR of one cost is that cost, so a CVaR objective for it is refused (exit 2, the key,
+    nothing written); with 2 gusts per gain set its CVaR75 is the worse of the two, not the
+    mean, and the gradient laws' 8 gusts per intensity were never refused."""
+    from coaxjax.tune import run as tune_run
+
+    path = tmp_path / "cvar.toml"
+    text = (Path(__file__).parents[1] / "configs" / "tuning" / "default.toml").read_text()
+    text = text.replace('risk = "mean"', 'risk = "cvar"').replace(
+        "cvar_level = 0.9", "cvar_level = 0.75"
+    )
+    path.write_text(text)
+    cfg = load_tune_config(str(path))
+    assert cfg.objective.risk == "cvar" and cfg.budget_for("smc").realisations == 1
+    assert cfg.cvar_is_mean("smc") and not cfg.cvar_is_mean("pd")
+    tune_run.check_risk(cfg, ["pd", "pid"])  # gradient laws: nothing to refuse
+    out = tmp_path / "out"
+    assert main(["tune", "--controller", "smc", "--config", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "objective.risk" in err and str(path) in err, err
+    assert "smc" in err and "es.realisations" in err, err
+    assert not out.exists()
+    # 4 pairs x 2 gusts x 10 steps = the gradient's 20 steps x 8 gusts: a real tail
+    path.write_text(text.replace("[es]", "[es]\nrealisations = 2"))
+    two = load_tune_config(str(path))
+    assert two.budget_for("smc").realisations == 2 and not two.cvar_is_mean("smc")
+    tune_run.check_risk(two, ["smc"])
