@@ -12,7 +12,10 @@ and docs/tuning.md sections 11-12.
       cost, CVaR of cost).
   python benchmarks/fair_comparison_study.py worst-case OUT.json hand=DIR mean=DIR cvar=DIR
       DIRs: `coaxjax worst-case --controller all --gust one_minus_cosine` runs with the hand
-      gains, `--gains out/pareto/gains_w2.toml` and `--gains out/pareto/gains_w2-cvar.toml`.
+      gains and `--gains out/pareto/gains_w2.toml`, and with `--gains
+      out/pareto/gains_w2-cvar.toml` for the laws it holds (`--controller
+      pd,pid,nested_saturation,adaptive_backstepping`: no CVaR run for the ES laws). Give
+      hand= first: its laws are the table's rows.
       Per law: worst_metric and failure of each gain set, the search's and random search's
       values, and whether the CVaR-trained gains' worst case is the smaller.
 
@@ -223,6 +226,9 @@ def paired(sweep_dir: str, out: str, cvar_dir: str | None = None) -> None:
     cv = load_results(cvar_dir) if cvar_dir else None
     if cv is not None:  # common gusts: the w2 cells of both sweeps are the same flights
         for n in (str(c) for c in cv.controller.values):
+            for d, where in ((ds, sweep_dir), (cv, cvar_dir)):
+                if n not in d.controller.values or "w2" not in d.gain_set.values:
+                    raise SystemExit(f"{where}: no w2 flights of {n} to pair the CVaR gains with")
             a = per_realisation(ds, n, "w2")["error"]
             b = per_realisation(cv, n, "w2")["error"]
             if not np.array_equal(a, b, equal_nan=True):

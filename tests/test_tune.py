@@ -328,6 +328,7 @@ BAD = [
     ("[tuning]\niterations = 0\n", "tuning.iterations"),
     ("[objective]\nrisk = 'max'\n", "objective.risk"),
     ("[objective]\ncvar_level = 1.5\n", "objective.cvar_level"),
+    ("[objective]\ncvar_level = 0\n", "objective.cvar_level"),  # CVaR_0 is the mean
     ("[smoothing]\neps = [0.01, 0.1]\n", "smoothing.eps"),
     ("[smoothing.controllers]\nfoo = [0.1]\n", "smoothing.controllers.foo"),
     ("[methods]\nsmc = 'adam'\n", "methods.smc"),
@@ -387,11 +388,26 @@ def test_es_without_evosax_is_refused_in_one_line(tmp_path, capsys, monkeypatch)
     tune_run.check_es_available(cfg, ["pd", "pid"])  # no ES: nothing to refuse
 
 
+def test_error_ratio_is_none_where_a_gain_set_failed_everywhere():
+    """hand / tuned held-out error; a gain set that failed on every held-out gust has no error
+    (heldout_point gives None), so neither has the ratio (the printed HOSM's hand gains on
+    the realistic loop)."""
+    from coaxjax.tune import error_ratio
+
+    def point(e):
+        return {"heldout_l2_error": e}
+
+    assert error_ratio(point(4.0), point(2.0)) == 2.0
+    assert error_ratio(point(None), point(4.3)) is None
+    assert error_ratio(point(4.3), point(None)) is None
+    assert error_ratio(point(None), point(None)) is None
+
+
 def test_cvar_of_one_gust_per_gain_set_is_refused_in_one_line(tmp_path, capsys):
     """The ES of the default budget trains each of its 8 gain sets on 1 gust per intensity:
     CVaR of one cost is that cost, so a CVaR objective for it is refused (exit 2, the key,
     nothing written); with 2 gusts per gain set its CVaR75 is the worse of the two, not the
-    mean, and the gradient laws' 8 gusts per intensity were never refused."""
+    mean, and the gradient laws' 8 gusts per intensity pass."""
     from coaxjax.tune import run as tune_run
 
     path = tmp_path / "cvar.toml"
@@ -410,7 +426,7 @@ def test_cvar_of_one_gust_per_gain_set_is_refused_in_one_line(tmp_path, capsys):
     assert len(err.splitlines()) == 1 and "objective.risk" in err and str(path) in err, err
     assert "smc" in err and "es.realisations" in err, err
     assert not out.exists()
-    # 4 pairs x 2 gusts x 10 steps = the gradient's 20 steps x 8 gusts: a real tail
+    # 8 gain sets x 2 gusts x 10 steps = the gradient's 20 steps x 8 gusts: a real tail
     path.write_text(text.replace("[es]", "[es]\nrealisations = 2"))
     two = load_tune_config(str(path))
     assert two.budget_for("smc").realisations == 2 and not two.cvar_is_mean("smc")

@@ -5,8 +5,9 @@ Objective, per gust realisation i (units chosen so the terms are comparable, doc
         + lambda ((L2[u_roll] / u_max_roll)^2 + (L2[u_pitch] / u_max_pitch)^2)   eq. (55),
           effort as a fraction of the torque limit, lambda in deg^2
         + w_pos rms_position_error^2                                  w_pos in deg^2 / m^2
-  a failed realisation costs P (1 + lost) instead, P = failure_penalty [deg^2] and lost the
-  fraction of the window [t0, T] after the failure: penalised, never dropped.
+  a failed realisation costs P (1 + lost) instead, P = failure_penalty [deg^2] and lost =
+  (T - t_fail) / (T - t0) the flight lost in window lengths (above 1 for a failure before t0,
+  burn-in included): penalised, never dropped, the earlier the more.
 J = mean over the training intensities of a risk measure over the N realisations at each:
 the mean, or CVaR_alpha = mean of the worst ceil((1 - alpha) N) costs (Rockafellar & Uryasev
 2000, empirical distribution).
@@ -75,7 +76,13 @@ from coaxjax.tune.objective import (
     traced_spend,
     training_keys,
 )
-from coaxjax.tune.outputs import gains_numpy, heldout_point, summarize_evaluation, write_outputs
+from coaxjax.tune.outputs import (
+    error_ratio,
+    gains_numpy,
+    heldout_point,
+    summarize_evaluation,
+    write_outputs,
+)
 from coaxjax.tune.parameterisation import (
     Parameterisation,
     make_parameterisation,
@@ -112,6 +119,7 @@ __all__ = [
     "error_at_effort",
     "es_init",
     "heldout_point",
+    "error_ratio",
     "make_open_es",
     "mark_front",
     "pareto_weights",

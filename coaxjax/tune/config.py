@@ -172,7 +172,8 @@ class TuneConfig:
     def cvar_is_mean(self, controller: str) -> bool:
         """Whether CVaR_alpha of the n gusts per intensity that one gain set of `controller`
         trains on is their mean: its worst k = ceil((1 - alpha) n) are all n (the ES with one
-        gust per gain set). A CVaR objective is then the mean objective in all but its name."""
+        gust per gain set). A CVaR objective then trains on the mean objective; only its scale
+        J_ref and the never-worse check (CVaR of the in-sample gusts) would differ."""
         n = self.budget_for(controller).realisations
         return math.ceil((1.0 - self.objective.cvar_level) * n - 1e-9) >= n
 
@@ -348,7 +349,7 @@ def load_tune_config(
             lambda_effort=num("objective", "lambda_effort", nonnegative=True),
             position_weight=num("objective", "position_weight", nonnegative=True),
             risk=choice("objective", "risk", RISKS),
-            cvar_level=num("objective", "cvar_level", low=0.0, high=0.99),
+            cvar_level=num("objective", "cvar_level", positive=True, high=0.99),  # CVaR_0: the mean
             failure_penalty=num("objective", "failure_penalty", positive=True),
         ),
         learning_rate=num("optimizer", "learning_rate", positive=True, high=10.0),

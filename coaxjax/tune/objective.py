@@ -38,9 +38,10 @@ def realisation_cost(
 
     u_limit: (2,) torque limits (roll, pitch) [N m]. A failed realisation costs
     P (1 + lost), lost = (T - t_fail) / (T - t0) the time after the failure in window lengths:
-    1 at t0, above 1 for a failure in the burn-in (t_fail < t0), so the penalty keeps falling
-    with the failure time over the whole flight; its partial metrics are not used (no gradient
-    from it). lambda_effort (traced, e.g. a Pareto study's weights) replaces spec.lambda_effort.
+    1 at t0, above 1 for a failure before it (burn-in included; at most 1 + (B + t0) / (T - t0)
+    for a burn-in B), so the penalty keeps falling with the failure time over the whole flight;
+    its partial metrics are not used (no gradient from it). lambda_effort (traced, e.g. a
+    Pareto study's weights) replaces spec.lambda_effort.
     """
     lam = spec.lambda_effort if lambda_effort is None else lambda_effort
     e2 = m.l2_error_roll**2 + m.l2_error_pitch**2  # eq. (54) squared, deg^2

@@ -60,6 +60,14 @@ def summarize_evaluation(ev: Evaluation, cfg: TuneConfig) -> dict[str, Any]:
     }
 
 
+def error_ratio(start: Mapping[str, Any], tuned: Mapping[str, Any]) -> float | None:
+    """Held-out L2 error of the start gains over that of the tuned gains (two heldout_point
+    dicts): above 1 when tuning helped; None where either gain set failed on every held-out
+    gust (no error to compare)."""
+    a, b = start["heldout_l2_error"], tuned["heldout_l2_error"]
+    return a / b if a is not None and b else None
+
+
 def heldout_point(m: Any, *, level: float = 0.95, seed: int = 0) -> dict[str, Any]:
     """Error and effort of one gain set on the held-out gusts, the axes of a Pareto front.
 

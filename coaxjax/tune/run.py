@@ -30,7 +30,13 @@ from coaxjax.tune.checkpoint import (
 )
 from coaxjax.tune.config import TuneConfig, load_tune_config
 from coaxjax.tune.objective import evaluation_keys, make_cost, traced_spend
-from coaxjax.tune.outputs import gains_numpy, heldout_point, summarize_evaluation, write_outputs
+from coaxjax.tune.outputs import (
+    error_ratio,
+    gains_numpy,
+    heldout_point,
+    summarize_evaluation,
+    write_outputs,
+)
 from coaxjax.tune.parameterisation import make_parameterisation, uses_eps
 from coaxjax.tune.pareto import run_pareto, weight_config
 from coaxjax.tune.steps import (
@@ -234,7 +240,6 @@ def tune_controller(
     }
     hb, ha = summ["heldout"]["before"]["objective"], summ["heldout"]["after"]["objective"]
     point = {w: heldout_point(at["heldout", w].metrics) for w in ("start", selected)}
-    eb, ea = point["start"]["heldout_l2_error"], point[selected]["heldout_l2_error"]
     history.append([K, *[math.nan] * 6, ha, math.nan, *_gain_values(tuned)])
     spent = int(sum(h[HISTORY_FIELDS.index("realisation_steps")] for h in history[:K]))
     if spent != budget.realisation_steps:  # counted against planned: a bug, never tolerated
@@ -274,8 +279,7 @@ def tune_controller(
         "heldout_ratio": hb / ha if ha > 0 else None,
         "heldout_point_start": point["start"],
         "heldout_point": point[selected],
-        # hand / tuned; None where either gain set failed on every held-out gust
-        "heldout_l2_error_ratio": eb / ea if eb is not None and ea else None,
+        "heldout_l2_error_ratio": error_ratio(point["start"], point[selected]),
         "wall_time_s": wall,
         "history_columns": columns,
         "history": history,
@@ -316,9 +320,10 @@ def check_risk(cfg, names) -> None:
         raise ConfigError(cfg.source, "objective.risk", f"CVaR at cvar_level = {alpha:g} of the "
                           f"{n} gust(s) per intensity that each gain set of {', '.join(flat)} "
                           "trains on is their mean, so the objective would not be CVaR: give "
-                          "more gusts per gain set (es.realisations, within the budget; the "
-                          "tail needs ceil((1 - alpha) n) < n), tune these with method = "
-                          '"gradient", or use risk = "mean"')  # fmt: skip
+                          "each gain set more gusts (tuning.realisations, or es.realisations "
+                          "for the ES within the budget; the tail needs ceil((1 - alpha) n) "
+                          '< n), tune ES laws with method = "gradient", or use risk = '
+                          '"mean"')  # fmt: skip
 
 
 def run_tune(
