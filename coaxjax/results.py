@@ -87,14 +87,17 @@ def write_text(path: str | Path, text: str) -> Path:
     return write_bytes(path, text.encode())
 
 
-def _jsonable(obj: Any) -> Any:
+def jsonable(obj: Any) -> Any:
+    """obj with every mapping, sequence, array and scalar as plain JSON values: keys as str,
+    tuples and arrays as lists, NumPy scalars as Python numbers, NaN and inf as None, paths as
+    str (what write_json writes, and what a run manifest records)."""
     if isinstance(obj, Mapping):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
+        return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
+        return [jsonable(v) for v in obj]
     if isinstance(obj, np.ndarray | np.generic) or hasattr(obj, "__array__"):
         arr = np.asarray(obj)
-        return _jsonable(arr.tolist()) if arr.ndim else _jsonable(arr.item())
+        return jsonable(arr.tolist()) if arr.ndim else jsonable(arr.item())
     if isinstance(obj, float) and not math.isfinite(obj):
         return None  # JSON has no NaN/inf: written as null
     if isinstance(obj, Path):
@@ -104,7 +107,7 @@ def _jsonable(obj: Any) -> Any:
 
 def write_json(path: str | Path, obj: Any) -> Path:
     """JSON with numpy/JAX arrays as lists and non-finite floats as null."""
-    return write_text(path, json.dumps(_jsonable(obj), indent=2, sort_keys=False) + "\n")
+    return write_text(path, json.dumps(jsonable(obj), indent=2, sort_keys=False) + "\n")
 
 
 def write_summary(out_dir: str | Path, summary: Mapping[str, Any]) -> Path:
@@ -129,7 +132,7 @@ def write_csv(path: str | Path, header: Sequence[str], rows: Iterable[Sequence[A
 
 
 def write_toml(path: str | Path, data: Mapping[str, Any]) -> Path:
-    return write_text(path, tomli_w.dumps(_jsonable(data)))
+    return write_text(path, tomli_w.dumps(jsonable(data)))
 
 
 def markdown_table(

@@ -195,7 +195,7 @@ class Run:
         finally:
             files, self._unit_files = self._unit_files, None
         with self._lock:
-            self.manifest["units"][unit] = {"record": results._jsonable(record), "files": files}
+            self.manifest["units"][unit] = {"record": results.jsonable(record), "files": files}
             self._save()
         return record
 
@@ -326,7 +326,7 @@ def open_run(
             "format": FORMAT,
             "command": command,
             "fingerprint": fp,
-            "request": results._jsonable(request),
+            "request": results.jsonable(request),
             "complete": False,
             "files": {},
             "units": {},
