@@ -190,6 +190,29 @@ def test_replay_reproduces_the_worst_metric(run, tmp_path):
     assert value == pytest.approx(r["search_worst"], rel=1e-4)
     for k in ("amplitude", "length", "hold", "onset", "direction"):
         assert k in r
+    # the summary says how far the replay is from the search's value: rounding here, no warning
+    assert abs(r["replay_difference"]) < 1e-4
+    assert not [w for w in summary["warnings"] if "replay of its worst gust" in w]
+
+
+def test_a_replay_far_from_the_search_is_named_in_a_warning():
+    """A law whose flight is chaotic in the gust (the ES-tuned printed HOSM on the realistic
+    loop: 3.418 replayed against 3.875 found) gets a warning naming it and the difference;
+    agreement within REPLAY_TOLERANCE, or a failure, gets none."""
+    from coaxjax.worst_case import REPLAY_TOLERANCE, replay_difference, replay_warnings
+
+    d = replay_difference(3.418, 3.875)
+    assert d == pytest.approx(-0.1179, abs=1e-4)
+    assert replay_difference(None, 3.0) is None and replay_difference(3.0, None) is None
+    row = {"metric": "l2_error_roll", "unit": "deg", "worst_metric": 3.418}
+    per = {
+        "hosm": row | {"replay_difference": d},
+        "pd": row | {"replay_difference": 0.5 * REPLAY_TOLERANCE},
+        "smc": row | {"replay_difference": None},
+    }
+    (w,) = replay_warnings(per)
+    assert w.startswith("hosm: ") and "-11.8%" in w and "3.418 deg" in w
+    assert replay_warnings({"pd": {"worst_metric": 1.0}}) == []  # a record without the field
 
 
 def test_resume_keeps_finished_controllers_and_refuses_a_used_dir(run, capsys):

@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -74,6 +74,9 @@ __all__ = [
     "make_discrete_functions",
     "objective",
     "one_minus_cosine_family",
+    "REPLAY_TOLERANCE",
+    "replay_difference",
+    "replay_warnings",
     "run_worst_case",
     "sample_variables",
     "split_budget",
@@ -125,6 +128,34 @@ def _comparison(found: dict, rnd: dict, grid: dict | None, metric: str) -> dict[
     return rec
 
 
+# relative: the replay and the search's own flight of one gust agree to 1e-4 (float32 rounding
+# of two programs; tests/test_worst_case.py) unless the flight is chaotic in the gust
+REPLAY_TOLERANCE = 1e-3
+
+
+def replay_difference(replayed: float | None, found: float | None) -> float | None:
+    """(replay - found) / |found| of the worst metric: the replay's value (`worst_metric`)
+    against the value the search found for the same gust, None where either failed."""
+    if replayed is None or found is None or found == 0:
+        return None
+    return (replayed - found) / abs(found)
+
+
+def replay_warnings(per: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """A warning per controller whose replay differs from its search's value by more than
+    REPLAY_TOLERANCE: its worst case is resolved only to about that difference."""
+    out = []
+    for name, r in per.items():
+        d = r.get("replay_difference")
+        if d is not None and abs(d) > REPLAY_TOLERANCE:
+            out.append(f"{name}: the replay of its worst gust gives {r['metric']} = "
+                       f"{r['worst_metric']:.4g} {r['unit']}, {d:+.1%} from the value the "
+                       "search found for that gust: the flight is that sensitive to float32 "
+                       "rounding, so its worst case is resolved only to about that "
+                       '(docs/stress.md, "Replay")')  # fmt: skip
+    return out
+
+
 def _replayed(metrics: dict[str, Any], metric: str) -> dict[str, Any]:
     failed = bool(metrics["failed"])
     return {
@@ -166,8 +197,12 @@ def discrete_controller(
     data = replay_toml(scenario, family, best["z"], controller)
     path = results.write_toml(out / f"worst_{controller}.toml", data)
     metrics, traj = simulate_one(load_scenario(path), controller, gains, seed)
+    replayed = _replayed(metrics, metric)
     return {
-        **_replayed(metrics, metric),
+        **replayed,
+        "replay_difference": replay_difference(
+            replayed["worst_metric"], reported(best["value"], metric)
+        ),
         "found_by": "search" if best is found else ("random" if best is rnd else "grid"),
         **_comparison(found, rnd, grid, metric),
         **params_record(family, best["z"]),
@@ -209,8 +244,12 @@ def turbulence_controller(
     path = results.write_toml(out / f"worst_{controller}.toml", data)
     metrics, traj = simulate_one(load_scenario(path), controller, gains, seed)
     r_fail = failure["failure_beta"]
+    replayed = _replayed(metrics, metric)
     return {
-        **_replayed(metrics, metric),
+        **replayed,
+        "replay_difference": replay_difference(
+            replayed["worst_metric"], reported(best["value"], metric)
+        ),
         "found_by": "search" if best is found else "random",
         **_comparison(found, rnd, None, metric),
         "beta": radius,
@@ -373,6 +412,7 @@ def run_worst_case(
                 f"<controller> --seed {seed}"
             ),
         }
+        summary["warnings"] = replay_warnings(per)
         results.write_text(run.out / "summary.md", summary_table(summary))
         return summary
 
