@@ -4,6 +4,7 @@ independently of the tuner's own ledger), the returned gains are never worse tha
 gains on the training objective, evosax's OpenES step is the antithetic estimate of
 `es_gradient`, and a small front is monotone (more effort, less error) within its CIs."""
 
+import dataclasses
 import json
 
 import jax
@@ -165,14 +166,15 @@ def front(front_and_builds):
 
 
 def test_pareto_weights_share_one_compilation_bit_identically(front_and_builds, tmp_path):
-    """The weights of one law reuse one evaluator and one training step (lambda and the
-    objective scale are traced): the study builds them once per risk measure, not once per
-    weight, and the second weight's result equals a separate tune_controller call's, bit for
-    bit (gains, learning curve, held-out evaluation and point)."""
+    """The weights of one law and its CVaR run reuse one evaluator and one training step
+    (lambda, the risk measure and the objective scale are traced): the study builds them once
+    per law, not once per weight or risk measure, and the second weight's result equals a
+    separate tune_controller call's, bit for bit (gains, learning curve, held-out evaluation
+    and point), as does the CVaR run's."""
     out, summary, path, built = front_and_builds
     runs = summary["controllers"]["pd"]
-    per_risk = 1 + len(runs[0]["eps_stages"])  # the evaluator and one step per boundary layer
-    assert built == 2 * per_risk  # mean and CVaR objectives; 3 * 2 * per_risk if per weight
+    per_law = 1 + len(runs[0]["eps_stages"])  # the evaluator and one step per boundary layer
+    assert built == per_law  # 3 * per_law if built per weight and risk measure
     cfg = weight_config(load_tune_config(path), 1000.0)
     alone = tune_controller(cfg, "pd", tmp_path, progress=False, tag="w1")
     shared = tune_controller(cfg, "pd", out, resume=True, progress=False, tag="w1")  # stored
@@ -183,6 +185,13 @@ def test_pareto_weights_share_one_compilation_bit_identically(front_and_builds, 
                 "evaluation_realisation_steps", "objective_scale_j_ref"):  # fmt: skip
         assert shared[key] == alone[key], key
     np.testing.assert_array_equal(shared["history"], alone["history"])  # NaN == NaN here
+    # the CVaR run, compiled with the mean runs, against its own separate call
+    cv = dataclasses.replace(cfg, objective=dataclasses.replace(cfg.objective, risk="cvar"))
+    alone = tune_controller(cv, "pd", tmp_path, progress=False, tag="w1-cvar")
+    shared = tune_controller(cv, "pd", out, resume=True, progress=False, tag="w1-cvar")
+    for key in ("tuned_gains", "train", "heldout", "heldout_point", "objective_scale_j_ref"):
+        assert shared[key] == alone[key], key
+    np.testing.assert_array_equal(shared["history"], alone["history"])
 
 
 def test_front_on_a_small_case_is_monotone_within_its_cis(front):

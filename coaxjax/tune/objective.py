@@ -52,15 +52,19 @@ def realisation_cost(
     return jnp.where(m.failed, spec.failure_penalty * (1.0 + lost), c)
 
 
-def risk_measure(costs: jnp.ndarray, spec: ObjectiveSpec) -> jnp.ndarray:
+def risk_measure(costs: jnp.ndarray, spec: ObjectiveSpec, cvar: Any = None) -> jnp.ndarray:
     """Mean or CVaR_alpha over the last axis (N realisations): CVaR = mean of the worst
     k = ceil((1 - alpha) N) costs, the empirical CVaR (Rockafellar & Uryasev 2000) when
-    (1 - alpha) N is an integer. Differentiable almost everywhere (sort)."""
-    if spec.risk == "mean":
-        return jnp.mean(costs, axis=-1)
+    (1 - alpha) N is an integer. Differentiable almost everywhere (sort). cvar (a traced bool,
+    e.g. a Pareto study's mean and CVaR runs sharing one compilation) replaces spec.risk:
+    both are computed and one is selected, exactly."""
+    mean = jnp.mean(costs, axis=-1)
+    if cvar is None and spec.risk == "mean":
+        return mean
     n = costs.shape[-1]
     k = max(1, math.ceil((1.0 - spec.cvar_level) * n - 1e-9))
-    return jnp.mean(jnp.sort(costs, axis=-1)[..., n - k :], axis=-1)
+    tail = jnp.mean(jnp.sort(costs, axis=-1)[..., n - k :], axis=-1)
+    return tail if cvar is None else jnp.where(cvar, tail, mean)
 
 
 class Evaluation(NamedTuple):
@@ -97,9 +101,10 @@ def make_cost(
     vmap_intensities: bool = False,
     winds: tuple[Scenario, ...] | None = None,
 ) -> Callable[[Any, jnp.ndarray, jnp.ndarray], Evaluation]:
-    """f(gains, keys (J, N), intensities (J,), lambda_effort=None) -> Evaluation, the objective
-    of a gain pytree over J intensities x N gust realisations (pure, jittable, differentiable
-    in the gains); a traced lambda_effort replaces spec's (one compilation for every weight).
+    """f(gains, keys (J, N), intensities (J,), lambda_effort=None, cvar=None) -> Evaluation,
+    the objective of a gain pytree over J intensities x N gust realisations (pure, jittable,
+    differentiable in the gains); a traced lambda_effort replaces spec's and a traced cvar
+    (bool) spec.risk (one compilation for every weight and both risk measures).
 
     The J x N realisations run as the lanes of ONE rollout, each lane with its own intensity
     (`make_batch_rollout` accepts an (N,) intensity). With population=True the gains carry a
@@ -141,11 +146,11 @@ def make_cost(
                   wind_index=lanes(jnp.tile(lane_index, s)))  # fmt: skip
         return jax.tree.map(lambda a: a.reshape(s, nj, n), m)
 
-    def f(gains, keys, intensities, lambda_effort=None) -> Evaluation:
+    def f(gains, keys, intensities, lambda_effort=None, cvar=None) -> Evaluation:
         m = metrics(gains, keys, intensities)
         u_limit = jnp.stack([v.tau_phi_max, v.tau_theta_max]).astype(m.l2_effort_roll.dtype)
         costs = realisation_cost(m, u_limit, spec, duration, t0, lambda_effort)
-        risk = risk_measure(costs, spec)
+        risk = risk_measure(costs, spec, cvar)
         return Evaluation(jnp.mean(risk, axis=-1), risk, costs, m)
 
     f.ledger = ledger

@@ -181,11 +181,11 @@ def run_pareto(
         runs += [(n, w, c, f"w{i_mid}-cvar") for n in names if not c.cvar_is_mean(n)]
     per: dict[str, list[dict]] = {n: [] for n in names}
     cvar_runs: dict[str, dict] = {}
-    # per law and risk measure, the runs differ in lambda_effort alone (a traced argument):
+    # per law the runs differ in lambda_effort and the risk measure alone (traced arguments):
     # they share one set of compiled functions (tune_controller's `functions`)
-    functions: dict[tuple[str, str], dict] = {}
+    functions: dict[str, dict] = {}
     for name, w, c, tag in runs:
-        shared = functions.setdefault((name, c.objective.risk), {})
+        shared = functions.setdefault(name, {})
         r = tune_controller(c, name, out, resume=resume, progress=progress,
                             max_iterations=max_iterations, tag=tag, functions=shared)  # fmt: skip
         if not r["complete"]:

@@ -91,9 +91,10 @@ def tune_controller(
 
     functions (a dict, empty at first): the jitted evaluator and training steps are kept in it
     and reused by the next call given the same dict, whose config must differ from this one
-    in `objective.lambda_effort` at most (the weight and the objective scale are traced
-    arguments, never compiled in): the weights of a Pareto study compile once per law
-    (coaxjax.tune.pareto), with results bit-identical to separate calls (tests/test_pareto.py).
+    in `objective.lambda_effort` and `objective.risk` at most (the weight, the risk measure
+    and the objective scale are traced arguments, never compiled in): the weights and the
+    CVaR run of a Pareto study compile once per law (coaxjax.tune.pareto), with results
+    bit-identical to separate calls (tests/test_pareto.py).
     """
     from tqdm import tqdm
 
@@ -127,6 +128,7 @@ def tune_controller(
 
     intens = jnp.asarray(cfg.intensities, jnp.float32)
     lam = jnp.asarray(cfg.objective.lambda_effort, jnp.float32)  # traced: one compilation
+    cvar = jnp.asarray(cfg.objective.risk == "cvar")  # traced too: both risks share it
     sets = {
         "train": evaluation_keys(cfg.seed, cfg),
         "heldout": evaluation_keys(cfg.heldout_seed, cfg),
@@ -143,7 +145,7 @@ def tune_controller(
     evaluate, eval_spend = shared["evaluate"], shared["eval_spend"]
     j0 = None
     if state is None:
-        j0 = call_interruptibly(evaluate, start, sets["train"], intens, lam)  # compiles
+        j0 = call_interruptibly(evaluate, start, sets["train"], intens, lam, cvar)  # compiles
         j_ref = max(float(j0.objective), 1e-6)
         state = {
             "theta": theta0,
@@ -165,7 +167,7 @@ def tune_controller(
                 f = make_gradient_step(cfg, controller, param, optimizer, eps, j_ref=1.0)
             else:
                 f = make_es_step(cfg, controller, param, optimizer, 1.0, theta0)
-            args = (theta0, opt0, jnp.asarray(0, jnp.int32), lam, scale)
+            args = (theta0, opt0, jnp.asarray(0, jnp.int32), lam, scale, cvar)
             steps[eps] = jax.jit(f), traced_spend(f.ledger, f, *args)
         return steps[eps]
 
@@ -188,12 +190,12 @@ def tune_controller(
             gains_k = param.gains(theta)
             held = math.nan
             if k % cfg.eval_every == 0:  # learning curve on held-out seeds, true law
-                ev = call_interruptibly(evaluate, gains_k, sets["heldout"], intens, lam)
+                ev = call_interruptibly(evaluate, gains_k, sets["heldout"], intens, lam, cvar)
                 held = float(ev.objective)
             eps = eps_stage(stages, K, k)
             step, spend = step_fn(eps)
             theta, opt_state, info = call_interruptibly(  # Ctrl-C stops at once (worker.py)
-                step, theta, opt_state, jnp.asarray(k, jnp.int32), lam, scale
+                step, theta, opt_state, jnp.asarray(k, jnp.int32), lam, scale, cvar
             )
             history.append(
                 [
@@ -220,7 +222,7 @@ def tune_controller(
 
     final = gains_numpy(param.gains(theta))
     at = {
-        (name, which): evaluate(g, keys, intens, lam)
+        (name, which): evaluate(g, keys, intens, lam, cvar)
         for name, keys in sets.items()
         for which, g in (("start", start), ("final", final))
         if (name, which) != ("train", "start") or j0 is None

@@ -99,9 +99,10 @@ def make_gradient_step(
     eps: float,
     j_ref: float,
 ) -> Callable:
-    """step(theta, opt_state, k, lam=None, scale=None) -> (theta, opt_state, StepInfo) by
-    autodiff of J / j_ref (traced `scale` and effort weight `lam` replace j_ref and the
-    config's, so every Pareto weight reuses one compilation) on the smoothed law (boundary
+    """step(theta, opt_state, k, lam=None, scale=None, cvar=None) -> (theta, opt_state,
+    StepInfo) by autodiff of J / j_ref (traced `scale`, effort weight `lam` and risk switch
+    `cvar` replace j_ref and the config's, so every Pareto weight and both risk measures reuse
+    one compilation) on the smoothed law (boundary
     layer eps), training batch k (cfg.realisations gusts per intensity, one gain set:
     TuneConfig.budget_for). step.ledger counts its rollouts.
 
@@ -112,18 +113,18 @@ def make_gradient_step(
     cost = make_cost(cfg.scenario, controller, cfg.objective, eps=eps, winds=cfg.winds)
     intens = jnp.asarray(cfg.intensities, jnp.float32)
 
-    def objective(theta, keys, lam, scale):
-        ev = cost(param.gains(theta), keys, intens, lam)
+    def objective(theta, keys, lam, scale, cvar):
+        ev = cost(param.gains(theta), keys, intens, lam, cvar)
         return ev.objective / scale, ev
 
-    def step(theta, opt_state, k, lam=None, scale=None):
+    def step(theta, opt_state, k, lam=None, scale=None, cvar=None):
         keys = training_keys(cfg, k)
         scale = j_ref if scale is None else scale
         if cfg.ad_mode == "reverse":
             grad = jax.value_and_grad(objective, has_aux=True)
-            (_, ev), g = grad(theta, keys, lam, scale)
+            (_, ev), g = grad(theta, keys, lam, scale, cvar)
         else:
-            g, ev = jax.jacfwd(objective, has_aux=True)(theta, keys, lam, scale)
+            g, ev = jax.jacfwd(objective, has_aux=True)(theta, keys, lam, scale, cvar)
         return _apply(optimizer, param, theta, opt_state, g, ev)
 
     step.ledger = cost.ledger
@@ -169,8 +170,8 @@ def make_es_step(
     j_ref: float,
     theta0: Any,
 ) -> Callable:
-    """step(theta, es_state, k, lam=None, scale=None) -> (theta, es_state, StepInfo) (lam,
-    scale as in make_gradient_step): one generation of evosax's
+    """step(theta, es_state, k, lam=None, scale=None, cvar=None) -> (theta, es_state,
+    StepInfo) (lam, scale, cvar as in make_gradient_step): one generation of evosax's
     OpenES (`make_open_es`) on J / j_ref of the TRUE law (eps = 0). The 2 P gain sets of the
     population and the training gusts of batch k (budget_for: es_realisations per intensity)
     run as the lanes of one rollout, every gain set on the same gusts (common random numbers),
@@ -186,7 +187,7 @@ def make_es_step(
     intens = jnp.asarray(cfg.intensities, jnp.float32)
     n_es = cfg.budget_for(controller).realisations
 
-    def step(theta, es_state, k, lam=None, scale=None):
+    def step(theta, es_state, k, lam=None, scale=None, cvar=None):
         keys = training_keys(cfg, k, n_es)
         scale = j_ref if scale is None else scale
         key = es_key(cfg, k)
@@ -194,7 +195,7 @@ def make_es_step(
         es_state = es_state.replace(mean=flat)
         pop, es_state = es.ask(key, es_state, params)  # (2P, d): mean + sigma z, z antithetic
         gains = jax.vmap(lambda x: param.gains(unravel(x)))(pop)  # leaves (2P, 2)
-        ev = cost(gains, keys, intens, lam)
+        ev = cost(gains, keys, intens, lam, cvar)
         values = ev.objective / scale  # (2P,)
         es_state, _ = es.tell(key, pop, values, es_state, params)  # (state, metrics)
         theta_new = param.project(unravel(es_state.mean))
