@@ -65,6 +65,7 @@ from coaxjax.worst_case.search import (
 
 __all__ = [
     "GUSTS",
+    "REPLAY_TOLERANCE",
     "METRICS",
     "Family",
     "active_variables",
@@ -74,7 +75,6 @@ __all__ = [
     "make_discrete_functions",
     "objective",
     "one_minus_cosine_family",
-    "REPLAY_TOLERANCE",
     "replay_difference",
     "replay_warnings",
     "run_worst_case",
@@ -156,14 +156,18 @@ def replay_warnings(per: Mapping[str, Mapping[str, Any]]) -> list[str]:
     return out
 
 
-def _replayed(metrics: dict[str, Any], metric: str) -> dict[str, Any]:
+def _replayed(metrics: dict[str, Any], metric: str, found: float) -> dict[str, Any]:
+    """The summary fields of the replay's `metrics` (found: the ranking value the search had
+    for the replayed gust)."""
     failed = bool(metrics["failed"])
+    worst = None if failed else _metric_of(metrics, metric)
     return {
         "metric": metric,
         "unit": UNITS[DERIVED_METRICS[metric][0]] if metric in DERIVED_METRICS else UNITS[metric],
-        "worst_metric": None if failed else _metric_of(metrics, metric),
+        "worst_metric": worst,
         "failed": failed,
         "failure_time": _finite(metrics["failure_time"]) if failed else None,
+        "replay_difference": replay_difference(worst, reported(found, metric)),
     }
 
 
@@ -197,12 +201,8 @@ def discrete_controller(
     data = replay_toml(scenario, family, best["z"], controller)
     path = results.write_toml(out / f"worst_{controller}.toml", data)
     metrics, traj = simulate_one(load_scenario(path), controller, gains, seed)
-    replayed = _replayed(metrics, metric)
     return {
-        **replayed,
-        "replay_difference": replay_difference(
-            replayed["worst_metric"], reported(best["value"], metric)
-        ),
+        **_replayed(metrics, metric, best["value"]),
         "found_by": "search" if best is found else ("random" if best is rnd else "grid"),
         **_comparison(found, rnd, grid, metric),
         **params_record(family, best["z"]),
@@ -244,12 +244,8 @@ def turbulence_controller(
     path = results.write_toml(out / f"worst_{controller}.toml", data)
     metrics, traj = simulate_one(load_scenario(path), controller, gains, seed)
     r_fail = failure["failure_beta"]
-    replayed = _replayed(metrics, metric)
     return {
-        **replayed,
-        "replay_difference": replay_difference(
-            replayed["worst_metric"], reported(best["value"], metric)
-        ),
+        **_replayed(metrics, metric, best["value"]),
         "found_by": "search" if best is found else "random",
         **_comparison(found, rnd, None, metric),
         "beta": radius,
