@@ -88,6 +88,7 @@ from coaxjax.validation import (
 MAX_DELAY_STEPS = 1000  # 1 s at the 1 ms control period: any delay beyond fails the loop
 
 PRESETS = ("ideal", "realistic")
+REALISTIC_IMU = "icm20602"  # the IMU of a 0.3 kg MAV's flight-controller board (docs/closed_loop.md)
 ESTIMATORS = ("truth", "complementary", "mahony", "ekf")
 POSITION_ESTIMATORS = ("mahony", "ekf")  # the filters on the yaw-rate gyro and position system
 PARAMS_STREAM = 0x9A4A05  # fold_in tag of the per-realisation loop-parameter draws
@@ -158,8 +159,9 @@ def preset(name: str) -> LoopSpec:
         return LoopSpec()
     if name == "realistic":
         return LoopSpec(
-            preset="realistic", actuators=True, sensors=True, estimator="complementary",
-            delay_steps=2,
+            preset="realistic", actuators=True, sensors=True, **IMU_PRESETS[REALISTIC_IMU],
+            gyro_calibration_time=5.0, accel_calibration_residual=0.049, estimator="ekf",
+            navigation=True, delay_steps=2,
         )  # fmt: skip
     raise ValueError(f"unknown loop preset {name!r} (allowed: {', '.join(PRESETS)})")
 

@@ -789,7 +789,7 @@ def test_a_gain_outside_float32_is_refused(value, tmp_path, capsys):
 @pytest.mark.parametrize(
     "old,new,key",
     [
-        ("gyro_noise_density = 3.3937e-4", "gyro_noise_density = 1e-50",
+        ('imu = "icm20602"', 'imu = "icm20602"\ngyro_noise_density = 1e-50 #',
          "sensors.gyro_noise_density"),
         ("servo_tau = 0.028", "servo_tau = 1e40", "actuators.servo_tau"),
         ("kp = 1.0            # [1/s^2]", "kp = 1e39 #", "outer_loop.kp"),

@@ -133,7 +133,7 @@ def test_estimation_and_control_errors_on_the_realistic_loop():
     estimation_error = L2[meas - x], control_error = L2[ref - meas] over the window's samples,
     the left-rectangle sums of the scan (float32 sums of 2000 samples: worst-case relative
     rounding 2000 x 6e-8 = 1.2e-4)."""
-    sc = load_scenario("paper_realistic").replace(duration=2.0, burn_in=0.0)
+    sc = load_scenario("paper_realistic_complementary").replace(duration=2.0, burn_in=0.0)
     run = jax.jit(make_rollout(sc, "pid", record_every=1))
     out = run(ctl.default_gains("pid"), realisation_keys(0, 0, np.arange(1))[0], sc.intensity)
     tr = out.trajectory
@@ -148,7 +148,7 @@ def test_estimation_and_control_errors_on_the_realistic_loop():
                                rtol=2e-4)  # fmt: skip
     np.testing.assert_allclose([m.l2_error_roll, m.l2_error_pitch], l2(ref - x), rtol=2e-4)
     # the complementary filter reads the path acceleration as tilt: the estimate is off by
-    # far more than the law's tracking of it (docs/closed_loop.md, "The realistic loop")
+    # far more than the law's tracking of it (docs/closed_loop.md, "The simple loop")
     assert float(m.estimation_error_pitch) > 2.0 * float(m.control_error_pitch)
 
 

@@ -313,7 +313,7 @@ def test_accel_calibration_leaves_its_residual_and_no_other_draw_changes():
 def test_imu_presets_are_the_datasheet_values():
     """`[sensors] imu` loads a part's values, converted here from the datasheet units
     independently of coaxjax.sensors; the table's own keys override them in any order; the
-    realistic preset's IMU is `rotors_simulator`'s, the values every realistic result used."""
+    realistic preset's IMU is the ICM-20602 (realism.REALISTIC_IMU), calibrated."""
 
     def loop(sensors):
         data = {"scenario": {"loop": "realistic"}, "sensors": sensors}
@@ -341,16 +341,19 @@ def test_imu_presets_are_the_datasheet_values():
         spec = loop(order)
         assert spec.gyro_turn_on_bias == 0.01 and spec.gyro_noise_density == 0.005 * deg
     default = realism.preset("realistic")
-    assert loop({"imu": "rotors_simulator"}) == default
+    assert realism.REALISTIC_IMU == "icm20602"
+    assert loop({"imu": "icm20602"}) == default
+    assert (default.gyro_calibration_time, default.accel_calibration_residual) == (5.0, 0.049)
     # a shorthand for its values, nothing of its own: the same values under another name are
     # the same loop (and the same fingerprint)
     same = {f: getattr(default, f) for f in ImuParams._fields[:6]}
     assert loop({"imu": "mpu6000", **same}) == default
     with pytest.raises(ConfigError, match=r"sensors\.imu.*allowed: rotors_simulator, adis16448"):
         loop({"imu": "bmi055"})
-    # the shipped ICM-20602 scenario is the EKF one with the part's values, calibrated: the loop
-    # differs in those settings only, the rest of the scenario (path, wind, gains...) not at all
-    icm, ekf = load_scenario("paper_realistic_icm20602"), load_scenario("paper_realistic_ekf")
+    # the realistic paper scenario is the EKF one (rotors_simulator's IMU uncalibrated) with the
+    # ICM-20602's values, calibrated: the loop differs in those settings only, the rest of the
+    # scenario (path, wind, gains...) not at all
+    icm, ekf = load_scenario("paper_realistic"), load_scenario("paper_realistic_ekf")
     assert icm.loop == dataclasses.replace(
         ekf.loop, **{f: getattr(loop({"imu": "icm20602"}), f) for f in ImuParams._fields[:6]},
         accel_calibration_residual=0.049,
@@ -713,11 +716,24 @@ def test_bad_loop_tables_name_the_key(tables, key):
 
 
 def test_paper_realistic_scenario_is_the_realistic_preset():
+    """paper_realistic is the paper scenario with the preset's loop and the outer-loop integral;
+    paper_realistic_complementary is the simple loop: the same servos, rotor lag and delay with
+    rotors_simulator's IMU uncalibrated, the complementary filter and the PD outer loop on the
+    true position, written here independently of the preset."""
     sc = load_scenario("paper_realistic")
     assert sc.loop == realism.preset("realistic")
+    assert (sc.outer_loop.ki, load_scenario("paper").outer_loop.ki) == (0.5, 0.0)
     paper = load_scenario("paper")
-    assert sc.replace(loop=paper.loop, name=paper.name, description=paper.description,
-                      source=paper.source) == paper  # fmt: skip
+    assert sc.replace(loop=paper.loop, outer_loop=paper.outer_loop, name=paper.name,
+                      description=paper.description, source=paper.source) == paper  # fmt: skip
+    simple = load_scenario("paper_realistic_complementary")
+    sitl = {f: realism.IMU_PRESETS["rotors_simulator"][f] for f in ImuParams._fields[:6]}
+    assert simple.loop == realism.LoopSpec(
+        preset="realistic", actuators=True, sensors=True, **sitl, estimator="complementary",
+        time_constant=0.5, delay_steps=2,
+    )  # fmt: skip
+    assert simple.replace(loop=paper.loop, name=paper.name, description=paper.description,
+                          source=paper.source) == paper  # fmt: skip
 
 
 # ------------------------------------------------------------ Mahony's filter and mocap
