@@ -1,14 +1,15 @@
 """Why the printed HOSM (34) fails on the realistic loop: the stage table and the margins of
 docs/closed_loop.md ("Why the printed (34) fails on the realistic loop").
 
-For `hosm` in the paper_realistic scenario's form (paper_continuous) with its hand gains, on
+For `hosm` in the scenario's form (paper_continuous) with its hand gains (`--config`: the simple
+loop paper_realistic_complementary, the table's, by default; paper_realistic for the preset), on
 N realisations of the scenario (its 5 s burn-in, then `--duration` s), this prints the failure
 fraction and median failure time with the realistic stages switched on one at a time, off one
 at a time, and with single IMU terms; with --margins, the failure fraction against the gyro
 white-noise density and against the servo lag. Each variant is a change of the scenario's
 LoopSpec only (the same code path as every study).
 
-  python -m benchmarks.hosm_realistic --n 32 --duration 1 [--margins]
+  python -m benchmarks.hosm_realistic --n 32 --duration 1 [--margins] [--config NAME]
 
 Diagnostic aid only: nothing in coaxjax imports it.
 """
@@ -48,7 +49,9 @@ def stage_variants(spec: realism.LoopSpec) -> dict[str, realism.LoopSpec]:
             only_imu("gyro_noise_density"), actuators=False, delay_steps=0
         ),
         "realistic, noise-free IMU": on(**QUIET_IMU),
-        "realistic without sensors and filter": on(sensors=False, estimator="truth"),
+        "realistic without sensors and filter": on(
+            sensors=False, estimator="truth", navigation=False
+        ),
         "realistic without the actuators": on(actuators=False),
         "realistic without the delay": on(delay_steps=0),
         "realistic, servo rate limit off": on(servo_rate=1e6),
@@ -78,8 +81,9 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=32)
     ap.add_argument("--duration", type=float, default=1.0)
     ap.add_argument("--margins", action="store_true")
+    ap.add_argument("--config", default="paper_realistic_complementary")
     a = ap.parse_args()
-    real = load_scenario("paper_realistic").replace(duration=a.duration)
+    real = load_scenario(a.config).replace(duration=a.duration)
     gains = ctl.default_gains("hosm", real.settings_for("hosm").get("form"))
     keys = realisation_keys(0, 0, np.arange(a.n))
     variants = stage_variants(real.loop) | (margin_variants(real.loop) if a.margins else {})

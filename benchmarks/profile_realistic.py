@@ -1,9 +1,9 @@
 """Cost of the realistic loop over the ideal one: pinned, interleaved timings and ablations.
 
 For each controller, in ONE process on ONE CPU device (pin it to one core), this compiles
-`make_batch_rollout` of the paper scenario with the ideal loop, with the realistic loop
-(configs/scenarios/paper_realistic.toml) and, with --ablations, with the realistic loop less
-one stage at a time (each a change of the scenario's LoopSpec only, the same code path):
+`make_batch_rollout` of the paper scenario with the ideal loop, with the simple realistic loop
+(configs/scenarios/paper_realistic_complementary.toml) and, with --ablations, with that loop
+less one stage at a time (each a change of the scenario's LoopSpec only, the same code path):
 
   ideal                 the paper scenario (no realism stage)
   realistic             servos, rotor lag, IMU, complementary filter, 2-step delay
@@ -11,11 +11,13 @@ one stage at a time (each a change of the scenario's LoopSpec only, the same cod
   realistic, no actuators
   realistic, truth      no sensors and no estimator: the controller sees the true state
 
-and, with --estimators, the realistic loop with each attitude filter on the position system
-(configs/scenarios/paper_realistic_mahony.toml, paper_realistic_ekf.toml):
+and, with --estimators, the loop with each attitude filter on the position system
+(configs/scenarios/paper_realistic_mahony.toml, paper_realistic_ekf.toml, and the realistic
+preset's paper_realistic.toml):
 
   realistic, mahony     Mahony's filter, yaw-rate gyro and position system
-  realistic, ekf        the error-state EKF on the same sensors
+  realistic, ekf        the error-state EKF on the same sensors, navigation, outer-loop integral
+  realistic, preset     the same on the calibrated ICM-20602 (the realistic preset)
 
 then runs them interleaved (ideal, realistic, ..., ideal, realistic, ...) `--repeats` times
 and keeps the minimum CPU time (`time.process_time`) of each: the ratios of those minima are
@@ -52,7 +54,7 @@ def variants(duration: float, ablations: bool, estimators: bool = False) -> dict
     """The ideal and realistic paper scenarios (no burn-in, as `coaxjax bench`), ablations and
     the attitude filters' scenarios."""
     ideal = load_scenario("paper").replace(duration=duration, burn_in=0.0)
-    real = load_scenario("paper_realistic").replace(duration=duration, burn_in=0.0)
+    real = load_scenario("paper_realistic_complementary").replace(duration=duration, burn_in=0.0)
     out = {"ideal": ideal, "realistic": real}
     if ablations:
         spec = real.loop
@@ -64,9 +66,9 @@ def variants(duration: float, ablations: bool, estimators: bool = False) -> dict
         for name, change in off.items():
             out[name] = real.replace(loop=dataclasses.replace(spec, **change))
     if estimators:
-        for kind in ("mahony", "ekf"):
-            sc = load_scenario(f"paper_realistic_{kind}")
-            out[f"realistic, {kind}"] = sc.replace(duration=duration, burn_in=0.0)
+        for kind, name in (("mahony", "paper_realistic_mahony"), ("ekf", "paper_realistic_ekf"),
+                           ("preset", "paper_realistic")):  # fmt: skip
+            out[f"realistic, {kind}"] = load_scenario(name).replace(duration=duration, burn_in=0.0)
     return out
 
 

@@ -21,21 +21,27 @@ defaults and their sources (docs/closed_loop.md, "The realistic loop"):
   rotor lag tau_up/down   0.1 s      published small-rotorcraft motor time constants 0.05-0.15 s
                                      (rotors_simulator's quadrotor motors: 0.0125 / 0.025 s;
                                      the CoaX rotors are larger and slower)
-  IMU                     rotors_simulator's model of the ADIS16448 ([sensors] imu sets the
+  IMU                     the TDK InvenSense ICM-20602 (REALISTIC_IMU; [sensors] imu sets the
                           six values of a part of sensors.IMU_PRESETS: rotors_simulator,
-                          adis16448, mpu6000, icm20602)
-  gyro                    ADIS16448 defaults of rotors_simulator (gazebo_imu_plugin.h):
-                          noise 3.3937e-4 rad/s/sqrt(Hz) (= 2 x 35 deg/h/sqrt(Hz)),
-                          bias walk 3.8785e-5 rad/s^2/sqrt(Hz), turn-on bias 0.0087 rad/s
-  accelerometer           same source: noise 4e-3 m/s^2/sqrt(Hz), bias walk 6e-3 m/s^3/sqrt(Hz),
-                          turn-on bias 0.196 m/s^2; the white noise drawn once per gust period
-                          and held (density kept below 5 Hz: coaxjax.sensors)
-  complementary filter    tau = 0.5 s (a = 0.98 at 100 Hz, Colton, "The balance filter", 2007)
-  gyro calibration        off (gyro_calibration_time = 0: the turn-on bias stays); T > 0: the
-                          gyro averaged T s at rest before the run, the residual
-                          sqrt(sigma_g^2 / T + sigma_bg^2 T / 3) (sensors.calibration_residual)
-  accel calibration       off (accel_calibration_residual = 0: the turn-on bias stays); r > 0:
-                          calibrated before flight, a bias N(0, r^2) per axis remains
+                          adis16448, mpu6000, icm20602): gyro noise 6.98e-5 rad/s/sqrt(Hz)
+                          (4 mdps/sqrt(Hz), DS-000176), turn-on bias 1 deg/s; accelerometer
+                          noise 100 ug/sqrt(Hz), turn-on bias 25 mg; bias walks: PX4 SITL's
+                          (rotors_simulator's); the accelerometer's white noise drawn once per
+                          gust period and held (density kept below 5 Hz: coaxjax.sensors).
+                          LoopSpec's own defaults are rotors_simulator's model of the ADIS16448
+  gyro calibration        5 s at rest before the run (PX4 calibrates the gyro at start): the
+                          residual sqrt(sigma_g^2 / T + sigma_bg^2 T / 3)
+                          (sensors.calibration_residual); 0: the turn-on bias stays
+  accel calibration       residual 0.049 m/s^2 (5 mg: the zero-g drift of 0.5 mg/K over 10 K
+                          since a six-position calibration); 0: the turn-on bias stays
+  estimator               the error-state EKF of attitude and gyro bias (estimators.make_ekf),
+                          fed the linear acceleration and heading of the position system
+                          (motion capture: 100 Hz fixes, 0.5 mm, 0.1 deg, one fix of latency);
+                          the navigation filter of position and velocity on the same fixes,
+                          on which the outer loop flies (coaxjax.navigation). `complementary`
+                          (tau = 0.5 s, a = 0.98 at 100 Hz, Colton, "The balance filter",
+                          2007) and `mahony` are the alternatives; the outer loop's integral
+                          is the scenario's ([outer_loop] ki = 0.5 in paper_realistic.toml)
   gyro low-pass           off (gyro_cutoff = 0); when set, a second-order Butterworth on the
                           rates the laws see (PX4's IMU_GYRO_CUTOFF: 30 Hz for multicopters,
                           PX4 commit 664667c "MC gyro cutoffs - Reduce IMU_GYRO_CUTOFF to
@@ -88,7 +94,7 @@ from coaxjax.validation import (
 MAX_DELAY_STEPS = 1000  # 1 s at the 1 ms control period: any delay beyond fails the loop
 
 PRESETS = ("ideal", "realistic")
-REALISTIC_IMU = "icm20602"  # the IMU of a 0.3 kg MAV's flight-controller board (docs/closed_loop.md)
+REALISTIC_IMU = "icm20602"  # a 0.3 kg MAV's flight-controller IMU (docs/closed_loop.md)
 ESTIMATORS = ("truth", "complementary", "mahony", "ekf")
 POSITION_ESTIMATORS = ("mahony", "ekf")  # the filters on the yaw-rate gyro and position system
 PARAMS_STREAM = 0x9A4A05  # fold_in tag of the per-realisation loop-parameter draws

@@ -18,10 +18,11 @@ The sampled white noise has the two-sided PSD sigma^2 (variance sigma^2 / dt ove
 an Allan deviation rising as sigma_b (tau / 3)^(1/2) (IEEE Std 952, rate random walk).
 The accelerometer's held noise (variance sigma_a^2 / T, held for T) has the PSD
 sigma_a^2 sinc^2(f T): the configured density within 1 % below 0.055 / T (5.5 Hz for the
-10 ms gust period), falling to 0 at 1 / T. Its only reader, the complementary filter, passes
-the accelerometer below 1 / (2 pi tau) = 0.32 Hz (tau = 0.5 s), where the two agree; drawing
-it per period rather than per step saves three of the five normals per step, which were the
-largest cost of the realistic loop (docs/closed_loop.md, docs/performance.md).
+10 ms gust period), falling to 0 at 1 / T. The complementary filter passes the accelerometer
+below 1 / (2 pi tau) = 0.32 Hz (tau = 0.5 s), where the two agree; the EKF and Mahony's filter
+read it once per 10 ms position fix (a 100 Hz sample of the period's mean); drawing it per
+period rather than per step saves three of the five normals per step, which were the largest
+cost of the realistic loop (docs/closed_loop.md, docs/performance.md).
 The accelerometer measures the specific force in body axes, f_b = R^T (a + g e_z), with the
 inertial acceleration a taken as the mean over the last control period, (v_k - v_(k-1)) / dt.
 

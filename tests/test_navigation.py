@@ -100,7 +100,8 @@ def test_the_outer_loop_flies_on_the_navigation_estimate():
 
 def test_navigation_needs_an_attitude_filter():
     data = load_toml(resolve_path("paper", "scenarios"))
-    data["scenario"]["loop"] = "realistic"  # the complementary filter has no quaternion
+    data["scenario"]["loop"] = "realistic"
+    data["estimator"] = {"kind": "complementary"}  # it has no quaternion
     data["navigation"] = {"enabled": True}
     with pytest.raises(ConfigError) as err:
         scenario_from_dict(data, "x.toml")

@@ -520,8 +520,10 @@ def test_gyro_lowpass_filters_only_the_rates_the_laws_see():
     """On the realistic loop with gyro_cutoff set, the recorded rates the law saw are the
     low-passed gyro (smoother: smaller step-to-step variation), the angle estimate is the one
     of the loop without the low-pass (the estimator integrates the raw gyro) until the laws'
-    torques differ, i.e. at the first step bit for bit."""
-    sc = load_scenario("paper_realistic").replace(duration=0.5, burn_in=0.0)
+    torques differ, i.e. at the first step bit for bit. On the simple loop, whose gyro
+    (rotors_simulator's) is noisy enough for its white noise to dominate the step-to-step
+    change of the rates (the ICM-20602's is 5x quieter, below the path's own rate changes)."""
+    sc = load_scenario("paper_realistic_complementary").replace(duration=0.5, burn_in=0.0)
     lp = sc.replace(loop=dataclasses.replace(sc.loop, gyro_cutoff=30.0))
     key = realisation_keys(0, 0, np.arange(1))[0]
     gains = ctl.default_gains("pid")

@@ -74,8 +74,8 @@ def test_gradient_matches_central_differences(name):
 
 
 def test_gradient_through_the_realistic_loop_matches_central_differences():
-    # servos, rotor lag, delay, IMU and complementary filter in the loop: the derivative flows
-    # through the lags and the filter (the noise is a constant of the gains). PD: a smooth law,
+    # servos, rotor lag, delay, IMU, EKF and navigation filter in the loop: the derivative flows
+    # through the lags and the filters (the noise is a constant of the gains). PD: a smooth law,
     # so any mismatch is the new stages'. (HOSM's differentiators on noisy rates make its loss
     # rough at h = 1e-5 on this loop: AD and central differences then disagree, docs/tuning.md.)
     with jax.enable_x64(True):
