@@ -62,6 +62,20 @@ def stage_variants(spec: realism.LoopSpec) -> dict[str, realism.LoopSpec]:
         "realistic, IMU: accelerometer noise only": only_imu("accel_noise_density"),
         "realistic, IMU: accelerometer bias only": only_imu("accel_turn_on_bias"),
         "realistic, IMU: bias walks only": only_imu("gyro_random_walk", "accel_random_walk"),
+    } | (position_variants(spec) if spec.estimator in realism.POSITION_ESTIMATORS else {})
+
+
+def position_variants(spec: realism.LoopSpec) -> dict[str, realism.LoopSpec]:
+    """The loops on the position system (EKF, Mahony's filter): its noise, the navigation."""
+    on = lambda **kw: dataclasses.replace(spec, **kw)  # noqa: E731
+    quiet_fixes = {"position_noise": 0.0, "position_yaw_noise": 0.0}
+    return {
+        "realistic, noise-free position fixes": on(**quiet_fixes),
+        "realistic, noise-free IMU and position fixes": on(**QUIET_IMU, **quiet_fixes),
+        "realistic, outer loop on the true state (no navigation)": on(navigation=False),
+        "realistic, complementary filter for the EKF (no navigation)": on(
+            estimator="complementary", navigation=False
+        ),
     }
 
 

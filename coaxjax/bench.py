@@ -61,8 +61,9 @@ TARGET_OVER_NUMPY = 10.0
 TARGET_OVER_NUMBA = 2.0
 TARGET_COMPILE_COLD_S = 10.0
 TARGET_COMPILE_CACHED_S = 2.0
-# Realistic-loop target: the realistic loop's time per realisation-step over the ideal loop's
-TARGET_REALISTIC_OVER_IDEAL = 1.7
+# Realistic-loop target: the realistic preset's loop (EKF, navigation filter) time per
+# realisation-step over the ideal loop's
+TARGET_REALISTIC_OVER_IDEAL = 1.5
 REALISTIC_SCENARIO = "paper_realistic"
 # The realistic/ideal ratio is timed in one worker, the two loops interleaved, minimum wall
 # time of each (docs/performance.md): REALISTIC_ROUNDS rounds, each loop flying
@@ -580,7 +581,7 @@ def _targets(per: dict[str, Any]) -> dict[str, Any]:
         if h.get("jax_over_numba_f32") is not None:  # JAX >= the f32 SIMD loop
             t["jax_ge_numba_f32"] = h["jax_over_numba_f32"] >= 1.0
         if h.get("realistic_time_over_ideal") is not None:
-            t["realistic_le_1.7x_ideal"] = (
+            t["realistic_le_1.5x_ideal"] = (
                 h["realistic_time_over_ideal"] <= TARGET_REALISTIC_OVER_IDEAL
             )
         out[name] = t

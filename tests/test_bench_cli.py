@@ -80,7 +80,7 @@ def test_bench_writes_summary_with_three_rates(bench_run):
     assert pd["realistic_time_over_ideal"] == pytest.approx(
         min(pair["wall_s"]["realistic"]) / min(pair["wall_s"]["ideal"])
     )
-    assert "realistic_le_1.7x_ideal" in summary["targets"]["pd"]
+    assert "realistic_le_1.5x_ideal" in summary["targets"]["pd"]
     assert "Realistic loop" in (out / "summary.md").read_text()
 
 

@@ -275,18 +275,19 @@ def test_envelope_subset_refuses_a_common_violation(tmp_path, capsys):
 
 
 def test_subset_agrees_with_crude_monte_carlo_on_the_realistic_loop(tmp_path):
-    """A ~1 % event of the realistic loop with a burn-in (PD at the moderate intensity, 1 s
-    burn-in then 1 s of flight; the 1 % quantile of failure_margin is 0.447, probed on 4096
-    flights of seed 1): subset simulation (seed 4; sensor noise redrawn at every proposal)
-    against crude Monte Carlo (seed 9), within 3 combined standard deviations."""
+    """A ~1 % event of a realistic loop with a burn-in (the simple loop; PD at the moderate
+    intensity, 1 s burn-in then 1 s of flight; the 1 % quantile of failure_margin is 0.447,
+    probed on 4096 flights of seed 1): subset simulation (seed 4; sensor noise redrawn at every
+    proposal) against crude Monte Carlo (seed 9), within 3 combined standard deviations."""
     event = "failure_margin < 0.45"
-    argv = ["rare-event", "--config", "paper_realistic", "--controller", "pd", "--duration",
-            "1", "--burn-in", "1", "--intensity", "moderate", "--event", event, "--seed", "4",
-            "--samples-per-level", "500", "--budget", "2000", "--out", str(tmp_path)]  # fmt: skip
+    argv = ["rare-event", "--config", "paper_realistic_complementary", "--controller", "pd",
+            "--duration", "1", "--burn-in", "1", "--intensity", "moderate", "--event", event,
+            "--seed", "4", "--samples-per-level", "500", "--budget", "2000",
+            "--out", str(tmp_path)]  # fmt: skip
     assert main(argv) == 0
     r = json.loads((tmp_path / "summary.json").read_text())["controllers"]["pd"]
     assert r["converged"] and r["event"] == event
-    sc = study_scenario("paper_realistic", "moderate", 1.0, 1.0)
+    sc = study_scenario("paper_realistic_complementary", "moderate", 1.0, 1.0)
     gains = resolve_gains(["pd"], sc.gains, sc)["pd"]
     mc = crude_monte_carlo(sc, "pd", gains, sc.intensity, 9, parse_event([event], sc), 4096)
     assert 3e-3 < mc["probability"] < 3e-2  # the case is what it claims to be
