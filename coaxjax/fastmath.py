@@ -70,7 +70,7 @@ def sincos32_inline(x: jnp.ndarray) -> tuple[jnp.ndarray, jnp.ndarray]:
     """(sin x, cos x) of float32 x by the polynomials of `sincos`, the same bits, without its
     `materialize`: for a caller whose kernel consumes both once and ends in a materialize of its
     own (the sensor noise's Box-Muller, coaxjax.gusts.noise), where the two extra divides per
-    element only cost time (docs/performance.md, "The realistic loop's cost"). No custom JVP:
+    element only cost time (docs/performance.md, "The simple loop's cost"). No custom JVP:
     not for values that gradients flow through."""
     k = jnp.round(x * _TWO_OVER_PI)  # quadrant: x = k pi/2 + r, |r| <= pi/4
     r = ((x - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_3

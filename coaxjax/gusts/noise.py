@@ -93,7 +93,7 @@ def normal_at_words(k1: jnp.ndarray, k2: jnp.ndarray, k: jnp.ndarray, n: int) ->
 # The gusts keep jax.random's bits (above). The IMU's white noise, drawn at every control step,
 # need not: `box_muller_at_words` gives a pure function of (key, step) that costs one threefry
 # block per normal instead of two (the fold_in and the bits), and a log, a sqrt and a sincos
-# polynomial instead of an erf^-1 (docs/performance.md, "The realistic loop's cost").
+# polynomial instead of an erf^-1 (docs/performance.md, "The simple loop's cost").
 
 _TWO_PI = np.float32(2.0 * np.pi)
 _2POW_M24 = np.float32(2.0**-24)
